@@ -1,0 +1,1 @@
+"""clsdf: a deferred signed-distance-field renderer on OpenCL."""

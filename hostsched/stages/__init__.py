@@ -1,0 +1,1 @@
+"""One module per frame stage; each owns the kernel of the same name in ``kernels/``."""
