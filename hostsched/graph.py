@@ -12,9 +12,9 @@ Rules, all checked by ``compile`` (a :class:`GraphError` names the pass and the 
 - A transient resource that is read must be written by some pass. An *external* one is filled by the host
   before the frame (scene tables, uploads) and needs no producer; a *persistent* one (TAA history, previous
   depth) starts each frame with the previous frame's contents (zeros on the first) and needs none either.
-- Several passes may write one resource only as a chain of read-modify-writes: every writer after the first
-  (in insertion order) must also read it, and runs after the one before it. The host counts as the first
-  writer of an external resource, so a pass may write one only if it also reads it.
+- Several passes may write one resource only as a chain of read-modify-writes: at most one of them writes it
+  without reading it, and runs first; the others (which also read it) follow in insertion order. The host
+  counts as the plain writer of an external resource, so a pass may write one only if it also reads it.
 - A pass that reads a resource without writing it sees the last version (it runs after every writer), with
   one exception: a pass added *before* the first writer of a persistent resource reads the previous frame's
   contents, and runs before that writer (how ``taa`` reads ``prev_depth`` that a later pass overwrites).
@@ -352,20 +352,26 @@ class FrameGraph:
         deps: dict[str, list[str]] = {p.name: [] for p in passes}
         for n, ws in writers.items():
             r = self._resources[n]
-            for k, w in enumerate(ws):
-                if n in self._passes[w].reads:
-                    if k > 0:
-                        deps[w].append(ws[k - 1])
-                elif k > 0:
-                    raise GraphError(
-                        f"pass '{w}' writes '{n}' which pass '{ws[k - 1]}' already writes; a later writer "
-                        "must also read it (read-modify-write)"
-                    )
-                elif r.external:
-                    raise GraphError(
-                        f"pass '{w}' writes external '{n}' without reading it, overwriting what the host "
-                        "filled; read it too (read-modify-write) or declare it transient"
-                    )
+            plain = [w for w in ws if n not in self._passes[w].reads]
+            if len(plain) > 1:
+                raise GraphError(
+                    f"pass '{plain[1]}' writes '{n}' which pass '{plain[0]}' already writes; a later writer "
+                    "must also read it (read-modify-write)"
+                )
+            if plain and r.external:
+                raise GraphError(
+                    f"pass '{plain[0]}' writes external '{n}' without reading it, overwriting what the host "
+                    "filled; read it too (read-modify-write) or declare it transient"
+                )
+            if ws and not plain and r.transient:
+                raise GraphError(
+                    f"pass '{ws[0]}' reads '{n}' but no pass writes it and it is not external "
+                    "(every pass writing it also reads it)"
+                )
+            # The chain: the plain writer first (whatever its insertion order), then the read-modify-writes.
+            ws[:] = plain + [w for w in ws if w not in plain]
+            for prev, w in zip(ws, ws[1:], strict=False):
+                deps[w].append(prev)
         for p in passes:
             for n in p.reads:
                 if n in p.writes:
