@@ -214,6 +214,12 @@ class Scene:
         return cls.from_dict(*_read(path))
 
     @classmethod
+    def loads(cls, text: str, path: str | Path | None = None) -> Scene:
+        """Check a scene given as TOML text; ``path`` names it in errors and anchors relative mesh paths."""
+        label = "<scene>" if path is None else str(path)
+        return cls.from_dict(_parse_toml(text, label), path, text)
+
+    @classmethod
     def from_dict(
         cls, data: dict[str, Any], path: str | Path | None = None, text: str | None = None
     ) -> Scene:
@@ -250,9 +256,13 @@ def _read(path: str | Path) -> tuple[dict[str, Any], Path, str]:
         return SceneError(label, line, "", problem, expected, col)
 
     try:
-        if p.exists() and not p.is_dir() and not p.is_file():
-            # a FIFO or device would block or never end
-            raise fail("not a regular file", "a TOML scene file")
+        special = p.exists() and not p.is_dir() and not p.is_file()
+    except (OSError, ValueError):
+        special = False  # open() below reports it
+    if special:
+        # a FIFO or device would block or never end
+        raise fail("not a regular file", "a TOML scene file")
+    try:
         with p.open("rb") as f:
             raw = f.read(MAX_FILE_BYTES + 1)
     except FileNotFoundError:
@@ -272,8 +282,12 @@ def _read(path: str | Path) -> tuple[dict[str, Any], Path, str]:
         col = e.start - (raw.rfind(b"\n", 0, e.start) + 1) + 1
         raise fail(f"not valid UTF-8 (byte 0x{raw[e.start]:02x})", "a UTF-8 text file", line, col) from None
     text = text.removeprefix("\ufeff")  # tomllib rejects a byte-order mark, editors write one
+    return _parse_toml(text, label), p, text
+
+
+def _parse_toml(text: str, label: str) -> dict[str, Any]:
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         msg = str(e)
         m = _TOML_POS.search(msg)
@@ -283,8 +297,7 @@ def _read(path: str | Path) -> tuple[dict[str, Any], Path, str]:
             lines = text.split("\n")
             line, col = len(lines), len(lines[-1]) + 1
         msg = _TOML_END.sub("", _TOML_POS.sub("", msg))
-        raise fail(f"invalid TOML: {msg}", None, line, col) from None
-    return data, p, text
+        raise SceneError(label, line, "", f"invalid TOML: {msg}", None, col) from None
 
 
 # -- the tables ------------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ must be positive are at least ``MIN_POSITIVE`` (the code generator formats them 
 from __future__ import annotations
 
 import datetime
+import json
 import math
 import numbers
 import re
@@ -76,7 +77,7 @@ def format_place(path: Path) -> str:
         if isinstance(p, int):
             out += f"[{p}]"
         else:
-            key = p if _BARE_KEY.match(p) else quote(p)
+            key = p if _BARE_KEY.match(p) else json.dumps(p[:60], ensure_ascii=False)
             out += key if not out else f".{key}"
     return out
 
@@ -190,7 +191,7 @@ def number(
     except (OverflowError, ValueError):
         ctx.fail(path, f"{show(v)} is too large", f"a magnitude <= {MAX_ABS:g}")
     if not math.isfinite(x):
-        ctx.fail(path, f"{show(x)} is not a finite number", want)
+        ctx.fail(path, f"{show(x)} is not a finite number", f"a finite number {rng}".rstrip())
     if (lo is not None and (x <= lo if lo_open else x < lo)) or (
         hi is not None and (x >= hi if hi_open else x > hi)
     ):

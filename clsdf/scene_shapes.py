@@ -192,7 +192,7 @@ def parse_shape(ctx: Ctx, v: Any, path: Path, budget: Budget, depth: int = 1) ->
         if not d:
             ctx.fail(path, "empty shape table", _SHAPE_EXPECTED)
         word = next(iter(d))
-        ctx.fail(path + (word,), f"unknown shape{nearest(word, _NODE_WORDS)}", _SHAPE_EXPECTED)
+        ctx.fail(path + (word,), f"unknown shape {quote(word)}{nearest(word, _NODE_WORDS)}", _SHAPE_EXPECTED)
     kind = canonical(prims[0], PRIMITIVES)
     for k in d:
         if k != kind:
