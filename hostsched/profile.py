@@ -46,7 +46,12 @@ class Record:
 
 
 def _sizes(value) -> tuple[int, ...]:
-    return (int(value),) if isinstance(value, int | np.integer) else tuple(int(v) for v in value)
+    # Tuples pass through untouched: this runs on every launch, and converting cost more than the enqueue.
+    if type(value) is tuple:
+        return value
+    if isinstance(value, int | np.integer):
+        return (int(value),)
+    return tuple(map(int, value))
 
 
 class Profiler:
@@ -97,12 +102,14 @@ class Profiler:
         """
         gs = _sizes(global_size)
         ls = None if local_size is None else _sizes(local_size)
-        if ls is not None and (
-            len(ls) != len(gs) or any(l <= 0 or g % l for g, l in zip(gs, ls, strict=False))
-        ):
-            raise ValueError(
-                f"kernel '{name}' (stage {stage}): global size {gs} is not a multiple of local size {ls}"
-            )
+        if ls is not None:
+            bad = len(ls) != len(gs)
+            for g, l in zip(gs, ls, strict=False):
+                bad = bad or l <= 0 or g % l != 0
+            if bad:
+                raise ValueError(
+                    f"kernel '{name}' (stage {stage}): global size {gs} is not a multiple of local size {ls}"
+                )
         ev = cl.enqueue_nd_range_kernel(queue, kernel, gs, ls, wait_for=wait_for)
         return self._after(queue, name, stage, ev)
 
@@ -147,9 +154,11 @@ class Profiler:
             cl.wait_for_events(events)
         records = []
         per_stage: dict[str, float] = {}
+        info = cl.profiling_info
         for name, stage, ev in self._pending:
-            p = ev.profile
-            r = Record(name, stage, frame, int(p.queued), int(p.start), int(p.end))
+            # get_profiling_info directly: the ev.profile accessor costs four times as much per record.
+            get = ev.get_profiling_info
+            r = Record(name, stage, frame, get(info.QUEUED), get(info.START), get(info.END))
             records.append(r)
             per_stage[stage] = per_stage.get(stage, 0.0) + r.ms
         self._pending = []

@@ -18,8 +18,12 @@ from hostsched.graph import FrameGraph, GraphError, Resource
 W, H = 64, 32
 
 
-def frame_graph(lights: bool = True) -> FrameGraph:
-    """trace -> (shadow at 1/2, ao at 1/4 resolution) -> upsample -> shade -> taa, added out of order."""
+def frame_graph(lights: bool = True, w: int = W, h: int = H) -> FrameGraph:
+    """trace -> (shadow at 1/2, ao at 1/4 resolution) -> upsample -> shade -> taa, added out of order.
+
+    Byte counts in the comments are for the default 64x32.
+    """
+    W, H = w, h  # noqa: N806 -- the same names as the module's defaults
     g = FrameGraph()
     g.resource("scene", "uint8", (256,), external=True)
     g.resource("depth", "float32", (H, W))  # 8192 B
