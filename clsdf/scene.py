@@ -298,6 +298,9 @@ def _parse_toml(text: str, label: str) -> dict[str, Any]:
             line, col = len(lines), len(lines[-1]) + 1
         msg = _TOML_END.sub("", _TOML_POS.sub("", msg))
         raise SceneError(label, line, "", f"invalid TOML: {msg}", None, col) from None
+    except RecursionError:
+        # tomllib recurses once per nesting level of arrays and inline tables
+        raise SceneError(label, None, "", "invalid TOML: arrays or tables nested too deeply") from None
 
 
 # -- the tables ------------------------------------------------------------------------------------------

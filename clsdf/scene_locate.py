@@ -238,7 +238,7 @@ def locate_keys(text: str) -> dict[Path, int]:
     sc = _Scanner(text)
     try:
         sc.document()
-    except (_Stop, IndexError, ValueError):
+    except (_Stop, IndexError, ValueError, RecursionError):
         pass
     return sc.found
 

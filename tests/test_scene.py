@@ -607,6 +607,13 @@ def test_locator_follows_headers_arrays_and_strings():
     assert found[("objects", 1, "field", "cell")] == 13
 
 
+def test_deep_nesting_is_a_scene_error():
+    e = fails(Scene.loads, "a = " + "[" * 5000 + "]" * 5000, "deep.toml")
+    assert str(e) == "deep.toml: invalid TOML: arrays or tables nested too deeply"
+    e = fails(Scene.loads, HEAD + "[settings]\nx = " + "[" * 300 + "]" * 300, "deep.toml")
+    assert str(e).startswith("deep.toml:11: settings.x") and "got an array of 1" in str(e)
+
+
 def test_locator_gives_up_quietly_on_text_it_does_not_follow():
     assert locate_keys("a = 1\n= broken") == {("a",): 1}
 
