@@ -162,8 +162,9 @@ class Plan:
         Size of each slot: its largest resident.
     outputs : tuple of str
     deps : dict of str to tuple of str
-        For each kept pass, the kept passes it must run after: its producers, and the users of the memory it
-        reuses (all earlier in ``passes``).
+        For each kept pass, the kept passes it must run after (all earlier in ``passes``): its producers, the
+        readers of the previous frame's contents of a persistent resource it overwrites, and the users of the
+        memory it reuses.
     """
 
     passes: list[Pass]
@@ -334,8 +335,9 @@ class FrameGraph:
 
     # -- compile -------------------------------------------------------------------------------------------
 
-    def _dependencies(self) -> dict[str, list[str]]:
-        """For every pass, the passes it must run after (not yet culled), from the rules in the module doc."""
+    def _dependencies(self) -> tuple[dict[str, list[str]], dict[str, list[str]]]:
+        """For every pass, the passes it needs (data) and those it must only run after (order), by the rules
+        in the module docstring; nothing culled yet."""
         passes = list(self._passes.values())
         order = {p.name: i for i, p in enumerate(passes)}
         for p in passes:
@@ -350,6 +352,7 @@ class FrameGraph:
             for n in p.writes:
                 writers[n].append(p.name)
         deps: dict[str, list[str]] = {p.name: [] for p in passes}
+        after: dict[str, list[str]] = {p.name: [] for p in passes}  # order only: culling ignores these
         for n, ws in writers.items():
             r = self._resources[n]
             plain = [w for w in ws if n not in self._passes[w].reads]
@@ -385,10 +388,10 @@ class FrameGraph:
                         )
                     continue
                 if r.persistent and order[p.name] < order[ws[0]]:
-                    deps[ws[0]].append(p.name)  # reads last frame's contents: before they are overwritten
+                    after[ws[0]].append(p.name)  # reads last frame's contents: before they are overwritten
                 else:
                     deps[p.name].append(ws[-1])
-        return {k: list(dict.fromkeys(v)) for k, v in deps.items()}
+        return {k: list(dict.fromkeys(v)) for k, v in deps.items()}, after
 
     def compile(self, outputs: Iterable[str]) -> Plan:
         """Validate, cull, order, and compute lifetimes and aliasing slots for the given output resources.
@@ -405,7 +408,7 @@ class FrameGraph:
                     f"output '{n}' is not a declared resource{_hint(n, self._resources)}; declared: "
                     f"{', '.join(sorted(self._resources)) or 'none'}"
                 )
-        deps = self._dependencies()
+        deps, after = self._dependencies()
         passes = list(self._passes.values())
         for n in outs:
             r = self._resources[n]
@@ -413,8 +416,9 @@ class FrameGraph:
                 raise GraphError(f"output '{n}' is not written by any pass and it is not external")
         keep = self._cull(outs, deps)
         kept = [p for p in passes if p.name in keep]
-        ordered = self._toposort(kept, deps)
-        kept_deps = {p.name: tuple(d for d in deps[p.name] if d in keep) for p in ordered}
+        edges = {k: list(dict.fromkeys(v + after[k])) for k, v in deps.items()}
+        ordered = self._toposort(kept, edges)
+        kept_deps = {p.name: tuple(d for d in edges[p.name] if d in keep) for p in ordered}
         used: set[str] = set(outs)
         for p in ordered:
             used.update(p.reads)

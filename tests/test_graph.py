@@ -232,6 +232,9 @@ def test_persistent_read_before_its_writer_sees_last_frame():
     assert "taa" in plan.deps["keep_depth"]
     # Without taa nothing uses prev_depth, so keep_depth goes too.
     assert g.compile(["depth"]).dropped == ["taa", "keep_depth"]
+    # Running before keep_depth is an order, not a need: asking for prev_depth alone does not keep taa.
+    plan = g.compile(["prev_depth"])
+    assert names(plan) == ["trace", "keep_depth"] and plan.dropped == ["taa"]
 
 
 def test_aliasing_saves_the_bytes_computed_by_hand():
