@@ -78,7 +78,6 @@ class Profiler:
 
     def _after(self, queue: cl.CommandQueue, name: str, stage: str, event: cl.Event) -> cl.Event:
         if self.enabled:
-            self._check_queue(queue)
             self._pending.append((name, stage, event))
         if self.sync:
             queue.finish()
@@ -110,6 +109,8 @@ class Profiler:
                 raise ValueError(
                     f"kernel '{name}' (stage {stage}): global size {gs} is not a multiple of local size {ls}"
                 )
+        if self.enabled and queue.int_ptr not in self._checked:
+            self._check_queue(queue)  # before enqueueing: a refused launch must not run untimed
         ev = cl.enqueue_nd_range_kernel(queue, kernel, gs, ls, wait_for=wait_for)
         return self._after(queue, name, stage, ev)
 
@@ -126,6 +127,8 @@ class Profiler:
     ) -> cl.Event:
         """``cl.enqueue_copy(queue, dst, src)``, named; host arrays of a non-blocking copy stay alive until
         ``end_frame``."""
+        if self.enabled and queue.int_ptr not in self._checked:
+            self._check_queue(queue)
         ev = cl.enqueue_copy(queue, dst, src, is_blocking=is_blocking, wait_for=wait_for)
         if not is_blocking:
             for a in (dst, src):

@@ -156,8 +156,13 @@ def test_global_size_must_be_padded(device, kernels, buf):
 def test_queue_without_profiling_is_refused(device, kernels, buf):
     plain = cl.CommandQueue(device.context)
     kernels["relax"].set_args(buf, np.float32(0.0), np.uint32(N), np.uint32(1))
+    prof = Profiler()
     with pytest.raises(ValueError, match="PROFILING_ENABLE"):
-        Profiler().kernel(plain, kernels["relax"], GLOBAL, LOCAL, name="relax", stage="trace")
+        prof.kernel(plain, kernels["relax"], GLOBAL, LOCAL, name="relax", stage="trace")
+    out = np.empty(N, np.float32)
+    with pytest.raises(ValueError, match="PROFILING_ENABLE"):
+        prof.copy(plain, out, buf, name="readback", stage="shade")
+    assert prof.end_frame() == {}  # nothing was enqueued
     plain.finish()
 
 
