@@ -467,16 +467,11 @@ def winding_number(mesh, points: np.ndarray, *, device=None, beta: float = BETA)
 
 
 def quantize_half_rtz(values: np.ndarray) -> np.ndarray:
-    """Round float32 ``values`` to half toward zero (``vstore_half_rtz``), returned as float32.
+    """Round float32 ``values`` to half toward zero (``vstore_half_rtz``); float32 of the same shape."""
+    from hostsched.atlas import half_rtz_bits
 
-    numpy converts to the nearest half; where that grew the magnitude, step one half ulp toward zero.
-    """
     v = np.asarray(values, np.float32)
-    with np.errstate(over="ignore"):
-        h = v.astype(np.float16)
-    grew = np.abs(h.astype(np.float32)) > np.abs(v)
-    h = np.where(grew, np.nextafter(h, np.float16(0)), h)
-    return h.astype(np.float32)
+    return half_rtz_bits(v).view(np.float16).astype(np.float32).reshape(v.shape)
 
 
 def bake(
