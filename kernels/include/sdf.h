@@ -10,7 +10,8 @@
  *
  * Each function says "exact" (the true Euclidean signed distance to its surface) or "bound": the sign is
  * right and the magnitude never exceeds the true distance, so sphere tracing never steps through a surface;
- * every function here is also 1-Lipschitz (|f(a) - f(b)| <= |a - b|) when its inputs are.
+ * every function here is also 1-Lipschitz (|f(a) - f(b)| <= |a - b|) when its inputs are (the dom_
+ * operators: when the shape meets their conditions; otherwise the field can jump at cell faces).
  *
  * Only platform.h helpers (vmin, vmax, vabs, vsqrt, vfloor, select) touch packets: PoCL calls fmin, fabs,
  * sqrt, ... out of line (shared/notes/pocl-packets.md). Parameters are uniform floats, so the few branches
@@ -25,8 +26,8 @@
 
 /* ---- 2-D helpers (suffix 2), used by the solids of revolution and extrusion below ---------------------- */
 
-/* Length of (x, y). */
-inline VF sd_len2(VF x, VF y) { return vsqrt(x * x + y * y); }
+/* Length of the 2-D vector (x, y). */
+inline VF v2_len(VF x, VF y) { return vsqrt(x * x + y * y); }
 
 /* Exact signed distance in the (w, y) half plane w >= 0 to the right half of an isosceles triangle: apex at
  * (0, 0), slant at half-angle a from the -y axis (s = sin a, c = cos a), base on y = -hgt from w = 0 to
@@ -51,10 +52,10 @@ inline VF op_extrude(VF d2, VF z, float hz) {
     VF dz = vabs(z) - hz;
     VF ox = vmax(d2, VF_(0.0f));
     VF oz = vmax(dz, VF_(0.0f));
-    return vmin(vmax(d2, dz), VF_(0.0f)) + sd_len2(ox, oz);
+    return vmin(vmax(d2, dz), VF_(0.0f)) + v2_len(ox, oz);
 }
 
-/* ---- primitives ------------------------------------------------------------------------------------------ */
+/* ---- primitives ---------------------------------------------------------------------------------------- */
 
 /* Exact. Sphere of radius r. */
 inline VF sd_sphere(V3 p, float r) { return v3_len(p) - r; }
@@ -76,15 +77,15 @@ inline VF sd_round_box(V3 p, float hx, float hy, float hz, float r) {
     return sd_box(p, hx - r, hy - r, hz - r) - r;
 }
 
-/* Exact. Torus: a circle of radius `minor` swept around a ring of radius `major` in the XZ plane
- * (minor <= major; a self-intersecting spindle torus is still a correct distance to its outer surface). */
+/* Exact. Torus: a circle of radius `minor` swept around a ring of radius `major` in the XZ plane. A spindle
+ * torus (minor > major) is exact outside and a bound inside, near the axis. */
 inline VF sd_torus(V3 p, float major, float minor) {
-    return sd_len2(sd_len2(p.x, p.z) - major, p.y) - minor;
+    return v2_len(v2_len(p.x, p.z) - major, p.y) - minor;
 }
 
 /* Exact. Capped cylinder, axis Y, radius r, |y| <= hh. */
 inline VF sd_cylinder(V3 p, float r, float hh) {
-    return op_extrude(sd_len2(p.x, p.z) - r, p.y, hh);
+    return op_extrude(v2_len(p.x, p.z) - r, p.y, hh);
 }
 
 /* Exact. Capsule: all points within r of the segment from a to b (a == b gives a sphere). */
@@ -100,7 +101,7 @@ inline VF sd_capsule(V3 p, float ax, float ay, float az, float bx, float by, flo
 /* Exact. sd_cone with the half-angle given as its sine and cosine (s, c > 0): the code generator can pass
  * literals and save two transcendental calls per evaluation. */
 inline VF sd_cone_sc(V3 p, float s, float c, float hh) {
-    return sd_cone2(sd_len2(p.x, p.z), p.y - hh, s, c, 2.0f * hh);
+    return sd_cone2(v2_len(p.x, p.z), p.y - hh, s, c, 2.0f * hh);
 }
 
 /* Exact. Capped cone, axis Y: apex at y = +hh, flat base of radius 2 * hh * tan(angle) at y = -hh;
@@ -109,7 +110,9 @@ inline VF sd_cone(V3 p, float angle, float hh) { return sd_cone_sc(p, sin(angle)
 
 /* Exact: dot(p, n) - offset, for a unit normal n (the scene loader normalizes it); the solid is the side
  * that n points away from. */
-inline VF sd_plane(V3 p, float nx, float ny, float nz, float offset) { return v3_dotf(p, nx, ny, nz) - offset; }
+inline VF sd_plane(V3 p, float nx, float ny, float nz, float offset) {
+    return v3_dotf(p, nx, ny, nz) - offset;
+}
 
 /* Bound. Ellipsoid with semi-axes rx, ry, rz: the largest of three 1-Lipschitz bounds, so itself one:
  *   (g - 1) * min(r), g = |p / r|: g is convex with |grad g| <= 1 / min(r), so |g - 1| min(r) <= the distance
@@ -119,9 +122,9 @@ inline VF sd_plane(V3 p, float nx, float ny, float nz, float offset) { return v3
  *        so outside their distances are smaller; inside both are below -distance and never chosen. The
  *        box makes it exact on the axes beyond the tips, the sphere asymptotically exact far away.
  * Tightness: f / d lies in [min(r) / max(r), 1] (1 for a sphere); for semi-axes 0.75, 0.25, 0.5 the median
- * ratio over points within 1.5 of the centre is 0.86. (The popular g (g - 1) / |p / r^2| is a tighter bound
- * outside but not 1-Lipschitz: up to 7 for semi-axes 1, 0.1, 0.3.) Not exact elsewhere: the exact distance
- * needs a root of a sextic. */
+ * ratio over points within 1.5 of the centre is 0.86. (The popular g (g - 1) / |p / r^2| is tighter outside
+ * but not 1-Lipschitz, about 7 for semi-axes 1, 0.1, 0.3, and not a bound inside.) Not exact elsewhere: the
+ * exact distance needs a root of a sextic. */
 inline VF sd_ellipsoid(V3 p, float rx, float ry, float rz) {
     VF g = v3_len(v3(p.x * (1.0f / rx), p.y * (1.0f / ry), p.z * (1.0f / rz)));
     float rmin = rx < ry ? (rx < rz ? rx : rz) : (ry < rz ? ry : rz);
@@ -140,15 +143,16 @@ inline VF sd_tri_prism(V3 p, float hw, float hd) {
     return op_extrude(d2, p.z, hd);
 }
 
-/* ---- combiners ------------------------------------------------------------------------------------------- */
+/* ---- combiners ----------------------------------------------------------------------------------------- */
 
 /* min: exact outside (for exact a, b), bound inside (overlapping interiors are deeper than either). */
 inline VF op_union(VF a, VF b) { return vmin(a, b); }
 
-/* max: bound (exact inside; outside, near the edge where both surfaces meet it underestimates). */
+/* max: bound. Exact inside; outside it underestimates where the nearest point of the surface it picks lies
+ * outside the other shape (around the edges where the two surfaces meet). */
 inline VF op_intersect(VF a, VF b) { return vmax(a, b); }
 
-/* a minus b = max(a, -b): bound, as op_intersect. */
+/* a minus b = max(a, -b): bound, as op_intersect (the intersection of a with the outside of b). */
 inline VF op_subtract(VF a, VF b) { return vmax(a, -b); }
 
 /* Quadratic polynomial smooth minimum: equal to min(a, b) where |a - b| >= k (k = blend radius in scene
@@ -171,7 +175,7 @@ inline VF op_smooth_intersect(VF a, VF b, float k) {
 /* Smooth a minus b, smax(a, -b): bound, as op_smooth_union; k <= 0 gives op_subtract. */
 inline VF op_smooth_subtract(VF a, VF b, float k) { return op_smooth_intersect(a, -b, k); }
 
-/* ---- domain operators ------------------------------------------------------------------------------------- */
+/* ---- domain operators ---------------------------------------------------------------------------------- */
 
 /* One axis of repetition: x relative to the nearest multiple of `period` (0 = not repeated), optionally with
  * the copy index clamped to [-n, n]. */
@@ -189,7 +193,8 @@ inline VF dom_repeat1(VF x, float period, float n, int limited) {
  * box, round box, cylinder, torus, ellipsoid, and capsules and planes arranged symmetrically). An asymmetric
  * shape (cone and tri_prism along Y, an off-centre capsule) can have a neighbour's copy nearer: then the
  * result overestimates (it is not a bound), even when the shape fits in its cell. A shape that crosses its
- * cell is cut at the cell faces. */
+ * cell is cut at the cell faces. Far from the origin float32 blurs the cell faces: at |p| = 1e4 the cell
+ * chosen near a face can be the neighbour's, about 1e-3 of a period off (harmless for symmetric shapes). */
 inline V3 dom_repeat(V3 p, float px, float py, float pz) {
     return v3(dom_repeat1(p.x, px, 0.0f, 0), dom_repeat1(p.y, py, 0.0f, 0), dom_repeat1(p.z, pz, 0.0f, 0));
 }
