@@ -12,8 +12,8 @@ around the mesh, negative inside. How it is computed (kernels/bake.cl):
   open seams, small holes, several shells and inconsistent winding of a few faces, where ray parity and
   pseudo normals fail. Far triangles are summed as dipoles per tree node (Barnes-Hut, Barill et al. 2018,
   first order, beta = 1.5: measured error below 0.05); nodes whose approximate w lies within
-  ``REFINE_BAND`` of 1/2 are recomputed with every triangle summed exactly, so the approximation never
-  decides a sign on its own.
+  ``REFINE_BAND`` of 1/2 are recomputed at beta = 4 (error below 0.005), and those still within
+  ``EXACT_BAND`` with every triangle summed exactly, so the approximation never decides a sign on its own.
 - **Storage**: float32, or half: rounded toward zero after shrinking each magnitude by a float32 rounding
   bound, so a stored distance is never larger than the true one.
 
@@ -40,7 +40,11 @@ from clsdf.mesh import check_mesh
 BAKE_VERSION = 1  # bump when baked values change, so cached fields go stale
 LEAF = 4  # target triangles per tree leaf (4 measured faster than 8 or 16 on the dragon at PW 16)
 BETA = 1.5  # Barnes-Hut opening distance in node radii (first-order dipoles; see REFINE_BAND)
-REFINE_BAND = 0.25  # |w - 1/2| below this is recomputed exactly
+# Sign refinement. Measured worst errors of w against the exact sum (mannequin, dragon; 64^3 nodes): 0.04 at
+# beta 1.5, 0.004 at beta 4. Bands are several times those, so no approximation decides a sign on its own.
+REFINE_BAND = 0.25  # |w - 1/2| below this after BETA: recompute with BETA_FINE
+BETA_FINE = 4.0
+EXACT_BAND = 0.02  # |w - 1/2| below this after BETA_FINE: recompute with every triangle exact
 PRECISIONS = ("half", "float")
 # float32 rounding of a distance: a few ulps of the mesh's extent (coordinates are centred, so at most that)
 _F32_SLACK = 8 * 2.0**-24
@@ -427,11 +431,15 @@ def _prepare(mesh, source: str):
     return vertices, faces, lo, hi, centre, tri
 
 
-def _refine(runner: _Runner, pts: np.ndarray, w: np.ndarray) -> int:
-    """Recompute, with every triangle exact, the winding numbers within REFINE_BAND of 1/2 (in place)."""
+def _refine(runner: _Runner, pts, w: np.ndarray) -> int:
+    """Recompute the winding numbers near 1/2 (in place): within REFINE_BAND with beta = BETA_FINE, then
+    those still within EXACT_BAND with every triangle summed exactly. Returns how many were recomputed."""
     amb = np.flatnonzero(np.abs(w - 0.5) < REFINE_BAND)
     if len(amb):
-        _, w[amb] = runner.points(pts(amb), want_dist=False, beta=0.0)
+        _, w[amb] = runner.points(pts(amb), want_dist=False, beta=BETA_FINE)
+        exact = amb[np.abs(w[amb] - 0.5) < EXACT_BAND]
+        if len(exact):
+            _, w[exact] = runner.points(pts(exact), want_dist=False, beta=0.0)
     return len(amb)
 
 
