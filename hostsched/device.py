@@ -1,7 +1,7 @@
 """Choosing the OpenCL device, without ever prompting.
 
 Order (DESIGN.md §4): an explicit spec (``--device``), then ``CLSDF_DEVICE``, then PyOpenCL's ``PYOPENCL_CTX``,
-then the first GPU of any platform, then PoCL (the embedded default from ``pocl-binary-distribution``), then any
+then the first GPU of any platform (not the Oclgrind simulator, which calls itself a GPU), then PoCL (the embedded default from ``pocl-binary-distribution``), then any
 CPU device.
 
 A device spec is one of:
@@ -119,16 +119,21 @@ def select_device(spec: str | None = None) -> cl.Device:
         return _match(env, entries, "PYOPENCL_CTX")
     if not entries:
         raise DeviceError(_describe(entries))
-    for _pi, _di, _plat, dev in entries:
-        if dev.type & cl.device_type.GPU:
+    # Oclgrind reports itself as a GPU; it is a simulator, chosen only by name.
+    for _pi, _di, plat, dev in entries:
+        if dev.type & cl.device_type.GPU and not _is_simulator(plat):
             return dev
     for _pi, _di, plat, dev in entries:
         if "portable computing language" in plat.name.lower():
             return dev
     for _pi, _di, plat, dev in entries:
-        if dev.type & cl.device_type.CPU and "oclgrind" not in plat.name.lower():
+        if dev.type & cl.device_type.CPU and not _is_simulator(plat):
             return dev
     return entries[0][3]
+
+
+def _is_simulator(plat: cl.Platform) -> bool:
+    return "oclgrind" in plat.name.lower()
 
 
 def profile_of(dev: cl.Device, packet: int | None = None) -> DeviceProfile:

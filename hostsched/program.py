@@ -35,7 +35,16 @@ def expand_includes(src: str, extra: dict[str, str] | None = None, _seen: set[st
         if name in seen:
             return f"/* {name} already included */"
         seen.add(name)
-        body = extra[name] if name in extra else kernel_text(f"include/{name}")
+        if name in extra:
+            body = extra[name]
+        else:
+            try:
+                body = kernel_text(f"include/{name}")
+            except FileNotFoundError:
+                # Expansion ignores #if, so a header behind a disabled feature may be absent: fail only if
+                # the preprocessor actually reaches it.
+                return f'#error "kernels/include/{name} not found"'
+
         return f"/* begin {name} */\n" + expand_includes(body, extra, seen) + f"\n/* end {name} */"
 
     return _INCLUDE.sub(sub, src)

@@ -1,0 +1,152 @@
+"""The ``clsdf`` command line.
+
+    clsdf render SCENE [-o OUT] [--width W --height H] [--device D] [--preset P] [--set key=value ...]
+                 [--aov NAME ...] [--profile]
+    clsdf info SCENE [--device D]       what the scene needs: primitives, stages, build options, buffers
+    clsdf devices [--device D]          platforms and devices; '*' marks the one that would be used
+    clsdf bake MESH -o FIELD.npz ...    bake a mesh into a distance field (see clsdf bake --help)
+
+User mistakes print one line, ``clsdf: error: ...``, and exit with status 2; nothing is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+
+
+from .errors import UserError
+
+
+def _settings(args, scene):
+    from .settings import Settings
+
+    where = f"{scene.path}: [settings]" if scene.path else "scene [settings]"
+    return Settings.build(preset=args.preset, scene_settings=scene.settings, overrides=args.set or (),
+                          scene_where=where)
+
+
+def _cmd_render(args) -> int:
+    from .image import check_output_path, write_image
+    from .render import AOVS, Renderer
+    from .scene import Scene
+
+    out = check_output_path(args.output)
+    aovs = tuple(args.aov) if args.aov else ()
+    for a in aovs:
+        if a not in AOVS or a == "color":
+            raise UserError(f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}")
+    if aovs and out.suffix.lower() != ".exr":
+        raise UserError(f"{out}: AOVs ({', '.join(aovs)}) need an .exr output; 8-bit formats hold colour only")
+    scene = Scene.load(args.scene)
+    settings = _settings(args, scene)
+    r = Renderer(scene, device=args.device, settings=settings, width=args.width, height=args.height)
+    frame = r.render(("color", *aovs))
+    write_image(out, frame.color, {k: frame.aovs[k] for k in aovs})
+    if args.profile:
+        total = sum(frame.timings.values())
+        print(f"device: {r.device.profile.name} ({r.device.profile.platform}), packet {r.features.pw}")
+        for stage, ms in frame.timings.items():
+            print(f"  {stage:12s} {ms:9.3f} ms")
+        print(f"  {'total':12s} {total:9.3f} ms")
+    print(f"wrote {out} ({frame.width}x{frame.height})")
+    return 0
+
+
+def _cmd_info(args) -> int:
+    from .render import Renderer
+    from .scene import Scene
+
+    scene = Scene.load(args.scene)
+    r = Renderer(scene, device=args.device, settings=_settings(args, scene), width=args.width, height=args.height)
+    info = r.info()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"scene:      {scene.path}")
+    print(f"device:     {info['device']} (packet {info['packet']})")
+    print(f"objects:    {info['objects']}")
+    print(f"primitives: {', '.join(info['primitives']) or '-'}")
+    print(f"stages:     {', '.join(info['stages'])}" + (f" (dropped: {', '.join(info['dropped'])})" if info["dropped"] else ""))
+    print(f"options:    {' '.join(info['build_options'])}")
+    print(f"far plane:  {info['far']:.6g}")
+    print("buffers:")
+    for n, b in info["buffers"].items():
+        print(f"  {n:10s} {b / 1024:10.1f} KiB")
+    print(f"  {'total':10s} {info['total_bytes'] / 1024:10.1f} KiB (after aliasing)")
+    return 0
+
+
+def _cmd_devices(args) -> int:
+    from hostsched.device import devices_table
+
+    print(devices_table(args.device))
+    return 0
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--device", help="PLATFORM:DEVICE, gpu, cpu, or a name (pocl, oclgrind, nvidia, ...)")
+    p.add_argument("--width", type=int, help="image width (overrides the scene's camera.resolution)")
+    p.add_argument("--height", type=int, help="image height")
+    p.add_argument("--preset", help="named settings: fast, balanced, reference")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting, e.g. trace.max_steps=128")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2, like every other user error
+        raise UserError(f"{self.prog}: {message}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="clsdf", description="Deferred signed-distance-field renderer on OpenCL")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("render", help="render a scene to an image")
+    p.add_argument("scene", help="scene file (TOML)")
+    p.add_argument("-o", "--output", default="out.png", help="output image: .png .jpg .tif (8-bit) or .exr")
+    p.add_argument("--aov", action="append", help="extra EXR channel: depth, normal, id, steps (repeatable)")
+    p.add_argument("--profile", action="store_true", help="print per-stage times from OpenCL events")
+    _add_common(p)
+    p.set_defaults(func=_cmd_render)
+    p = sub.add_parser("info", help="what a scene needs: primitives, stages, build options, buffers")
+    p.add_argument("scene")
+    p.add_argument("--json", action="store_true")
+    _add_common(p)
+    p.set_defaults(func=_cmd_info)
+    p = sub.add_parser("devices", help="list OpenCL platforms and devices")
+    p.add_argument("--device", help="mark the device this spec selects")
+    p.set_defaults(func=_cmd_devices)
+    for mod in ("clsdf.bake_cmd",):
+        try:
+            m = importlib.import_module(mod)
+        except ImportError:
+            continue
+        m.register(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    from hostsched.device import DeviceError
+    from hostsched.program import BuildError
+
+    try:
+        args = build_parser().parse_args(argv)
+        return int(args.func(args) or 0)
+    except (UserError, DeviceError) as exc:
+        msg = " ".join(str(exc).split("\n"))
+        print(f"clsdf: error: {msg}", file=sys.stderr)
+        return 2
+    except BuildError as exc:
+        print(f"clsdf: kernel build failed (a bug: please report it with this log):\n{exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("clsdf: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+

@@ -1,0 +1,291 @@
+"""The ``Renderer`` API: a scene and settings in, frames (colour, AOVs, per-stage timings) out.
+
+    from clsdf.scene import Scene
+    from clsdf.render import Renderer
+    frame = Renderer(Scene.load("scenes/room.toml")).render()
+    frame.color        # (H, W, 4) float32, linear
+    frame.aovs["depth"]  # (H, W) float32, radial distance, -1 where the ray missed
+    frame.timings      # {"trace": ms, "shade": ms, ...} from OpenCL event timestamps
+
+The renderer computes the scene's feature set once, generates the scene's code, builds each stage's program
+once, uploads the scene tables, and builds a frame graph whose outputs are the requested AOVs: stages and
+buffers that nothing requested are neither built into the plan nor allocated.
+"""
+
+from __future__ import annotations
+
+import os
+import platform as _platform
+from dataclasses import dataclass, field
+
+import numpy as np
+import pyopencl as cl
+
+from hostsched.camera import CameraFrame, camera_frame
+from hostsched.device import Device, shared_device
+from hostsched.features import FeatureSet
+from hostsched.graph import FrameGraph
+from hostsched.pool import BufferPool
+from hostsched.profile import Profiler
+from hostsched.stages.shade import LIGHT_DTYPE, MATERIAL_DTYPE, Shade, ShadeParams
+from hostsched.stages.trace import Trace, TraceParams, gbuffer_dtypes
+
+from . import codegen
+from .errors import UserError
+from .scene import Scene
+from .settings import Settings
+
+AOVS = ("color", "depth", "normal", "id", "steps")
+
+
+@dataclass
+class Frame:
+    """One rendered frame. ``aovs`` holds what was requested, decoded: normal as (H, W, 3) float32."""
+
+    width: int
+    height: int
+    color: np.ndarray | None
+    aovs: dict[str, np.ndarray]
+    timings: dict[str, float]
+    raw: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def rgb8(self) -> np.ndarray:
+        """(H, W, 3) uint8 sRGB of the colour."""
+        from .image import linear_to_srgb8
+
+        return linear_to_srgb8(self.color[..., :3])
+
+
+def oct_decode(packed: np.ndarray) -> np.ndarray:
+    """Numpy twin of gbuffer.h ``oct_decode``: (...,) uint32 to (..., 3) float32 unit normals."""
+    ex = (packed & 0xFFFF).astype(np.uint16).view(np.int16).astype(np.float32) / 32767.0
+    ey = (packed >> 16).astype(np.uint16).view(np.int16).astype(np.float32) / 32767.0
+    z = 1.0 - np.abs(ex) - np.abs(ey)
+    neg = z < 0
+    ox = np.where(neg, (1.0 - np.abs(ey)) * np.where(ex >= 0, 1.0, -1.0), ex)
+    oy = np.where(neg, (1.0 - np.abs(ex)) * np.where(ey >= 0, 1.0, -1.0), ey)
+    n = np.stack([ox, oy, z], -1)
+    ln = np.linalg.norm(n, axis=-1, keepdims=True)
+    return (n / np.maximum(ln, 1e-30)).astype(np.float32)
+
+
+def _use_builtins(dev: Device) -> int:
+    env = os.environ.get("CLSDF_BUILTINS")
+    if env is not None:
+        return int(env == "1")
+    # The AVX-512 sqrt builtin exists only for 16 lanes on x86 (pocl-packets.md); PoCL compiles for the host.
+    p = dev.profile
+    return int(p.is_pocl and p.is_cpu and p.packet == 16 and _platform.machine() in ("x86_64", "AMD64")
+               and _host_has_avx512())
+
+
+def _host_has_avx512() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return " avx512f" in f.read()
+    except OSError:
+        return False
+
+
+def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:
+    n = len(scene.objects)
+    return FeatureSet(
+        pw=dev.profile.packet,
+        clsdf_builtins=_use_builtins(dev),
+        has_analytic=int(any(o.shape is not None for o in scene.objects)),
+        has_mesh=int(any(o.mesh is not None for o in scene.objects)),
+        field_half=1,
+        id_bits=8 if n <= 255 else 16,
+        normal_tetra=int(settings["trace.normal"] == "tetra"),
+        relax=int(float(settings["trace.relax"]) > 1.0),
+        n_objects=n,
+    )
+
+
+def scene_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
+    """Union of the finite object bounds (unbounded objects such as planes are left out), or None."""
+    los, his = [], []
+    for o in scene.objects:
+        if o.shape is None:
+            continue
+        lo, hi = codegen.object_bounds(o)
+        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+            los.append(lo)
+            his.append(hi)
+    if not los:
+        return None
+    return np.min(los, 0), np.max(his, 0)
+
+
+class Renderer:
+    """Renders one scene with one set of settings on one device; programs are built once, at construction.
+
+    Parameters
+    ----------
+    scene : the loaded scene
+    device : a device spec (``"pocl"``, ``"0:1"``, ``"gpu"``), a :class:`hostsched.device.Device`, or None for
+        the default choice (``--device``, ``CLSDF_DEVICE``, ``PYOPENCL_CTX``, a GPU, PoCL)
+    settings : validated settings, or None for the defaults plus the scene's ``[settings]``
+    profile : record per-enqueue event times (always on for ``Frame.timings``; off only costs less host work)
+    """
+
+    def __init__(self, scene: Scene, device: str | Device | None = None, settings: Settings | None = None,
+                 profile: bool = True, width: int | None = None, height: int | None = None):
+        self.scene = scene
+        self.settings = settings if settings is not None else Settings.build(scene_settings=scene.settings)
+        packet = int(self.settings["trace.packet"]) or None
+        if packet is not None and packet not in (1, 4, 8, 16):
+            raise UserError(f"trace.packet = {packet}; expected 0 (automatic), 1, 4, 8 or 16")
+        self.device = device if isinstance(device, Device) else shared_device(device, packet)
+        self.width = int(width or scene.camera.resolution[0])
+        self.height = int(height or scene.camera.resolution[1])
+        if not (1 <= self.width <= 16384 and 1 <= self.height <= 16384):
+            raise UserError(f"image size {self.width}x{self.height}; expected 1 to 16384 pixels on each side")
+        if len(scene.objects) > 65535:
+            raise UserError(f"{len(scene.objects)} objects; at most 65535 are supported")
+        self.features = scene_features(scene, self.settings, self.device)
+        self.cam_origin = np.asarray(scene.camera.position, np.float64)
+        self.generated = {"scene.h": codegen.generate(scene, self.cam_origin).header}
+        ctx = self.device.context
+        self.trace = Trace(ctx, self.features, self.generated)
+        self.shade = Shade(ctx, self.features)
+        self.profiler = Profiler(enabled=profile)
+        self.pool = BufferPool(ctx)
+        self._upload_tables()
+
+    # -- scene tables -------------------------------------------------------------------------------------
+    def _upload_tables(self) -> None:
+        ctx = self.device.context
+        mf = cl.mem_flags
+        sc = self.scene
+        mats = np.zeros(max(1, len(sc.materials)), MATERIAL_DTYPE)
+        for i, m in enumerate(sc.materials):
+            mats[i]["albedo_ks"] = [*m.color, m.specular_strength]
+            if m.sss is not None:
+                s = m.sss
+                mats[i]["spec_sss"] = [m.specular, 1.0, s.density, s.distortion]
+                mats[i]["sss_color_power"] = [*s.color, s.power]
+                mats[i]["sss_scale"] = [s.scale, 1.0, 0.0, 0.0]
+            else:
+                mats[i]["spec_sss"] = [m.specular, 0.0, 0.0, 0.0]
+        objmat = np.zeros(max(1, len(sc.objects)), np.uint16)
+        for i, o in enumerate(sc.objects):
+            objmat[i] = sc.material_index(o.material)
+        lights = np.zeros(max(1, len(sc.lights)), LIGHT_DTYPE)
+        for i, li in enumerate(sc.lights):
+            rel = np.asarray(li.position, np.float64) - self.cam_origin
+            lights[i]["pos_radius"] = [*rel, li.radius]
+            lights[i]["color_shadow"] = [*(np.asarray(li.color) * li.intensity), -1.0]
+        self._host_tables = (mats, objmat, lights)
+        self.tables = {
+            "materials": cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=mats),
+            "obj_material": cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=objmat),
+            "lights": cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lights),
+            "n_lights": len(sc.lights),
+        }
+        self._dummy = cl.Buffer(ctx, mf.READ_ONLY, 16)
+        self.scene_args = [self._dummy, self._dummy, self._dummy, np.int32(0)]
+        self.factors = {"shadow": self._dummy, "ao": self._dummy, "thickness": self._dummy}
+
+    # -- per frame ----------------------------------------------------------------------------------------
+    def camera(self, jitter: tuple[float, float] = (0.0, 0.0)) -> CameraFrame:
+        c = self.scene.camera
+        return camera_frame(c.position, c.target, c.up, c.fov, self.width, self.height, jitter)
+
+    def trace_params(self) -> TraceParams:
+        s = self.settings
+        far = float(s["trace.far"])
+        if far <= 0.0:
+            far = self._auto_far()
+        return TraceParams(
+            max_steps=int(s["trace.max_steps"]),
+            hit_epsilon=float(s["trace.hit_epsilon"]),
+            fallback_epsilon=float(s["trace.fallback_epsilon"]),
+            relax=float(s["trace.relax"]),
+            far=far,
+            normal_epsilon=float(s["trace.normal_epsilon"]),
+            normal_min=max(far * 1e-9, 1e-12),
+        )
+
+    def _auto_far(self) -> float:
+        b = scene_bounds(self.scene)
+        if b is None:
+            return 1000.0
+        lo, hi = b
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        reach = float(np.max(np.linalg.norm(corners - self.cam_origin, axis=1)))
+        return max(2.0 * reach, 1e-3)
+
+    def shade_params(self) -> ShadeParams:
+        s, sky = self.settings, self.scene.sky
+        return ShadeParams(ambient=float(s["shade.ambient"]), attenuation=float(s["shade.attenuation"]),
+                           exposure=float(s["shade.exposure"]), zenith=sky.zenith, horizon=sky.horizon,
+                           ground=sky.ground)
+
+    def graph(self, outputs: tuple[str, ...]):
+        w, h = self.width, self.height
+        dt = gbuffer_dtypes(self.features)
+        g = FrameGraph()
+        g.resource("scene", "uint8", (1,), external=True)
+        g.resource("depth", dt["depth"].name, (h, w))
+        g.resource("normal", dt["normal"].name, (h, w))
+        g.resource("id", dt["id"].name, (h, w))
+        g.resource("steps", dt["steps"].name, (h, w))
+        g.resource("color", "float32", (h, w, 4))
+        g.add_pass("trace", reads=("scene",), writes=("depth", "normal", "id", "steps"), run=self._run_trace)
+        g.add_pass("shade", reads=("depth", "normal", "id"), writes=("color",), run=self._run_shade)
+        return g.compile(outputs)
+
+    def _run_trace(self, ctx) -> cl.Event:
+        b = self._bufs
+        return self.trace.enqueue(self.profiler, self.device.queue, self._cam, self._tp,
+                                  {k: b[k] for k in ("depth", "normal", "id", "steps")}, self.scene_args)
+
+    def _run_shade(self, ctx) -> cl.Event:
+        b = self._bufs
+        return self.shade.enqueue(self.profiler, self.device.queue, self._cam, self.shade_params(),
+                                  {k: b[k] for k in ("depth", "normal", "id")}, self.tables, self.factors,
+                                  b["color"])
+
+    def render(self, aovs: tuple[str, ...] = AOVS, jitter: tuple[float, float] = (0.0, 0.0)) -> Frame:
+        """Render one frame and read back the requested AOVs (``color`` and any of depth, normal, id, steps)."""
+        bad = [a for a in aovs if a not in AOVS]
+        if bad:
+            raise UserError(f"unknown AOV '{bad[0]}'; expected one of: {', '.join(AOVS)}")
+        plan = self.graph(tuple(aovs))
+        self._bufs = self.pool.buffers(plan)
+        self._cam = self.camera(jitter)
+        self._tp = self.trace_params()
+        for p in plan.passes:
+            p.run(None)
+        q = self.device.queue
+        raw = {}
+        for name in aovs:
+            r = plan.resources[name]
+            host = np.empty(r.shape, np.dtype(r.dtype))
+            cl.enqueue_copy(q, host, self._bufs[name], is_blocking=False)
+            raw[name] = host
+        q.finish()
+        timings = self.profiler.end_frame()
+        out = dict(raw)
+        if "normal" in out:
+            out["normal"] = oct_decode(raw["normal"])
+        color = out.pop("color", None)
+        return Frame(self.width, self.height, color, out, timings, raw)
+
+    def info(self) -> dict:
+        """What this scene needs: primitives, stages, build options, buffer sizes."""
+        plan = self.graph(AOVS)
+        return {
+            "device": f"{self.device.profile.name} ({self.device.profile.platform})",
+            "packet": self.features.pw,
+            "objects": len(self.scene.objects),
+            "primitives": codegen.primitives_used(self.scene),
+            "stages": [p.name for p in plan.passes],
+            "dropped": list(plan.dropped),
+            "build_options": self.features.options(),
+            "buffers": {n: r.nbytes for n, r in plan.resources.items() if not r.external},
+            "total_bytes": plan.total_bytes,
+            "far": self.trace_params().far,
+        }
+

@@ -1,0 +1,144 @@
+"""Quality and speed settings: every lossy knob, with its default, range and meaning.
+
+Settings come, in increasing priority, from the defaults below, a preset, the scene's ``[settings]`` table and
+``--set key=value`` options. Each is validated where it enters; the error names where it came from and, for an
+unknown key, the nearest valid one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from .errors import UserError, choices, nearest
+
+
+@dataclass(frozen=True)
+class Knob:
+    kind: type | tuple[str, ...]
+    default: object
+    lo: float | None = None
+    hi: float | None = None
+    doc: str = ""
+    lossy: bool = True
+
+
+SPEC: dict[str, Knob] = {
+    "trace.max_steps": Knob(int, 250, 1, 100000, "sphere-tracing steps per primary ray"),
+    "trace.hit_epsilon": Knob(float, 0.5, 1e-4, 64.0, "hit when d < hit_epsilon x pixel footprint x t"),
+    "trace.fallback_epsilon": Knob(
+        float, 8.0, 0.0, 1e3, "on running out of steps, keep the best candidate if |d|/t is below this x footprint"
+    ),
+    "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
+    "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
+    "trace.normal": Knob(("central", "tetra"), "central", doc="normal estimator: central (6 samples) or tetra (4)"),
+    "trace.normal_epsilon": Knob(float, 0.5, 1e-3, 16.0, "normal difference step in pixel footprints at the hit"),
+    "trace.packet": Knob(int, 0, 0, 16, "rays per work-item: 0 = from the device profile, else 1, 4, 8 or 16",
+                         lossy=False),
+    "shade.ambient": Knob(float, 0.2, 0.0, 10.0, "ambient term (sky light) strength"),
+    "shade.attenuation": Knob(float, 0.0005, 0.0, 1e6, "light falloff: 1 / (1 + attenuation x distance^2)"),
+    "shade.exposure": Knob(float, 1.0, 1e-6, 1e6, "linear scale before sRGB encoding"),
+}
+
+PRESETS: dict[str, dict[str, object]] = {
+    # First-cut values; the trade study (perf/tradeoff) is where they are to be chosen from data.
+    "fast": {"trace.max_steps": 96, "trace.hit_epsilon": 1.0, "trace.normal": "tetra", "trace.relax": 1.2},
+    "balanced": {},
+    "reference": {"trace.max_steps": 2000, "trace.hit_epsilon": 0.05, "trace.fallback_epsilon": 0.0},
+}
+
+
+def _coerce(key: str, knob: Knob, value: object, where: str) -> object:
+    if isinstance(knob.kind, tuple):
+        if not isinstance(value, str) or value not in knob.kind:
+            raise UserError(f"{where}: {key} = {value!r}; expected one of: {choices(knob.kind)}")
+        return value
+    if isinstance(value, bool):
+        raise UserError(f"{where}: {key} = {value!r} is a boolean; expected a number")
+    if isinstance(value, str):
+        try:
+            value = float(value) if knob.kind is float else int(value, 0)
+        except ValueError:
+            raise UserError(f"{where}: {key} = {value!r} is not {'a number' if knob.kind is float else 'an integer'}") from None
+    if knob.kind is int:
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if not isinstance(value, int):
+            raise UserError(f"{where}: {key} = {value!r}; expected an integer")
+    elif knob.kind is float:
+        if not isinstance(value, int | float):
+            raise UserError(f"{where}: {key} = {value!r}; expected a number")
+        value = float(value)
+        if not math.isfinite(value):
+            raise UserError(f"{where}: {key} = {value!r}; expected a finite number")
+    if knob.lo is not None and value < knob.lo or knob.hi is not None and value > knob.hi:
+        raise UserError(f"{where}: {key} = {value!r} is out of range; expected {knob.lo} to {knob.hi}")
+    return value
+
+
+class Settings(Mapping):
+    """An immutable, validated mapping from dotted keys to values, with every key present."""
+
+    def __init__(self, values: Mapping[str, object] | None = None):
+        self._v = {k: s.default for k, s in SPEC.items()}
+        if values:
+            self._v.update(values)
+
+    @classmethod
+    def build(
+        cls,
+        preset: str | None = None,
+        scene_settings: Iterable[tuple[str, object]] = (),
+        overrides: Iterable[str] | Mapping[str, object] = (),
+        scene_where: str = "scene [settings]",
+    ) -> Settings:
+        """Defaults < preset < scene < overrides (``"key=value"`` strings or a mapping)."""
+        vals: dict[str, object] = {}
+        if preset is not None:
+            if preset not in PRESETS:
+                raise UserError(f"--preset: unknown preset '{preset}'; expected one of: {choices(PRESETS)}")
+            vals.update(PRESETS[preset])
+        for k, v in scene_settings:
+            vals[k] = cls._check(k, v, scene_where)
+        if isinstance(overrides, Mapping):
+            items = list(overrides.items())
+            where = "settings"
+        else:
+            items = []
+            for o in overrides:
+                if "=" not in o:
+                    raise UserError(f"--set {o!r}: expected key=value, e.g. --set trace.max_steps=128")
+                k, v = o.split("=", 1)
+                items.append((k.strip(), v.strip()))
+            where = "--set"
+        for k, v in items:
+            vals[k] = cls._check(k, v, where)
+        return cls(vals)
+
+    @staticmethod
+    def _check(key: str, value: object, where: str) -> object:
+        knob = SPEC.get(key)
+        if knob is None:
+            raise UserError(f"{where}: unknown setting '{key}'{nearest(key, SPEC)}; expected one of: {choices(SPEC)}")
+        return _coerce(key, knob, value, where)
+
+    def __getitem__(self, key: str) -> object:
+        return self._v[key]
+
+    def __iter__(self):
+        return iter(self._v)
+
+    def __len__(self) -> int:
+        return len(self._v)
+
+    def replace(self, **dotted: object) -> Settings:
+        """A copy with some keys changed (use ``**{"trace.max_steps": 64}``)."""
+        vals = dict(self._v)
+        for k, v in dotted.items():
+            vals[k] = self._check(k, v, "settings")
+        return Settings(vals)
+
+    def diff(self) -> dict[str, object]:
+        """Keys that differ from the defaults."""
+        return {k: v for k, v in self._v.items() if v != SPEC[k].default}

@@ -1,0 +1,29 @@
+"""Small pieces shared by the stage modules."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pad(n: int, local: int) -> int:
+    """``n`` rounded up to a multiple of ``local`` (PoCL and OpenCL 1.2 need uniform work-groups)."""
+    return (n + local - 1) // local * local
+
+
+def grid2d(width: int, height: int, tile: tuple[int, int], local: tuple[int, int]) -> tuple[int, int]:
+    """Padded global size for one work-item per ``tile`` of pixels."""
+    gx = (width + tile[0] - 1) // tile[0]
+    gy = (height + tile[1] - 1) // tile[1]
+    return pad(gx, local[0]), pad(gy, local[1])
+
+
+def tile_of(pw: int) -> tuple[int, int]:
+    """Pixels per work-item for a packet width (platform.h TILE_W x TILE_H)."""
+    return {1: (1, 1), 4: (2, 2), 8: (4, 2), 16: (4, 4)}[pw]
+
+
+def f4(v) -> np.ndarray:
+    a = np.zeros(4, np.float32)
+    v = np.asarray(v, np.float32).ravel()
+    a[: v.size] = v[:4]
+    return a

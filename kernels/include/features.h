@@ -1,0 +1,49 @@
+/* features.h: every build key must be given by the host (hostsched/features.py), 0 when off.
+ * A kernel tests keys with #if; a key the host forgot is a build error here, never a silent 0. */
+#ifndef CLSDF_FEATURES_H
+#define CLSDF_FEATURES_H
+#ifndef PW
+#error "build key PW missing"
+#endif
+#ifndef CLSDF_BUILTINS
+#error "build key CLSDF_BUILTINS missing"
+#endif
+#ifndef HAS_ANALYTIC
+#error "build key HAS_ANALYTIC missing"
+#endif
+#ifndef HAS_MESH
+#error "build key HAS_MESH missing"
+#endif
+#ifndef FIELD_HALF
+#error "build key FIELD_HALF missing"
+#endif
+#ifndef ID_BITS
+#error "build key ID_BITS missing"
+#endif
+#ifndef NORMAL_TETRA
+#error "build key NORMAL_TETRA missing"
+#endif
+#ifndef RELAX
+#error "build key RELAX missing"
+#endif
+#ifndef HAS_SSS
+#error "build key HAS_SSS missing"
+#endif
+#ifndef HAS_SHADOW
+#error "build key HAS_SHADOW missing"
+#endif
+#ifndef HAS_AO
+#error "build key HAS_AO missing"
+#endif
+#ifndef N_OBJECTS
+#error "build key N_OBJECTS missing"
+#endif
+
+#if ID_BITS == 8
+typedef uchar obj_id_t;
+#define ID_NONE 255
+#else
+typedef ushort obj_id_t;
+#define ID_NONE 65535
+#endif
+#endif

@@ -1,0 +1,64 @@
+/* mesh_objects.h: mesh objects, each an instance of a baked field in the atlas (field.h).
+ *
+ * Instance (matched by hostsched/instances.py INSTANCE_DTYPE):
+ *   r0, r1, r2  rows of local_from_world (camera-relative world; rotation and 1/scale), translation in .w
+ *   scale       world distance = field distance * scale
+ *   field       index of the field descriptor
+ *   id          object ID
+ * The parameters exist in every build (dummies when HAS_MESH is 0) so kernel signatures never change.
+ *
+ * Needs: HAS_MESH, FIELD_HALF.
+ */
+#ifndef CLSDF_MESH_OBJECTS_H
+#define CLSDF_MESH_OBJECTS_H
+
+#if HAS_MESH
+#include "field.h"
+
+typedef struct {
+    float4 r0, r1, r2;
+    float scale;
+    int field;
+    int id;
+    int pad;
+} Instance;
+
+#define MESH_PARAMS __global const FIELD_T *atlas, __global const FieldDesc *fdesc, \
+                    __global const Instance *inst, int n_inst
+#define MESH_ARGS atlas, fdesc, inst, n_inst
+
+inline V3 instance_local(V3 p, __global const Instance *in) {
+    float4 a = in->r0, b = in->r1, c = in->r2;
+    return v3(p.x * a.x + p.y * a.y + p.z * a.z + a.w, p.x * b.x + p.y * b.y + p.z * b.z + b.w,
+              p.x * c.x + p.y * c.y + p.z * c.z + c.w);
+}
+
+inline VF instance_dist(V3 p, __global const Instance *in, __global const FIELD_T *atlas,
+                        __global const FieldDesc *fdesc) {
+    return field_dist(atlas, fdesc, in->field, instance_local(p, in)) * in->scale;
+}
+
+inline VF mesh_union(V3 p, MESH_PARAMS) {
+    VF d = VF_(MAXFLOAT);
+    for (int i = 0; i < n_inst; ++i) d = vmin(d, instance_dist(p, inst + i, atlas, fdesc));
+    return d;
+}
+
+inline VF mesh_union_id(V3 p, VI *id, MESH_PARAMS) {
+    VF d = VF_(MAXFLOAT);
+    VI best = VI_(ID_NONE);
+    for (int i = 0; i < n_inst; ++i) {
+        VF di = instance_dist(p, inst + i, atlas, fdesc);
+        VI closer = di < d;
+        d = select(d, di, closer);
+        best = select(best, VI_(inst[i].id), closer);
+    }
+    *id = best;
+    return d;
+}
+#else
+#define MESH_PARAMS __global const float *atlas_unused, __global const float *fdesc_unused, \
+                    __global const float *inst_unused, int n_inst_unused
+#define MESH_ARGS atlas_unused, fdesc_unused, inst_unused, n_inst_unused
+#endif
+#endif

@@ -1,0 +1,43 @@
+/* scene_eval.h: the scene's distance, the union over all objects, for every tracing stage.
+ *
+ * SCENE_PARAMS / SCENE_ARGS are the kernel parameters that the distance needs (mesh fields and their
+ * instances); they are present in every build so kernel signatures do not depend on the scene.
+ * Analytic objects come from the generated scene.h (clsdf/codegen.py).
+ *
+ * Needs: HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS.
+ */
+#ifndef CLSDF_SCENE_EVAL_H
+#define CLSDF_SCENE_EVAL_H
+
+#include "features.h"
+#include "sdf.h"
+#include "scene.h"
+#include "mesh_objects.h"
+
+#define SCENE_PARAMS MESH_PARAMS
+#define SCENE_ARGS MESH_ARGS
+
+inline VF scene_dist_id(V3 p, VI *id, SCENE_PARAMS) {
+    VF d = VF_(MAXFLOAT);
+    VI best = VI_(ID_NONE);
+#if HAS_ANALYTIC
+    d = scene_analytic_id(p, &best);
+#endif
+#if HAS_MESH
+    VI mid;
+    VF dm = mesh_union_id(p, &mid, MESH_ARGS);
+    VI closer = dm < d;
+    d = select(d, dm, closer);
+    best = select(best, mid, closer);
+#endif
+    *id = best;
+    return d;
+}
+
+/* Distance only: the ID selects are dead code and the compiler drops them. Call either function from one
+ * place per kernel: each call site inlines the whole scene. */
+inline VF scene_dist(V3 p, SCENE_PARAMS) {
+    VI unused;
+    return scene_dist_id(p, &unused, SCENE_ARGS);
+}
+#endif

@@ -1,0 +1,97 @@
+/* shade.cl: deferred shading of the G-buffer.
+ *
+ * Reads:  depth, normal, id (G-buffer); per-object material index; materials; point lights; sky;
+ *         shadow factors (one uchar plane per shadowing light, HAS_SHADOW), AO (uchar, HAS_AO),
+ *         SSS thickness (uchar, HAS_SSS) at full resolution (already upsampled)
+ * Writes: colour (float4, linear, exposure applied; alpha 1 on hits, 0 on sky)
+ * Grid:   2-D, one work-item per pixel, padded to the work-group size.
+ * Needs:  HAS_SHADOW, HAS_AO, HAS_SSS, ID_BITS
+ *
+ * Light model: Blinn-Phong, diffuse albedo * max(n.l, 0) plus specular_strength * (n.h)^specular, each light
+ * scaled by colour * intensity / (1 + attenuation * distance^2) and by its shadow factor; ambient is the sky
+ * colour seen by the normal (zenith/horizon/ground blend) times albedo, the ambient strength and AO.
+ * Translucency (HAS_SSS): the "fast translucency" of Barre-Brisebois and Bouchard (GDC 2011), with the
+ * thickness from the G-buffer: I = (dot(v, -(l + n * distortion)) saturate)^power * scale * exp(-density * thickness).
+ */
+#include "features.h"
+#include "gbuffer.h"
+
+/* Material (clsdf/render.py MATERIAL_DTYPE): albedo.xyz + specular strength; .x specular exponent,
+ * .y has_sss, .z sss density, .w sss distortion; sss colour.xyz + power; .x sss scale. */
+typedef struct {
+    float4 albedo_ks;
+    float4 spec_sss;
+    float4 sss_color_power;
+    float4 sss_scale;
+} Material;
+
+/* Light: position (camera-relative) + radius; colour * intensity + shadow plane index (-1: no shadow). */
+typedef struct {
+    float4 pos_radius;
+    float4 color_shadow;
+} Light;
+
+inline float3 sky_color(float3 d, float4 zen, float4 hor, float4 gnd) {
+    float y = d.y;
+    if (y >= 0.0f) return mix(hor.xyz, zen.xyz, sqrt(y));
+    return mix(hor.xyz, gnd.xyz, sqrt(-y));
+}
+
+__kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 sp,
+                    float4 zen, float4 hor, float4 gnd, __global const float *depth,
+                    __global const uint *normal, __global const obj_id_t *ids,
+                    __global const ushort *obj_material, __global const Material *materials,
+                    __global const Light *lights, int n_lights, __global const uchar *shadow,
+                    __global const uchar *ao, __global const uchar *thickness, __global float4 *color) {
+    const int x = (int)get_global_id(0);
+    const int y = (int)get_global_id(1);
+    if (x >= width || y >= height) return; /* no barrier in this kernel */
+    const int o = y * width + x;
+    const float ambient = sp.x, atten = sp.y, exposure = sp.z;
+    const float3 v = camera_ray((float)x + 0.5f + jit.x, (float)y + 0.5f + jit.y, width, height, right, up, fwd);
+    const float t = depth[o];
+    if (!(t >= 0.0f)) {
+        color[o] = (float4)(sky_color(v, zen, hor, gnd) * exposure, 0.0f);
+        return;
+    }
+    const float3 p = v * t;
+    const float3 n = oct_decode(normal[o]);
+    const int oid = (int)ids[o];
+    const Material m = materials[obj_material[oid]];
+    const float3 albedo = m.albedo_ks.xyz;
+    float occl = 1.0f;
+#if HAS_AO
+    occl = (float)ao[o] * (1.0f / 255.0f);
+#endif
+    float3 sky_n = sky_color(n, zen, hor, gnd);
+    float3 c = albedo * sky_n * ambient * occl;
+    const size_t plane = (size_t)width * (size_t)height;
+    for (int i = 0; i < n_lights; ++i) {
+        const Light L = lights[i];
+        float3 tl = L.pos_radius.xyz - p;
+        float dist2 = dot(tl, tl);
+        float3 l = tl * rsqrt(fmax(dist2, 1e-30f));
+        float3 radiance = L.color_shadow.xyz / (1.0f + atten * dist2);
+        float vis = 1.0f;
+#if HAS_SHADOW
+        int sidx = (int)L.color_shadow.w;
+        if (sidx >= 0) vis = (float)shadow[(size_t)sidx * plane + o] * (1.0f / 255.0f);
+#endif
+        float ndl = dot(n, l);
+        if (ndl > 0.0f) {
+            float3 h = normalize(l - v);
+            float spec = m.albedo_ks.w * pow(fmax(dot(n, h), 0.0f), m.spec_sss.x);
+            c += (albedo * ndl + spec) * radiance * vis;
+        }
+#if HAS_SSS
+        if (m.spec_sss.y > 0.0f) {
+            float th = (float)thickness[o] * (1.0f / 255.0f) * m.sss_scale.y;
+            float3 lt = l + n * m.spec_sss.w;
+            float vdl = clamp(dot(-v, -lt), 0.0f, 1.0f);
+            float tr = pow(vdl, m.sss_color_power.w) * m.sss_scale.x * exp(-m.spec_sss.z * th);
+            c += albedo * m.sss_color_power.xyz * tr * radiance;
+        }
+#endif
+    }
+    color[o] = (float4)(c * exposure, 1.0f);
+}

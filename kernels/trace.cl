@@ -1,0 +1,156 @@
+/* trace.cl: primary sphere tracing into the G-buffer.
+ *
+ * Reads:  the scene (generated analytic code, mesh atlas and instances)
+ * Writes: depth (float, radial t, -1 on miss), normal (uint, octahedral 2x16), id (obj_id_t, ID_NONE on
+ *         miss), steps (ushort)
+ * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (1x1 on GPUs, 4x4 on PoCL: platform.h), padded to
+ *         the work-group size; out-of-image lanes are masked.
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX
+ *
+ * A ray hits when d < eps_hit * t: eps_hit is the hit epsilon times the pixel footprint (the angle one pixel
+ * subtends), so the tolerance is a fraction of a pixel at every distance. Negative distances count as hits
+ * (an overshoot, or a camera inside a solid). A ray that runs out of steps keeps its best candidate, the t with
+ * the smallest |d|/t, when that ratio is below eps_fallback; otherwise it misses. Over-relaxation (RELAX) is
+ * Keinert et al.'s enhanced sphere tracing: step omega*d, and when two consecutive spheres fail to overlap, go
+ * back and continue with omega = 1.
+ */
+#include "platform.h"
+#include "features.h"
+#include "gbuffer.h"
+#include "scene_eval.h"
+
+/* Normal samples follow the march in the same loop, so the scene's distance has exactly one call site in
+ * this kernel: the generated scene code is inlined once (compile time grows with every call site, see
+ * pocl-packets.md), and in a packet, lanes that hit early compute their normal while others still march.
+ * Sample k of N_NORMAL is at p + h * dir_k and adds dir_k * d to the gradient. */
+#if NORMAL_TETRA
+#define N_NORMAL 4
+inline V3 normal_dir(VI k) {
+    /* Tetrahedron vertices (+,-,-), (-,-,+), (-,+,-), (+,+,+). */
+    VF sx = select(VF_(-1.0f), VF_(1.0f), (k == 0) | (k == 3));
+    VF sy = select(VF_(-1.0f), VF_(1.0f), k >= 2);
+    VF sz = select(VF_(-1.0f), VF_(1.0f), (k == 1) | (k == 3));
+    return v3(sx, sy, sz);
+}
+#else
+#define N_NORMAL 6
+inline V3 normal_dir(VI k) {
+    /* Central differences: +x, -x, +y, -y, +z, -z. */
+    VF sgn = select(VF_(-1.0f), VF_(1.0f), (k & 1) == 0);
+    VI axis = k >> 1;
+    return v3(select(VF_(0.0f), sgn, axis == 0), select(VF_(0.0f), sgn, axis == 1),
+              select(VF_(0.0f), sgn, axis == 2));
+}
+#endif
+
+/* cam: right, up (pre-scaled by tan(fov/2), times aspect for right), forward.
+ * jit: x, y sub-pixel jitter in pixels; z unused; w unused.
+ * tp:  x eps_hit, y eps_fallback (both footprint-scaled, per unit t), z t_far, w omega (relaxation).
+ * np_: x normal step per unit t, y minimal normal step (scene units). */
+__kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
+                    int max_steps, __global float *depth, __global uint *normal, __global obj_id_t *ids,
+                    __global ushort *steps, SCENE_PARAMS) {
+    const int bx = (int)get_global_id(0) * TILE_W;
+    const int by = (int)get_global_id(1) * TILE_H;
+    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
+    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
+    VI active = (lx < width) & (ly < height);
+
+    VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
+    VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
+    V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                        fwd.z + sx * right.z + sy * up.z));
+
+    const float eps_hit = tp.x, eps_fb = tp.y, t_far = tp.z;
+    /* Per lane: marching (phase 0), normal sample phase-1 (1..N_NORMAL), or done. */
+    VI marching = active;
+    VI sampling = VI_(0);
+    VI phase = VI_(0);
+    VF t = VF_(0.0f);
+    VI hit = VI_(0);
+    VI nsteps = VI_(0);
+    VF best_t = VF_(0.0f);
+    VF best_r = VF_(MAXFLOAT);
+    VI best_id = VI_(ID_NONE);
+    VI id = VI_(ID_NONE);
+    V3 g = v3s(0.0f, 0.0f, 0.0f);
+    VF h = VF_(0.0f);
+#if RELAX
+    VF omega = VF_(tp.w);
+    VF prev_r = VF_(0.0f);
+    VF prev_step = VF_(0.0f);
+#endif
+    const int max_iter = max_steps + N_NORMAL;
+    for (int i = 0; i < max_iter; ++i) {
+        if (!VANY(marching | sampling)) break;
+        V3 nd = normal_dir(phase - 1);
+        VF hs = select(VF_(0.0f), h, sampling);
+        V3 p = v3(dir.x * t + nd.x * hs, dir.y * t + nd.y * hs, dir.z * t + nd.z * hs);
+        VI did;
+        VF d = scene_dist_id(p, &did, SCENE_ARGS);
+
+        /* Normal samples. */
+        g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);
+        phase = select(phase, phase + 1, sampling);
+        sampling &= phase <= N_NORMAL;
+
+        /* Marching. */
+        nsteps += select(VI_(0), VI_(1), marching);
+        VF ad = vabs(d);
+#if RELAX
+        /* The previous over-relaxed step left the union of the two unbounding spheres: undo it. */
+        VI fail = marching & (omega > 1.0f) & (ad + prev_r < prev_step);
+        t = select(t, t - prev_step, fail);
+        omega = select(omega, VF_(1.0f), fail);
+        VI ok = marching & !fail;
+#else
+        VI ok = marching;
+#endif
+        VI hnow = ok & (d < eps_hit * t);
+        VF ratio = ad / vmax(t, VF_(1e-30f));
+        VI better = ok & (ratio < best_r);
+        best_r = select(best_r, ratio, better);
+        best_t = select(best_t, t, better);
+        best_id = select(best_id, did, better);
+        VI go = ok & !hnow;
+#if RELAX
+        VF step = d * omega;
+        prev_r = select(prev_r, ad, go);
+        prev_step = select(prev_step, step, go);
+        t = select(t, t + step, go);
+#else
+        t = select(t, t + d, go);
+#endif
+        VI out_far = go & (t >= t_far);
+        /* Out of steps: the best candidate, if it is close enough to a surface. */
+        VI exhausted = marching & !hnow & !out_far & (nsteps >= max_steps);
+        VI fb = exhausted & (best_r < eps_fb);
+        t = select(t, best_t, fb);
+        VI newhit = hnow | fb;
+        id = select(id, select(best_id, did, hnow), newhit);
+        hit |= newhit;
+        marching &= !(newhit | out_far | exhausted);
+        /* Hits start their normal samples on the next iteration. */
+        h = select(h, vmax(t * np_.x, VF_(np_.y)), newhit);
+        phase = select(phase, VI_(1), newhit);
+        sampling |= newhit;
+    }
+
+    /* A zero gradient (a degenerate spot, or the camera inside a solid) falls back to facing the camera. */
+    VF len2 = v3_dot(g, g);
+    VI degenerate = !(len2 > 1e-30f);
+    V3 n = v3_select(v3_scale(g, 1.0f / vsqrt(vmax(len2, VF_(1e-30f)))), v3_scalef(dir, -1.0f), degenerate);
+
+    for (int l = 0; l < PW; ++l) {
+        int px = bx + l % TILE_W, py = by + l / TILE_W;
+        if (px < width && py < height) {
+            int o = py * width + px;
+            int hl = LANEI(hit, l) != 0;
+            depth[o] = hl ? LANE(t, l) : -1.0f;
+            normal[o] = hl ? oct_encode((float3)(LANE(n.x, l), LANE(n.y, l), LANE(n.z, l))) : 0u;
+            ids[o] = hl ? (obj_id_t)LANEI(id, l) : (obj_id_t)ID_NONE;
+            int s = LANEI(nsteps, l);
+            steps[o] = (ushort)(s < 65535 ? s : 65535);
+        }
+    }
+}

@@ -1,0 +1,167 @@
+"""trace: depth, normals and IDs against analytic ray intersections, in both kernel forms."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clsdf.render import Renderer
+from clsdf.settings import Settings
+from tests.util import scene
+
+
+def _render(sc, dev, **settings):
+    r = Renderer(sc, device=dev, settings=Settings.build(overrides=settings))
+    return r, r.render(("depth", "normal", "id", "steps"))
+
+
+def _sphere_hits(rays, cam_pos, center, radius):
+    """Exact ray-sphere intersection (float64): t (nan on miss), normals, and closest approach of the ray."""
+    oc = cam_pos - center
+    b = rays @ oc
+    c = oc @ oc - radius * radius
+    disc = b * b - c
+    t = -b - np.sqrt(np.maximum(disc, 0))
+    t = np.where(disc >= 0, t, np.nan)
+    p = cam_pos + rays * t[..., None]
+    n = (p - center) / radius
+    # Distance from the centre to the ray line, minus the radius: how far a miss passes from the surface.
+    approach = np.sqrt(np.maximum(c + radius * radius - b * b, 0)) - radius
+    return t, n, approach
+
+
+@pytest.fixture(params=["packet", "scalar"])
+def dev(request, device, scalar_device):
+    return device if request.param == "packet" else scalar_device
+
+
+@pytest.mark.parametrize("size", [(1, 1), (7, 5), (33, 17), (40, 24)])
+def test_sphere_depth_normal(dev, size):
+    w, h = size
+    sc = scene([{"shape": {"sphere": {"radius": 1.0}}, "position": [0.2, -0.1, 0.0]}],
+               camera={"resolution": [w, h], "fov": 35.0})
+    r, f = _render(sc, dev)
+    cam = r.camera()
+    rays = cam.rays()
+    t, n, approach = _sphere_hits(rays, cam.position, np.array([0.2, -0.1, 0.0]), 1.0)
+    depth = f.aovs["depth"]
+    hit = depth >= 0
+    truth = np.isfinite(t)
+    fp = cam.footprint
+    # Hit/miss may differ only where the ray passes within a few pixel footprints of the silhouette.
+    near_sil = np.abs(approach) < 4 * fp * np.linalg.norm(cam.position)
+    assert not np.any((hit != truth) & ~near_sil)
+    both = hit & truth
+    cosang = np.abs(np.sum(-rays * n, -1))
+    ok = both & (cosang > 0.2)
+    if ok.any():
+        eps = 0.5 * fp * t[ok]
+        err = np.abs(depth[ok] - t[ok])
+        assert np.all(err <= eps / cosang[ok] + 2e-5), err.max()
+        # The difference step is half a pixel footprint: normals are sharp only where that is small against
+        # the radius (a 1x1 image has a footprint of 0.6 rad).
+        fine = ok & (0.5 * fp * np.nan_to_num(t) < 0.02)
+        dots = np.sum(f.aovs["normal"][fine] * n[fine], -1)
+        if fine.any():
+            assert np.degrees(np.arccos(np.clip(dots, -1, 1))).max() < 0.5
+    assert np.all(f.aovs["id"][hit] == 0)
+    assert np.all(f.aovs["id"][~hit] == 255)
+    assert np.all(f.aovs["depth"][~hit] == -1.0)
+
+
+def test_box_and_plane(dev):
+    # A box resting on a plane, seen from above at an angle; every pixel sees one of them.
+    sc = scene(
+        [{"shape": {"box": {"size": [2.0, 1.0, 2.0]}}, "position": [0.0, 0.5, 0.0]},
+         {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}}],
+        camera={"position": [3.0, 4.0, 5.0], "target": [0.0, 0.3, 0.0], "resolution": [40, 30]},
+        settings={"trace.far": 200.0},
+    )
+    r, f = _render(sc, dev, **{"trace.far": 200.0})
+    cam = r.camera()
+    rays = cam.rays()
+    o = cam.position
+    # Ray-box slab test (float64) for the box [-1,1]x[0,1]x[-1,1], ray-plane y=0.
+    lo, hi = np.array([-1.0, 0.0, -1.0]), np.array([1.0, 1.0, 1.0])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = (lo - o) / rays, (hi - o) / rays
+    tn = np.max(np.minimum(t1, t2), -1)
+    tf = np.min(np.maximum(t1, t2), -1)
+    tbox = np.where((tn <= tf) & (tf > 0), tn, np.inf)
+    tplane = np.where(rays[..., 1] < 0, -o[1] / rays[..., 1], np.inf)
+    t = np.minimum(tbox, tplane)
+    depth = f.aovs["depth"]
+    assert np.all(depth > 0)
+    ids = f.aovs["id"]
+    want_id = np.where(tbox <= tplane, 0, 1)
+    # IDs agree except on the box silhouette and along its bottom edge (where both are within epsilon).
+    p_hit = o + rays * t[..., None]
+    edge = (np.abs(p_hit[..., 1]) < 0.05) | (np.abs(tbox - tplane) < 0.05) | ~np.isfinite(tbox)
+    mism = (ids != want_id) & ~edge
+    assert mism.sum() <= 0.02 * ids.size
+    rel = np.abs(depth - t) / t
+    interior = ~edge & (ids == want_id)
+    # The ray stops within hit_epsilon x footprint x t of the surface: along the ray that is 1/cos more.
+    on_plane = interior & (want_id == 1)
+    cos_plane = np.abs(rays[..., 1])
+    assert np.all(rel[on_plane] <= 0.5 * cam.footprint / cos_plane[on_plane] + 1e-4)
+    # Normals: box faces are axis-aligned, the plane points up.
+    nrm = f.aovs["normal"]
+    up = interior & (want_id == 1)
+    assert np.all(nrm[up][:, 1] > 0.999)
+
+
+def test_packet_equals_scalar(device, scalar_device):
+    """The 4x4 float16 packets and the one-ray form trace the same rays to the same result."""
+    sc = scene([{"shape": {"torus": {"major": 1.0, "minor": 0.3}}, "rotation": [60.0, 0.0, 0.0]},
+                {"shape": {"box": {"size": [0.5, 0.5, 0.5]}}, "position": [1.2, 0.5, 0.0]}],
+               camera={"resolution": [37, 21]})
+    _, a = _render(sc, device)
+    _, b = _render(sc, scalar_device)
+    assert np.array_equal(a.aovs["depth"] >= 0, b.aovs["depth"] >= 0)
+    hit = a.aovs["depth"] >= 0
+    np.testing.assert_allclose(a.aovs["depth"][hit], b.aovs["depth"][hit], rtol=1e-5, atol=1e-6)
+    assert np.array_equal(a.aovs["id"], b.aovs["id"])
+    assert np.array_equal(a.aovs["steps"], b.aovs["steps"])
+
+
+def test_step_exhaustion_keeps_best_candidate(device):
+    """With very few steps, rays that end near a surface keep their best candidate instead of missing."""
+    sc = scene([{"shape": {"sphere": {"radius": 1.0}}}], camera={"resolution": [24, 24]})
+    _, full = _render(sc, device)
+    _, few = _render(sc, device, **{"trace.max_steps": 6, "trace.fallback_epsilon": 1000.0})
+    _, none = _render(sc, device, **{"trace.max_steps": 6, "trace.fallback_epsilon": 0.0})
+    hit_full = full.aovs["depth"] >= 0
+    assert (few.aovs["depth"] >= 0).sum() >= (none.aovs["depth"] >= 0).sum()
+    assert np.all(few.aovs["steps"] <= 6)
+    # The fallback recovers the hits that ran out of steps.
+    assert ((few.aovs["depth"] >= 0) & hit_full).sum() >= 0.98 * hit_full.sum()
+
+
+@pytest.mark.parametrize("normal", ["central", "tetra"])
+def test_normal_estimators(device, normal):
+    sc = scene([{"shape": {"sphere": {"radius": 1.0}}}], camera={"resolution": [24, 24]})
+    r, f = _render(sc, device, **{"trace.normal": normal})
+    cam = r.camera()
+    ok = f.aovs["depth"] >= 0
+    # Against the exact gradient at the point the tracer stopped (p / |p| for a sphere at the origin): this
+    # isolates the estimator from where along the ray the hit test stopped.
+    p = cam.position + cam.rays() * f.aovs["depth"][..., None]
+    n = p / np.linalg.norm(p, axis=-1, keepdims=True)
+    dots = np.sum(f.aovs["normal"][ok] * n[ok], -1)
+    assert ok.sum() > 100
+    # Central differences are second order; the tetrahedron's samples do not cancel the curvature term, so
+    # its error grows with h x curvature (here h = 0.06 on a unit sphere: measured 1.8 degrees).
+    limit = {"central": 0.5, "tetra": 2.5}[normal]
+    assert np.degrees(np.arccos(np.clip(dots, -1, 1))).max() < limit
+
+
+def test_relaxation_same_surface(device):
+    sc = scene([{"shape": {"sphere": {"radius": 1.0}}}, {"shape": {"box": {"size": [4, 0.2, 4]}},
+                "position": [0, -1.2, 0]}], camera={"resolution": [32, 24], "position": [0, 1, 5]})
+    _, plain = _render(sc, device)
+    _, relaxed = _render(sc, device, **{"trace.relax": 1.6})
+    a, b = plain.aovs["depth"], relaxed.aovs["depth"]
+    both = (a >= 0) & (b >= 0)
+    assert (both.sum() >= 0.98 * (a >= 0).sum())
+    assert np.median(np.abs(a[both] - b[both]) / a[both]) < 1e-3
