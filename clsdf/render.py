@@ -94,7 +94,7 @@ def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:
         clsdf_builtins=_use_builtins(dev),
         has_analytic=int(any(o.shape is not None for o in scene.objects)),
         has_mesh=int(any(o.mesh is not None for o in scene.objects)),
-        field_half=1,
+        field_half=int(all(o.mesh.precision == "half" for o in scene.objects if o.mesh is not None)),
         id_bits=8 if n <= 255 else 16,
         normal_tetra=int(settings["trace.normal"] == "tetra"),
         relax=int(float(settings["trace.relax"]) > 1.0),
@@ -102,13 +102,20 @@ def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:
     )
 
 
-def scene_bounds(scene: Scene) -> tuple[np.ndarray, np.ndarray] | None:
-    """Union of the finite object bounds (unbounded objects such as planes are left out), or None."""
+def scene_bounds(scene: Scene, fields: dict | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Union of the finite object bounds (unbounded objects such as planes are left out), or None.
+
+    ``fields`` maps object indices of mesh objects to their baked :class:`clsdf.bake.Field`.
+    """
     los, his = [], []
-    for o in scene.objects:
-        if o.shape is None:
+    for i, o in enumerate(scene.objects):
+        if o.shape is not None:
+            lo, hi = codegen.object_bounds(o)
+        elif fields is not None and i in fields:
+            flo, fhi = fields[i].bounds
+            lo, hi = codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale)
+        else:
             continue
-        lo, hi = codegen.object_bounds(o)
         if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
             los.append(lo)
             his.append(hi)
@@ -185,7 +192,37 @@ class Renderer:
         }
         self._dummy = cl.Buffer(ctx, mf.READ_ONLY, 16)
         self.scene_args = [self._dummy, self._dummy, self._dummy, np.int32(0)]
+        if self.features.has_mesh:
+            self._upload_meshes()
         self.factors = {"shadow": self._dummy, "ao": self._dummy, "thickness": self._dummy}
+
+    def _upload_meshes(self) -> None:
+        """Bake (or load from the cache) each distinct field once; one instance per mesh object."""
+        from hostsched.atlas import Atlas, Grid
+        from hostsched.instances import instance_record, instance_table
+
+        from .fieldcache import get_field
+
+        atlas = Atlas("half" if self.features.field_half else "float")
+        self.fields: dict[int, object] = {}
+        records = []
+        for i, o in enumerate(self.scene.objects):
+            m = o.mesh
+            if m is None:
+                continue
+            key = (str(m.path), m.resolution, m.cell, m.border, m.precision)
+            f = get_field(m.path, resolution=m.resolution if m.cell is None else None, cell=m.cell,
+                          border=m.border, precision=m.precision, device=self.device)
+            self.fields[i] = f
+            idx = atlas.add(Grid(f.values, f.origin, f.cell, margin=float(f.info.get("margin", 0.0))), key=key)
+            rot = codegen.rotation_matrix(o.rotation)
+            records.append(instance_record(rot, o.position, o.scale, idx, i, self.cam_origin))
+        abuf, dbuf = atlas.upload(self.device.context)
+        inst = instance_table(records)
+        ibuf = cl.Buffer(self.device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=inst)
+        self.atlas = atlas
+        self._mesh_host = inst
+        self.scene_args = [abuf, dbuf, ibuf, np.int32(len(records))]
 
     # -- per frame ----------------------------------------------------------------------------------------
     def camera(self, jitter: tuple[float, float] = (0.0, 0.0)) -> CameraFrame:
@@ -208,7 +245,7 @@ class Renderer:
         )
 
     def _auto_far(self) -> float:
-        b = scene_bounds(self.scene)
+        b = scene_bounds(self.scene, getattr(self, "fields", None))
         if b is None:
             return 1000.0
         lo, hi = b
@@ -237,15 +274,14 @@ class Renderer:
         return g.compile(outputs)
 
     def _run_trace(self, ctx) -> cl.Event:
-        b = self._bufs
-        return self.trace.enqueue(self.profiler, self.device.queue, self._cam, self._tp,
-                                  {k: b[k] for k in ("depth", "normal", "id", "steps")}, self.scene_args)
+        return self.trace.enqueue(self.profiler, ctx.queue, self._cam, self._tp,
+                                  {k: ctx.buffer(k) for k in ("depth", "normal", "id", "steps")}, self.scene_args,
+                                  wait_for=ctx.wait_for)
 
     def _run_shade(self, ctx) -> cl.Event:
-        b = self._bufs
-        return self.shade.enqueue(self.profiler, self.device.queue, self._cam, self.shade_params(),
-                                  {k: b[k] for k in ("depth", "normal", "id")}, self.tables, self.factors,
-                                  b["color"])
+        return self.shade.enqueue(self.profiler, ctx.queue, self._cam, self.shade_params(),
+                                  {k: ctx.buffer(k) for k in ("depth", "normal", "id")}, self.tables,
+                                  self.factors, ctx.buffer("color"), wait_for=ctx.wait_for)
 
     def render(self, aovs: tuple[str, ...] = AOVS, jitter: tuple[float, float] = (0.0, 0.0)) -> Frame:
         """Render one frame and read back the requested AOVs (``color`` and any of depth, normal, id, steps)."""
@@ -253,17 +289,16 @@ class Renderer:
         if bad:
             raise UserError(f"unknown AOV '{bad[0]}'; expected one of: {', '.join(AOVS)}")
         plan = self.graph(tuple(aovs))
-        self._bufs = self.pool.buffers(plan)
+        bufs = self.pool.buffers(plan, external={"scene": self._dummy})
         self._cam = self.camera(jitter)
         self._tp = self.trace_params()
-        for p in plan.passes:
-            p.run(None)
         q = self.device.queue
+        plan.execute(bufs, q, profiler=self.profiler)
         raw = {}
         for name in aovs:
             r = plan.resources[name]
             host = np.empty(r.shape, np.dtype(r.dtype))
-            cl.enqueue_copy(q, host, self._bufs[name], is_blocking=False)
+            self.profiler.copy(q, host, bufs[name], name=f"read {name}", stage="readback")
             raw[name] = host
         q.finish()
         timings = self.profiler.end_frame()

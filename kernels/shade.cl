@@ -57,8 +57,8 @@ __kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, 
     const float3 p = v * t;
     const float3 n = oct_decode(normal[o]);
     const int oid = (int)ids[o];
-    const Material m = materials[obj_material[oid]];
-    const float3 albedo = m.albedo_ks.xyz;
+    __global const Material *m = materials + obj_material[oid];
+    const float3 albedo = m->albedo_ks.xyz;
     float occl = 1.0f;
 #if HAS_AO
     occl = (float)ao[o] * (1.0f / 255.0f);
@@ -67,29 +67,29 @@ __kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, 
     float3 c = albedo * sky_n * ambient * occl;
     const size_t plane = (size_t)width * (size_t)height;
     for (int i = 0; i < n_lights; ++i) {
-        const Light L = lights[i];
-        float3 tl = L.pos_radius.xyz - p;
+        __global const Light *L = lights + i;
+        float3 tl = L->pos_radius.xyz - p;
         float dist2 = dot(tl, tl);
         float3 l = tl * rsqrt(fmax(dist2, 1e-30f));
-        float3 radiance = L.color_shadow.xyz / (1.0f + atten * dist2);
+        float3 radiance = L->color_shadow.xyz / (1.0f + atten * dist2);
         float vis = 1.0f;
 #if HAS_SHADOW
-        int sidx = (int)L.color_shadow.w;
+        int sidx = (int)L->color_shadow.w;
         if (sidx >= 0) vis = (float)shadow[(size_t)sidx * plane + o] * (1.0f / 255.0f);
 #endif
         float ndl = dot(n, l);
         if (ndl > 0.0f) {
             float3 h = normalize(l - v);
-            float spec = m.albedo_ks.w * pow(fmax(dot(n, h), 0.0f), m.spec_sss.x);
+            float spec = m->albedo_ks.w * pow(fmax(dot(n, h), 0.0f), m->spec_sss.x);
             c += (albedo * ndl + spec) * radiance * vis;
         }
 #if HAS_SSS
-        if (m.spec_sss.y > 0.0f) {
-            float th = (float)thickness[o] * (1.0f / 255.0f) * m.sss_scale.y;
-            float3 lt = l + n * m.spec_sss.w;
+        if (m->spec_sss.y > 0.0f) {
+            float th = (float)thickness[o] * (1.0f / 255.0f) * m->sss_scale.y;
+            float3 lt = l + n * m->spec_sss.w;
             float vdl = clamp(dot(-v, -lt), 0.0f, 1.0f);
-            float tr = pow(vdl, m.sss_color_power.w) * m.sss_scale.x * exp(-m.spec_sss.z * th);
-            c += albedo * m.sss_color_power.xyz * tr * radiance;
+            float tr = pow(vdl, m->sss_color_power.w) * m->sss_scale.x * exp(-m->spec_sss.z * th);
+            c += albedo * m->sss_color_power.xyz * tr * radiance;
         }
 #endif
     }

@@ -8,6 +8,11 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("PYOPENCL_NO_CACHE", "1")
+# Oclgrind reads its checks from the environment when its platform loads (they cost nothing on other
+# devices). Invalid accesses are always checked; data races on request. The uninitialized-value plugin of
+# Oclgrind 21.10 segfaults on shade.cl (it runs trace.cl fine), killing the whole process, so
+# tests/test_oclgrind.py runs it in a subprocess on the kernels it survives.
+os.environ.setdefault("OCLGRIND_DATA_RACES", "1")
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED = REPO.parent / "shared"
@@ -36,3 +41,19 @@ def scalar_device():
 @pytest.fixture(scope="session")
 def regen_golden(request) -> bool:
     return bool(request.config.getoption("--regen-golden"))
+
+
+def oclgrind_device(packet: int = 1):
+    """The Oclgrind simulator as a device, or skip the test where it is not installed."""
+    from hostsched.device import DeviceError, shared_device
+
+    try:
+        return shared_device("oclgrind", packet=packet)
+    except DeviceError:
+        pytest.skip("Oclgrind is not installed (pip install 'clsdf[oclgrind]')")
+
+
+def assert_oclgrind_clean(err: str) -> None:
+    """Fail on any diagnostic that Oclgrind printed (invalid access, uninitialized value, data race)."""
+    bad = [ln for ln in err.splitlines() if any(w in ln for w in ("Invalid", "Uninitialized", "race", "error"))]
+    assert not bad, "\n".join(bad[:20])
