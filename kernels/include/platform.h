@@ -80,6 +80,14 @@ typedef uint16 VU;
 #error "PW must be 1, 4, 8 or 16"
 #endif
 
+/* select() through the conditional operator, in every form: OpenCL C 1.2 (6.3.i) defines a ? b : c with a
+ * vector condition as select(c, b, a) (per component, on the mask's MSB; a scalar condition tests != 0, as
+ * select does), and clang emits it as an inline blend. The PoCL 3.0 wheel calls select() out of line: a
+ * 16-lane tracer of 40 shapes made 220 calls per step, each spilling its operands (perf/README.md).
+ * PoCL's own headers define select as a macro (to its _cl_select), hence the #undef. */
+#undef select
+#define select(a, b, m) ((m) ? (b) : (a))
+
 #if PW > 1
 /* OR-reduction of the sign bits: PoCL calls any()/all() out of line. */
 inline int vany_(VI m) {
