@@ -1,0 +1,415 @@
+"""Primary-ray trace of the peers' scene A: clsdf's ``trace`` kernel in several forms against Dr.Jit, one run.
+
+    python -m perf.trace_bench [--quick] [--json PATH] [--rounds N] [--peers DIR] [--peers-python PY]
+
+Scene A of ``../shared/peers`` (20 spheres and 20 boxes from ``common.scene_a()``, each an object, union by
+min), 640x360, eye (28, 20, -34) looking at the origin, 40 degrees vertical FOV, at most 256 steps, hit when
+d < 1e-3 t, miss beyond t = 100, no fallback hit on running out of steps, normals by central differences with
+the peers' step h = 1e-3. Before timing, every variant's hit mask, depth, normals and step counts are compared
+with the peers' numpy reference (``tool_numpy.py``, with ``compare.py``'s tolerances).
+
+Variants, timed frame by frame in interleaved rounds (the order rotates every round):
+``p16_builtins`` (packet 16, CLSDF_BUILTINS=1), ``p16_portable`` (packet 16, CLSDF_BUILTINS=0), ``p8``,
+``p1`` (the GPU form), and ``drjit``: the peers' ``tool_drjit.py`` run unchanged in the peers' virtual
+environment (default ``/tmp/peers-venv``), in a subprocess that this process drives one frame at a time.
+
+Per variant: ``ms`` is the median over the timed rounds (clsdf: the trace kernel's time from OpenCL event
+timestamps, ``Frame.timings["trace"]``; Dr.Jit: the wall time of its frame, as the peers' bench measures it),
+``mrays_per_s`` = pixels / ms, ``sdf_evals_per_s`` = (sum of the steps AOV + 6 per hit) / ms, and
+``ratio_to_drjit``: the median over rounds of the variant's time over Dr.Jit's time in the same round.
+Writes JSON (default ``perf/results/trace_bench.json``) and prints a table.
+
+Run as a script with ``--worker`` (by the peers' Python, never by the user), it is the Dr.Jit driver: it reads
+``frame`` / ``dump PATH`` / ``quit`` lines on stdin and answers one JSON line each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_PEERS = REPO.parent / "shared" / "peers"
+DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
+DEFAULT_JSON = Path(__file__).resolve().parent / "results" / "trace_bench.json"
+LLVM = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
+
+# name -> (packet width, CLSDF_BUILTINS value or None for the device profile's own choice)
+VARIANTS = {
+    "p16_builtins": (16, "1"),
+    "p16_portable": (16, "0"),
+    "p8": (8, None),
+    "p1": (1, None),
+}
+
+
+def _import_peers(peers: Path):
+    """The peers' ``common``, ``compare`` and ``tool_numpy`` modules, imported from their directory."""
+    if str(peers) not in sys.path:
+        sys.path.insert(0, str(peers))
+    import common
+    import compare
+    import tool_numpy
+
+    return common, compare, tool_numpy
+
+
+# -- the clsdf side ------------------------------------------------------------------------------------------
+
+
+def scene_a(common):
+    """Scene A as a clsdf :class:`~clsdf.scene.Scene`: one object per sphere and per box, 640x360.
+
+    Parameters
+    ----------
+    common : the peers' ``common`` module (its ``scene_a()``: spheres (20, 4) float32 [cx, cy, cz, r], boxes
+        (20, 6) float32 [cx, cy, cz, half extents])
+    """
+    from tests.util import scene
+
+    sph, box = common.scene_a()
+    objs = [
+        {"shape": {"sphere": {"radius": float(s[3])}}, "position": [float(v) for v in s[:3]]} for s in sph
+    ]
+    # clsdf box sizes are full edge lengths; the peers store half extents.
+    objs += [
+        {"shape": {"box": {"size": [2.0 * float(v) for v in b[3:]]}}, "position": [float(v) for v in b[:3]]}
+        for b in box
+    ]
+    cam = {
+        "position": [float(v) for v in common.EYE],
+        "target": [float(v) for v in common.TARGET],
+        "up": [float(v) for v in common.UP],
+        "fov": float(common.FOV_Y_DEG),
+        "resolution": [int(common.W), int(common.H)],
+    }
+    return scene(objs, camera=cam)
+
+
+def _settings(common, packet: int):
+    import math
+
+    from clsdf.settings import Settings
+
+    # Our hit test is d < hit_epsilon * footprint * t with footprint = 2 tan(fov / 2) / height.
+    footprint = 2.0 * math.tan(math.radians(common.FOV_Y_DEG) / 2.0) / common.H
+    return Settings.build(
+        overrides={
+            "trace.max_steps": int(common.MAX_STEPS),
+            "trace.hit_epsilon": float(common.EPS_REL) / footprint,
+            "trace.fallback_epsilon": 0.0,  # the peers miss when steps run out
+            "trace.far": float(common.TMAX),
+            "trace.normal": "central",
+            "trace.packet": packet,
+        }
+    )
+
+
+def make_renderer(common, packet: int, builtins: str | None):
+    """A :class:`Renderer` for scene A at one packet width, with the peers' fixed normal step h."""
+    from dataclasses import replace
+
+    from clsdf.render import Renderer
+
+    h = float(common.H_NRM)
+
+    class _PeerNormals(Renderer):
+        def trace_params(self):
+            # The peers use a fixed h; ours is h = max(normal_epsilon * footprint * t, normal_min).
+            return replace(super().trace_params(), normal_epsilon=0.0, normal_min=h)
+
+    old = os.environ.get("CLSDF_BUILTINS")
+    try:
+        if builtins is None:
+            os.environ.pop("CLSDF_BUILTINS", None)
+        else:
+            os.environ["CLSDF_BUILTINS"] = builtins
+        return _PeerNormals(scene_a(common), settings=_settings(common, packet))  # programs build here
+    finally:
+        if old is None:
+            os.environ.pop("CLSDF_BUILTINS", None)
+        else:
+            os.environ["CLSDF_BUILTINS"] = old
+
+
+def frame_arrays(frame) -> dict[str, np.ndarray]:
+    """depth (N,) float32 (-1 on miss), nrm (N, 3) float32, steps (N,) int64: the peers' image layout."""
+    return {
+        "depth": frame.aovs["depth"].reshape(-1).astype(np.float32),
+        "nrm": frame.aovs["normal"].reshape(-1, 3).astype(np.float32),
+        "steps": frame.aovs["steps"].reshape(-1).astype(np.int64),
+    }
+
+
+def evals_of(img: dict[str, np.ndarray]) -> int:
+    """SDF evaluations of one frame: one per step, plus the 6 central-difference samples of each hit."""
+    return int(img["steps"].sum() + 6 * int((img["depth"] > 0).sum()))
+
+
+# -- the Dr.Jit side: a worker in the peers' venv ------------------------------------------------------------
+
+
+class DrJit:
+    """Drives ``tool_drjit.Tool`` in a subprocess, one frame per :meth:`frame` call."""
+
+    def __init__(self, python: Path, peers: Path):
+        env = dict(os.environ)
+        env.setdefault("DRJIT_LIBLLVM_PATH", LLVM)
+        self.proc = subprocess.Popen(
+            [str(python), str(Path(__file__).resolve()), "--worker", "--peers", str(peers)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            text=True,
+            cwd=str(peers),
+        )
+        self.info = self._read()
+
+    def _read(self) -> dict:
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"Dr.Jit worker exited (status {self.proc.wait()})")
+        return json.loads(line)
+
+    def _ask(self, cmd: str) -> dict:
+        self.proc.stdin.write(cmd + "\n")
+        self.proc.stdin.flush()
+        return self._read()
+
+    def frame(self) -> float:
+        """Seconds for one frame."""
+        return float(self._ask("frame")["s"])
+
+    def images(self, path: Path) -> dict[str, np.ndarray]:
+        self._ask(f"dump {path}")
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+
+    def close(self) -> None:
+        try:
+            self._ask("quit")
+        except (OSError, RuntimeError, ValueError):
+            pass
+        self.proc.wait(timeout=30)
+
+
+def worker(peers: Path) -> None:
+    """The Dr.Jit driver's loop (runs in the peers' venv; imports nothing from clsdf)."""
+    sys.path.insert(0, str(peers))
+    sys.path.insert(0, str(REPO))  # clsdf.atomic needs only the standard library
+    import common
+    import tool_drjit
+
+    from clsdf.atomic import atomic_path
+
+    o, dirs = common.camera_rays()
+    tool = tool_drjit.Tool()
+    info = tool.setup("A", o, dirs, common.scene_a()) or {}
+    t0 = time.perf_counter()
+    out = tool.frame()  # traces and compiles
+    info["first_s"] = time.perf_counter() - t0
+    print(json.dumps(info), flush=True)
+    for line in sys.stdin:
+        cmd = line.split()
+        if not cmd or cmd[0] == "quit":
+            print("{}", flush=True)
+            return
+        if cmd[0] == "frame":
+            t0 = time.perf_counter()
+            out = tool.frame()
+            print(json.dumps({"s": time.perf_counter() - t0}), flush=True)
+        elif cmd[0] == "dump":
+            depth, nrm, steps = out
+            with atomic_path(cmd[1]) as tmp:
+                np.savez(  # noqa: TID251 (inside atomic_path)
+                    tmp,
+                    depth=np.asarray(depth, np.float32).reshape(-1),
+                    nrm=np.asarray(nrm, np.float32).reshape(-1, 3),
+                    steps=np.asarray(steps, np.int64).reshape(-1),
+                )
+            print("{}", flush=True)
+
+
+# -- the benchmark -------------------------------------------------------------------------------------------
+
+
+def _agreement(compare, ref: dict, img: dict) -> dict:
+    a = compare.compare(ref, img)
+    a["steps_equal"] = float((ref["steps"] == img["steps"]).mean())
+    return a
+
+
+def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
+    common, compare, tool_numpy = _import_peers(peers)
+    o, dirs = common.camera_rays()
+    t0 = time.perf_counter()
+    tn = tool_numpy.Tool()
+    tn.setup("A", o, dirs, common.scene_a())
+    depth, nrm, steps = tn.frame()
+    ref = {"depth": depth.reshape(-1), "nrm": nrm.reshape(-1, 3), "steps": steps.astype(np.int64).reshape(-1)}
+    ref_s = time.perf_counter() - t0
+    print(f"numpy reference: {ref_s:.1f} s, {int((ref['depth'] > 0).sum())} hits", file=sys.stderr)
+
+    res: dict = {
+        "scene": "A",
+        "width": int(common.W),
+        "height": int(common.H),
+        "max_steps": int(common.MAX_STEPS),
+        "eps_rel": float(common.EPS_REL),
+        "t_max": float(common.TMAX),
+        "rounds": rounds,
+        "warmup": warmup,
+        "reference": {
+            "tool": "numpy (peers' tool_numpy.py)",
+            "seconds": ref_s,
+            "hits": int((ref["depth"] > 0).sum()),
+            "evals": evals_of(ref),
+        },
+        "variants": {},
+    }
+    runners: dict = {}
+    for name, (packet, builtins) in VARIANTS.items():
+        t0 = time.perf_counter()
+        r = make_renderer(common, packet, builtins)
+        f = r.render(("depth", "normal", "steps"))
+        img = frame_arrays(f)
+        runners[name] = r
+        res["variants"][name] = {
+            "packet": packet,
+            "builtins": r.features.clsdf_builtins,
+            "build_and_first_s": time.perf_counter() - t0,
+            "hits": int((img["depth"] > 0).sum()),
+            "evals": evals_of(img),
+            "agreement": _agreement(compare, ref, img),
+        }
+        res["device"] = f"{r.device.profile.name} ({r.device.profile.platform})"
+    drjit = None
+    try:
+        drjit = DrJit(peers_python, peers)
+        with tempfile.TemporaryDirectory() as tmp:
+            img = drjit.images(Path(tmp) / "drjit_A.npz")
+        res["variants"]["drjit"] = {
+            "version": drjit.info.get("version", ""),
+            "first_s": drjit.info.get("first_s"),
+            "hits": int((img["depth"] > 0).sum()),
+            "evals": evals_of(img),
+            "agreement": _agreement(compare, ref, img),
+        }
+    except (OSError, RuntimeError, ValueError) as e:
+        res["drjit_unavailable"] = f"{type(e).__name__}: {e}"
+        print(f"Dr.Jit unavailable: {e}", file=sys.stderr)
+        drjit = None
+
+    names = list(res["variants"])
+    times: dict[str, list[float]] = {n: [] for n in names}
+    walls: dict[str, list[float]] = {n: [] for n in names}
+    aovs = ("depth", "normal", "steps")
+    for rnd in range(warmup + rounds):
+        k = rnd % len(names)
+        for name in names[k:] + names[:k]:  # rotate, so no variant always follows the same one
+            if name == "drjit":
+                s = drjit.frame()
+                ms, wall = 1e3 * s, 1e3 * s
+            else:
+                t0 = time.perf_counter()
+                f = runners[name].render(aovs)
+                wall = 1e3 * (time.perf_counter() - t0)
+                ms = float(f.timings["trace"])
+            if rnd >= warmup:
+                times[name].append(ms)
+                walls[name].append(wall)
+    if drjit is not None:
+        drjit.close()
+
+    npix = common.W * common.H
+    for name in names:
+        v = res["variants"][name]
+        ts = np.asarray(times[name])
+        med = float(np.median(ts))
+        v.update(
+            ms=med,
+            ms_min=float(ts.min()),
+            ms_max=float(ts.max()),
+            ms_iqr=[float(np.percentile(ts, 25)), float(np.percentile(ts, 75))],
+            wall_ms=float(np.median(walls[name])),
+            mrays_per_s=npix / med / 1e3,
+            sdf_evals_per_s=v["evals"] / med * 1e3,
+            times_ms=[float(x) for x in ts],
+        )
+        if "drjit" in times:
+            v["ratio_to_drjit"] = float(np.median(ts / np.asarray(times["drjit"])))
+    return res
+
+
+def table(res: dict) -> str:
+    lines = [
+        f"scene A {res['width']}x{res['height']}, {res.get('device')}, {res['rounds']} interleaved rounds",
+        "| variant | ms median [IQR] | wall ms | Mrays/s | M evals/s | x Dr.Jit | hit agree "
+        "| pixels agree | normals agree | steps vs ref |",
+        "|" + "---|" * 10,
+    ]
+    for name, v in res["variants"].items():
+        a = v["agreement"]
+        ratio = f"{v['ratio_to_drjit']:.2f}" if "ratio_to_drjit" in v else "-"
+        lines.append(
+            f"| {name} | {v['ms']:.1f} [{v['ms_iqr'][0]:.1f}-{v['ms_iqr'][1]:.1f}] | {v['wall_ms']:.1f} "
+            f"| {v['mrays_per_s']:.2f} | {v['sdf_evals_per_s'] / 1e6:.0f} | {ratio} "
+            f"| {100 * a['hit_agree']:.3f}% | {100 * a['pix_agree']:.3f}% "
+            f"| {100 * a.get('nrm_agree', 0):.3f}% | {a.get('steps_rel', 0):.4f} |"
+        )
+    if "drjit_unavailable" in res:
+        lines.append(f"Dr.Jit not run: {res['drjit_unavailable']}")
+    return "\n".join(lines)
+
+
+def _write_json(path: Path, res: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(res, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="5 timed rounds, 1 warm-up (default 21, 3)")
+    ap.add_argument("--rounds", type=int, default=None, help="timed rounds (overrides --quick)")
+    ap.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"output (default {DEFAULT_JSON})")
+    ap.add_argument("--peers", type=Path, default=DEFAULT_PEERS, help="the peers' directory (common.py, ...)")
+    ap.add_argument(
+        "--peers-python",
+        type=Path,
+        default=DEFAULT_PEERS_PY,
+        help="Python of the peers' venv, with drjit (default /tmp/peers-venv/bin/python)",
+    )
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.worker:
+        worker(a.peers)
+        return 0
+    if not (a.peers / "common.py").is_file():
+        print(
+            f"--peers: {a.peers} has no common.py; expected the peers' directory (../shared/peers)",
+            file=sys.stderr,
+        )
+        return 2
+    rounds = a.rounds if a.rounds is not None else (5 if a.quick else 21)
+    warmup = 1 if a.quick else 3
+    if rounds < 1:
+        print(f"--rounds: {rounds}; expected at least 1", file=sys.stderr)
+        return 2
+    res = run(rounds, warmup, a.peers.resolve(), a.peers_python)
+    _write_json(a.json, res)
+    print(table(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
