@@ -76,6 +76,12 @@ def _cmd_info(args) -> int:
     for n, b in info["buffers"].items():
         print(f"  {n:10s} {b / 1024:10.1f} KiB")
     print(f"  {'total':10s} {info['total_bytes'] / 1024:10.1f} KiB (after aliasing)")
+    if info["fields"]:
+        print(f"mesh fields ({len(info['fields'])} objects, atlas {info['atlas_bytes'] / 2**20:.2f} MiB, each "
+              "distinct field stored once):")
+        for fd in info["fields"]:
+            d = "x".join(str(v) for v in fd["dims"])
+            print(f"  {fd['object']:16s} {d:>12s}  cell {fd['cell']:.4g}  {fd['precision']}")
     return 0
 
 

@@ -322,5 +322,11 @@ class Renderer:
             "buffers": {n: r.nbytes for n, r in plan.resources.items() if not r.external},
             "total_bytes": plan.total_bytes,
             "far": self.trace_params().far,
+            "fields": [
+                {"object": self.scene.objects[i].name, "dims": list(f.dims), "cell": float(f.cell),
+                 "precision": f.precision, "bytes": int(f.nbytes)}
+                for i, f in getattr(self, "fields", {}).items()
+            ],
+            "atlas_bytes": int(self.atlas.nbytes) if hasattr(self, "atlas") else 0,
         }
 
