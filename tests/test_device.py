@@ -1,0 +1,200 @@
+"""Device choice: spec forms, environment order, Oclgrind never by default, profiles, the table, no prompt."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import pyopencl as cl
+import pytest
+
+from hostsched import device as hd
+from hostsched.device import DeviceError, devices_table, list_devices, profile_of, select_device
+from tests.conftest import REPO
+
+ENTRIES = list_devices()
+
+
+def _find(pred):
+    for pi, di, plat, dev in ENTRIES:
+        if pred(plat, dev):
+            return pi, di, dev
+    return None
+
+
+POCL = _find(lambda p, d: "portable computing language" in p.name.lower())
+OCLGRIND = _find(lambda p, d: "oclgrind" in p.name.lower())
+needs_pocl = pytest.mark.skipif(POCL is None, reason="PoCL is not installed (pip install 'clsdf[pocl]')")
+needs_oclgrind = pytest.mark.skipif(OCLGRIND is None, reason="Oclgrind is not installed")
+
+
+@pytest.fixture
+def clean_env(monkeypatch):
+    for k in ("CLSDF_DEVICE", "PYOPENCL_CTX", "CLSDF_PACKET"):
+        monkeypatch.delenv(k, raising=False)
+    return monkeypatch
+
+
+def _same(a: cl.Device, b: cl.Device) -> bool:
+    return a.int_ptr == b.int_ptr
+
+
+def test_index_specs(clean_env):
+    assert ENTRIES, "no OpenCL device at all"
+    for pi, di, _plat, dev in ENTRIES:
+        assert _same(select_device(f"{pi}:{di}"), dev)
+    for pi in {e[0] for e in ENTRIES}:
+        first = next(e[3] for e in ENTRIES if e[0] == pi)
+        assert _same(select_device(str(pi)), first)  # a bare platform index: its first device
+        assert _same(select_device(f"{pi}:"), first)
+
+
+@needs_pocl
+def test_name_and_kind_specs(clean_env):
+    assert _same(select_device("pocl"), POCL[2])
+    assert _same(select_device("POCL"), POCL[2])  # case-insensitive
+    cpu = select_device("cpu")
+    assert cpu.type & cl.device_type.CPU
+
+
+@needs_oclgrind
+def test_oclgrind_by_name(clean_env):
+    assert _same(select_device("oclgrind"), OCLGRIND[2])
+    assert _same(select_device(f"{OCLGRIND[0]}:{OCLGRIND[1]}"), OCLGRIND[2])
+
+
+@pytest.mark.parametrize("spec", ["nosuchdevice", "9:9", "42", "accelerator-x"])
+def test_nonsense_lists_available(clean_env, spec):
+    with pytest.raises(DeviceError) as exc:
+        select_device(spec)
+    msg = str(exc.value)
+    assert msg.startswith("--device:") and spec in msg and "available:" in msg
+    for pi, di, _plat, dev in ENTRIES:
+        assert f"{pi}:{di} {dev.name.strip()}" in msg
+    assert "\n" not in msg
+    assert isinstance(exc.value, ValueError)  # the CLI's user-error contract
+
+
+def test_blank_spec_is_an_error(clean_env):
+    # An empty --device is "not given"; an explicit spec of blanks is a mistake.
+    with pytest.raises(DeviceError, match="empty device spec"):
+        hd._match("   ", ENTRIES, "--device")
+
+
+@needs_pocl
+@needs_oclgrind
+def test_environment_order(clean_env):
+    pocl, ocl = f"{POCL[0]}:{POCL[1]}", f"{OCLGRIND[0]}:{OCLGRIND[1]}"
+    clean_env.setenv("PYOPENCL_CTX", ocl)
+    assert _same(select_device(), OCLGRIND[2])  # PYOPENCL_CTX beats the automatic choice
+    clean_env.setenv("CLSDF_DEVICE", "pocl")
+    assert _same(select_device(), POCL[2])  # CLSDF_DEVICE beats PYOPENCL_CTX
+    assert _same(select_device("oclgrind"), OCLGRIND[2])  # --device beats CLSDF_DEVICE
+    clean_env.setenv("CLSDF_DEVICE", "nosuchdevice")
+    with pytest.raises(DeviceError, match=r"^CLSDF_DEVICE: device 'nosuchdevice' matches nothing"):
+        select_device()
+    assert _same(select_device(pocl), POCL[2])  # an explicit spec never reads the broken variable
+    clean_env.delenv("CLSDF_DEVICE")
+    clean_env.setenv("PYOPENCL_CTX", "7:7")
+    with pytest.raises(DeviceError, match=r"^PYOPENCL_CTX: device '7:7' does not exist"):
+        select_device()
+
+
+def test_automatic_choice_never_oclgrind(clean_env):
+    dev = select_device()
+    assert "oclgrind" not in dev.platform.name.lower()
+    if POCL is not None and not any(
+        d.type & cl.device_type.GPU and "oclgrind" not in p.name.lower() for _, _, p, d in ENTRIES
+    ):
+        assert _same(dev, POCL[2])  # no real GPU: the embedded PoCL
+
+
+def _fake(plat: str, name: str, kind: int, vendor: str = "") -> tuple:
+    p = SimpleNamespace(name=plat, vendor=vendor or plat)
+    return p, SimpleNamespace(name=name, type=kind, platform=p)
+
+
+def test_automatic_order_on_fake_platforms(clean_env):
+    """Oclgrind calls itself a GPU and may come first: a real GPU wins, then PoCL, then any CPU."""
+    gpu, cpu = cl.device_type.GPU, cl.device_type.CPU
+    og = _fake("Oclgrind", "Oclgrind Simulator", gpu)
+    intel_cpu = _fake("Intel(R) OpenCL", "Xeon", cpu)
+    pocl = _fake("Portable Computing Language", "pthread-cpu", cpu)
+    nv = _fake("NVIDIA CUDA", "H100", gpu, "NVIDIA Corporation")
+
+    def pick(*plats):
+        entries = [(i, 0, p, d) for i, (p, d) in enumerate(plats)]
+        clean_env.setattr(hd, "list_devices", lambda: entries)
+        return select_device().name
+
+    assert pick(og, intel_cpu, pocl, nv) == "H100"
+    assert pick(og, intel_cpu, pocl) == "pthread-cpu"
+    assert pick(og, intel_cpu) == "Xeon"
+    assert pick(og) == "Oclgrind Simulator"  # the only device: better than none
+    clean_env.setattr(hd, "list_devices", lambda: [])
+    with pytest.raises(DeviceError, match="no OpenCL devices found.*pocl"):
+        select_device()
+    clean_env.setattr(hd, "list_devices", lambda: [(0, 0, *og), (1, 0, *nv)])
+    assert select_device("nvidia").name == "H100"  # matched by vendor too
+
+
+@needs_pocl
+def test_profile_packets(clean_env):
+    p = profile_of(POCL[2])
+    assert p.is_pocl and p.is_cpu and not p.is_oclgrind and p.packet == 16
+    assert profile_of(POCL[2], 1).packet == 1
+    clean_env.setenv("CLSDF_PACKET", "8")
+    assert profile_of(POCL[2]).packet == 8
+    assert profile_of(POCL[2], 4).packet == 4  # an explicit packet beats the variable
+    clean_env.setenv("CLSDF_PACKET", "3")
+    with pytest.raises(DeviceError, match="CLSDF_PACKET"):
+        profile_of(POCL[2])
+    with pytest.raises(DeviceError):
+        profile_of(POCL[2], 2)
+    assert p.max_work_group >= 1 and p.global_mem > 0 and p.max_alloc > 0
+
+
+@needs_oclgrind
+def test_profile_oclgrind_is_scalar(clean_env):
+    p = profile_of(OCLGRIND[2])
+    assert p.is_oclgrind and not p.is_pocl and p.packet == 1
+
+
+def _marked(table: str) -> list[str]:
+    return [ln for ln in table.splitlines() if ln.startswith("*")]
+
+
+def test_devices_table_marks_selected(clean_env):
+    table = devices_table()
+    lines = table.splitlines()
+    assert len(lines) == len(ENTRIES)
+    chosen = select_device()
+    (mark,) = _marked(table)
+    pi, di = next((pi, di) for pi, di, _p, d in ENTRIES if _same(d, chosen))
+    assert mark.startswith(f"* {pi}:{di} ") and chosen.name.strip() in mark
+    for pi, di, plat, dev in ENTRIES:
+        assert any(f"{pi}:{di}" in ln and dev.name.strip() in ln and plat.name.strip() in ln for ln in lines)
+    if OCLGRIND is not None:
+        (mark,) = _marked(devices_table("oclgrind"))
+        assert "Oclgrind" in mark
+    # A spec that matches nothing marks nothing (the CLI's render reports the error instead).
+    assert _marked(devices_table("nosuchdevice")) == []
+
+
+def test_never_prompts_with_stdin_closed():
+    """PyOpenCL's create_some_context would ask on stdin; with it closed a prompt would fail or hang."""
+    env = {k: v for k, v in os.environ.items() if k not in ("CLSDF_DEVICE", "PYOPENCL_CTX", "CLSDF_PACKET")}
+    code = "from hostsched.device import Device; d = Device(); print('ok', d.profile.name)"
+    r = subprocess.run(
+        f'exec "{sys.executable}" -c "{code}" 0<&-',
+        shell=True,
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ok ")
