@@ -90,7 +90,7 @@ _OPS = {
 }
 
 # Which primitives give exact distances (sdf.h says the same in its comments).
-_EXACT = {"sphere", "box", "round_box", "torus", "cylinder", "capsule", "cone", "plane"}
+_EXACT = {"sphere", "box", "round_box", "torus", "cylinder", "capsule", "cone", "plane", "tri_prism"}
 
 
 class _Emitter:
