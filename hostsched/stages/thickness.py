@@ -1,0 +1,55 @@
+"""The ``thickness`` stage: SSS thickness along the view ray, only for materials with sss (kernels/thickness.cl).
+
+Output is (H, W) uchar, 255 * min(thickness / max_thickness, 1); shade scales it back with the material's
+``sss_scale.y`` (which the renderer sets to ``max_thickness``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from hostsched.camera import CameraFrame
+from hostsched.features import FeatureSet
+from hostsched.program import CACHE, build
+from hostsched.stages.common import f4, grid2d, tile_of
+
+READS = ("depth", "id")
+WRITES = ("thickness",)
+
+
+@dataclass(frozen=True)
+class ThicknessParams:
+    """max_thickness in scene units (saturates there); max_steps of the inner march; offset: start past the
+    hit, in pixel footprints at the hit's distance."""
+
+    max_thickness: float = 4.0
+    max_steps: int = 32
+    offset: float = 2.0
+
+
+class Thickness:
+    name = "thickness"
+
+    def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str]):
+        self.features = features
+        self.program = build(context, "thickness", features.options(), generated)
+        self.kernel = CACHE.kernel(self.program, "thickness")
+        self.tile = tile_of(features.pw)
+        self.local = (4, 4) if features.pw > 1 else (8, 8)
+
+    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: ThicknessParams, gb: dict,
+                obj_sss: cl.Buffer, obj_bias: cl.Buffer, out: cl.Buffer, scene_args: list,
+                wait_for=None) -> cl.Event:
+        """``gb``: depth and id; ``obj_sss``: (n_objects,) uchar, 1 where the object's material has sss."""
+        self.kernel.set_args(
+            np.int32(cam.width), np.int32(cam.height), cam.right, cam.up, cam.fwd,
+            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            f4([p.max_thickness, p.offset * cam.footprint, 0.0, 0.0]), np.int32(p.max_steps),
+            gb["depth"], gb["id"], obj_sss, obj_bias, out, *scene_args,
+        )
+        gsize = grid2d(cam.width, cam.height, self.tile, self.local)
+        return prof.kernel(queue, self.kernel, gsize, self.local, name="thickness", stage="thickness",
+                           wait_for=wait_for)

@@ -1,0 +1,57 @@
+"""The ``upsample`` stage: low-resolution shadow/AO factors to full resolution (kernels/upsample.cl).
+
+Methods: ``nearest``, ``bilinear``, ``gaussian`` and ``bilateral`` (the default: Gaussian weights times the
+sample's distance from the pixel's tangent plane and the normals' agreement, both in scene terms).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from hostsched.camera import CameraFrame
+from hostsched.features import FeatureSet
+from hostsched.program import CACHE, build
+from hostsched.stages.common import f4, grid2d
+
+METHODS = ("nearest", "bilinear", "gaussian", "bilateral")
+
+
+@dataclass(frozen=True)
+class UpsampleParams:
+    """method: one of METHODS; depth_sigma: tangent-plane distance scale (scene units); normal_power: exponent
+    of the normal agreement; sigma: spatial Gaussian in low-resolution pixels."""
+
+    method: str = "bilateral"
+    depth_sigma: float = 0.1
+    normal_power: int = 8
+    sigma: float = 0.75
+
+
+class Upsample:
+    name = "upsample"
+
+    def __init__(self, context: cl.Context, features: FeatureSet):
+        # One pixel per work-item: a fixed 4x4 gather, nothing for packets to help.
+        self.features = features.with_(pw=1, clsdf_builtins=0)
+        self.program = build(context, "upsample", self.features.options())
+        self.kernel = CACHE.kernel(self.program, "upsample_factors")  # upsample() is an OpenCL built-in
+        self.local = (8, 8)
+
+    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: UpsampleParams, divisor: int,
+                planes: int, gb: dict, lo: cl.Buffer, out: cl.Buffer, name: str = "upsample",
+                wait_for=None) -> cl.Event:
+        """``lo``: (planes, ceil(H/divisor), ceil(W/divisor)) uchar; ``out``: (planes, H, W) uchar."""
+        if p.method not in METHODS:
+            raise ValueError(f"upsample method {p.method!r}; expected one of {', '.join(METHODS)}")
+        lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
+        self.kernel.set_args(
+            np.int32(cam.width), np.int32(cam.height), np.int32(lw), np.int32(lh), np.int32(divisor),
+            np.int32(METHODS.index(p.method)), f4([p.depth_sigma, p.normal_power, p.sigma, 0.0]),
+            cam.right, cam.up, cam.fwd, f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            gb["depth"], gb["normal"], lo, np.int32(planes), out,
+        )
+        gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
+        return prof.kernel(queue, self.kernel, gsize, self.local, name=name, stage="upsample", wait_for=wait_for)

@@ -1,0 +1,107 @@
+/* shadow.cl: soft shadow toward one point light, at 1/divisor of the resolution.
+ *
+ * Reads:  depth, normal, id (G-buffer, full resolution), per-object start bias, the light's cull lists
+ *         (light_cull.cl, when use_lists), the scene (generated analytic code, mesh atlas and instances)
+ * Writes: one uchar plane of the shadow factor (255 lit, 0 in umbra; 255 where the ray missed) at
+ *         (lh, lw) = ceil((height, width) / divisor)
+ * Grid:   2-D, one work-item per TILE_W x TILE_H tile of low-resolution pixels (platform.h), padded to the
+ *         work-group size; out-of-image lanes are masked.
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, N_OBJECTS, CULL_CELL, LIST_STRIDE
+ *
+ * Low-resolution pixel (x, y) stands for the full-resolution pixel (x * div + div / 2, y * div + div / 2)
+ * (clamped to the image), whose G-buffer it reads; upsample.cl uses the same correspondence.
+ *
+ * The march is the "improved" soft shadow of S. Aaltonen (GDC 2018) as written up by I. Quilez: with the
+ * previous and current distances ph and h, the closest approach to the occluder is estimated at y = h^2/(2 ph)
+ * behind the current point, at distance sqrt(h^2 - y^2), and the factor is min(k * d / (t - y)). The first
+ * step has ph = 1e20 (y = 0: the plain estimate k * h / t); when h > 2 ph the previous sphere lies inside the
+ * current one and there is no intersection circle, so that step uses the plain estimate too.
+ *
+ * Start offset (no acne): the ray starts at p + n * (offset * t + bias[id]): a few pixel footprints at the
+ * hit's distance, plus a per-object bias (scene units) that is the hook for mesh fields (their cell size;
+ * 0 for analytic objects).
+ *
+ * Every step is clamped to margin * |light - start|: this makes light culling lossless (an object farther than
+ * that from the path never changes any sample) and, with margin = 2 / k, it never darkens a lit point
+ * (k * margin * distance / t >= 2 along the whole path).
+ */
+#include "platform.h"
+#include "features.h"
+#include "gbuffer.h"
+#include "scene_eval.h"
+#include "scene_cull.h"
+
+/* sp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the light. */
+__kernel void shadow(int width, int height, int lw, int lh, int div, float4 right, float4 up, float4 fwd,
+                     float4 jit, float4 sp, int max_steps, float4 light, int plane,
+                     __global const float *depth, __global const uint *normal, __global const obj_id_t *ids,
+                     __global const float *obj_bias, __global const uchar *lists, int cells_w, int cells_h, int use_lists,
+                     __global uchar *out, SCENE_PARAMS) {
+    const int bx = (int)get_global_id(0) * TILE_W;
+    const int by = (int)get_global_id(1) * TILE_H;
+    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
+    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
+    VI active = (lx < lw) & (ly < lh);
+    VI fx = lx * div + div / 2, fy = ly * div + div / 2;
+    fx = select(fx, VI_(width - 1), fx > width - 1);
+    fy = select(fy, VI_(height - 1), fy > height - 1);
+
+    VF t = VF_(-1.0f), bias = VF_(0.0f);
+    V3 n = v3s(0.0f, 0.0f, 1.0f);
+    uint mask[CULL_WORDS];
+    cull_mask_init(mask, use_lists);
+    lists += (size_t)plane * (size_t)cells_w * (size_t)cells_h * LIST_STRIDE; /* this light's lists */
+    for (int l = 0; l < PW; ++l) {
+        if (!LANEI(active, l)) continue;
+        const int px = LANEI(fx, l), py = LANEI(fy, l), o = py * width + px;
+        const float tl = depth[o];
+        LANE(t, l) = tl;
+        if (tl >= 0.0f) {
+            const float3 nl = oct_decode(normal[o]);
+            LANE(n.x, l) = nl.x;
+            LANE(n.y, l) = nl.y;
+            LANE(n.z, l) = nl.z;
+            LANE(bias, l) = obj_bias[ids[o]];
+            if (use_lists) cull_mask_add(mask, lists, (py / CULL_CELL) * cells_w + px / CULL_CELL);
+        }
+    }
+    VF sx = (VI_TO_VF(fx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
+    VF sy = 1.0f - (VI_TO_VF(fy) + 0.5f + jit.y) * (2.0f / (float)height);
+    V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                        fwd.z + sx * right.z + sy * up.z));
+
+    VI hit = active & (t >= 0.0f);
+    const VF off = VF_(sp.y) * t + bias;
+    const V3 start = v3_add(v3_scale(dir, t), v3_scale(n, off));
+    const V3 tl = v3(VF_(light.x) - start.x, VF_(light.y) - start.y, VF_(light.z) - start.z);
+    const VF dist = v3_len(tl);
+    const V3 l = v3_scale(tl, 1.0f / vmax(dist, VF_(1e-30f)));
+    const VF clamp_h = VF_(sp.z) * dist;
+    const float k = sp.x;
+
+    VI run = hit;
+    VF res = VF_(1.0f), ph = VF_(1e20f), s = VF_(0.0f);
+    for (int i = 0; i < max_steps; ++i) {
+        if (!VANY(run)) break;
+        V3 q = v3_add(start, v3_scale(l, s));
+        VF h = vmin(scene_dist_culled(q, mask, SCENE_ARGS), clamp_h);
+        VF y = h * h / (2.0f * ph);
+        VI circle = y < h;
+        VF d = select(h, vsqrt(vmax(h * h - y * y, VF_(0.0f))), circle);
+        VF along = select(s, s - y, circle);
+        VF r = select(k * d / vmax(along, VF_(1e-30f)), VF_(0.0f), h <= 0.0f);
+        res = select(res, vmin(res, r), run);
+        ph = select(ph, h, run);
+        s = select(s, s + h, run);
+        run &= (res > 1e-3f) & (s < dist);
+    }
+    res = select(VF_(1.0f), vclamp(res, 0.0f, 1.0f), hit);
+
+    const size_t base = (size_t)plane * (size_t)lw * (size_t)lh;
+    for (int l2 = 0; l2 < PW; ++l2) {
+        if (LANEI(active, l2)) {
+            const int o = LANEI(ly, l2) * lw + LANEI(lx, l2);
+            out[base + o] = (uchar)(LANE(res, l2) * 255.0f + 0.5f);
+        }
+    }
+}
