@@ -144,8 +144,9 @@ class Renderer:
         if packet is not None and packet not in (1, 4, 8, 16):
             raise UserError(f"trace.packet = {packet}; expected 0 (automatic), 1, 4, 8 or 16")
         self.device = device if isinstance(device, Device) else shared_device(device, packet)
-        self.width = int(width or scene.camera.resolution[0])
-        self.height = int(height or scene.camera.resolution[1])
+        # "is None", not "or": --width 0 is a mistake to report, not a request for the scene's width.
+        self.width = int(scene.camera.resolution[0] if width is None else width)
+        self.height = int(scene.camera.resolution[1] if height is None else height)
         if not (1 <= self.width <= 16384 and 1 <= self.height <= 16384):
             raise UserError(f"image size {self.width}x{self.height}; expected 1 to 16384 pixels on each side")
         if len(scene.objects) > 65535:
