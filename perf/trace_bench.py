@@ -8,13 +8,15 @@ d < 1e-3 t, miss beyond t = 100, no fallback hit on running out of steps, normal
 the peers' step h = 1e-3. Before timing, every variant's hit mask, depth, normals and step counts are compared
 with the peers' numpy reference (``tool_numpy.py``, with ``compare.py``'s tolerances).
 
-Variants, timed frame by frame in interleaved rounds (the order rotates every round):
-``p16_builtins`` (packet 16, CLSDF_BUILTINS=1), ``p16_portable`` (packet 16, CLSDF_BUILTINS=0), ``p8``,
-``p1`` (the GPU form), and ``drjit``: the peers' ``tool_drjit.py`` run unchanged in the peers' virtual
-environment (default ``/tmp/peers-venv``), in a subprocess that this process drives one frame at a time.
+Variants, timed frame by frame in interleaved rounds (the order rotates every round): ``p16_builtins``
+(packet 16, CLSDF_BUILTINS=1), ``p16_portable`` (packet 16, CLSDF_BUILTINS=0), ``p8`` (packet 8, builtins
+as the device profile chooses), ``p8_builtins`` (forced on), ``p1`` (the GPU form), and ``drjit``: the peers'
+``tool_drjit.py`` run unchanged in the peers' virtual environment (default ``/tmp/peers-venv``), in a
+subprocess that this process drives one frame at a time.
 
 Per variant: ``ms`` is the median over the timed rounds (clsdf: the trace kernel's time from OpenCL event
-timestamps, ``Frame.timings["trace"]``; Dr.Jit: the wall time of its frame, as the peers' bench measures it),
+timestamps, ``Frame.timings["trace"]``; Dr.Jit: the wall time of its frame, as the peers' bench measures it;
+``wall_ms`` is clsdf's whole ``render(("depth", "steps"))`` call),
 ``mrays_per_s`` = pixels / ms, ``sdf_evals_per_s`` = (sum of the steps AOV + 6 per hit) / ms, and
 ``ratio_to_drjit``: the median over rounds of the variant's time over Dr.Jit's time in the same round.
 Writes JSON (default ``perf/results/trace_bench.json``) and prints a table.
@@ -47,6 +49,7 @@ VARIANTS = {
     "p16_builtins": (16, "1"),
     "p16_portable": (16, "0"),
     "p8": (8, None),
+    "p8_builtins": (8, "1"),
     "p1": (1, None),
 }
 
@@ -311,7 +314,8 @@ def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
     names = list(res["variants"])
     times: dict[str, list[float]] = {n: [] for n in names}
     walls: dict[str, list[float]] = {n: [] for n in names}
-    aovs = ("depth", "normal", "steps")
+    # Not "normal": decoding it is host work (render.oct_decode), not tracing; the kernel writes it anyway.
+    aovs = ("depth", "steps")
     for rnd in range(warmup + rounds):
         k = rnd % len(names)
         for name in names[k:] + names[:k]:  # rotate, so no variant always follows the same one
@@ -345,20 +349,24 @@ def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
             times_ms=[float(x) for x in ts],
         )
         if "drjit" in times:
-            v["ratio_to_drjit"] = float(np.median(ts / np.asarray(times["drjit"])))
+            ratios = ts / np.asarray(times["drjit"])
+            v["ratio_to_drjit"] = float(np.median(ratios))
+            v["ratio_iqr"] = [float(np.percentile(ratios, 25)), float(np.percentile(ratios, 75))]
     return res
 
 
 def table(res: dict) -> str:
     lines = [
         f"scene A {res['width']}x{res['height']}, {res.get('device')}, {res['rounds']} interleaved rounds",
-        "| variant | ms median [IQR] | wall ms | Mrays/s | M evals/s | x Dr.Jit | hit agree "
+        "| variant | ms median [IQR] | wall ms | Mrays/s | M evals/s | x Dr.Jit [IQR] | hit agree "
         "| pixels agree | normals agree | steps vs ref |",
         "|" + "---|" * 10,
     ]
     for name, v in res["variants"].items():
         a = v["agreement"]
-        ratio = f"{v['ratio_to_drjit']:.2f}" if "ratio_to_drjit" in v else "-"
+        ratio = "-"
+        if "ratio_to_drjit" in v:
+            ratio = f"{v['ratio_to_drjit']:.2f} [{v['ratio_iqr'][0]:.2f}-{v['ratio_iqr'][1]:.2f}]"
         lines.append(
             f"| {name} | {v['ms']:.1f} [{v['ms_iqr'][0]:.1f}-{v['ms_iqr'][1]:.1f}] | {v['wall_ms']:.1f} "
             f"| {v['mrays_per_s']:.2f} | {v['sdf_evals_per_s'] / 1e6:.0f} | {ratio} "
