@@ -375,6 +375,8 @@ def table(res: dict) -> str:
         )
     if "drjit_unavailable" in res:
         lines.append(f"Dr.Jit not run: {res['drjit_unavailable']}")
+        # Not the same run: the host's speed moves 20-40 % over minutes (peers/README.md).
+        lines.append("compare instead with ../shared/peers/README.md (not this run): Dr.Jit 31 ms on scene A")
     return "\n".join(lines)
 
 
