@@ -35,7 +35,7 @@ class AOParams:
     dirs: int = 5
     radius: float = 1.0
     strength: float = 1.0
-    offset: float = 2.0
+    offset: float = 1.0
     angle: float = 50.0
 
 

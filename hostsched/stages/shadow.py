@@ -30,7 +30,7 @@ class ShadowParams:
     k: float = 8.0
     divisor: int = 2
     max_steps: int = 64
-    offset: float = 2.0
+    offset: float = 1.0
 
     @property
     def margin(self) -> float:

@@ -27,7 +27,7 @@ class ThicknessParams:
 
     max_thickness: float = 4.0
     max_steps: int = 32
-    offset: float = 2.0
+    offset: float = 1.0
 
 
 class Thickness:
