@@ -1,0 +1,150 @@
+"""The ``velocity`` stage: per-pixel screen-space motion since the previous frame (kernels/velocity.cl).
+
+The host keeps each object's ``world_from_object`` of the previous frame (:class:`MotionState`) and folds it,
+with both camera positions, into one 3x4 map per object from this frame's camera-relative world space to the
+previous frame's (:func:`motion_table`), composed in float64 so that large world coordinates cancel before
+rounding to float32.
+
+Velocity is current position minus previous position in pixels (x right, y down), of the unjittered
+projection: a static scene has zero velocity whatever the jitter. ``VEL_INVALID`` (1e9) marks points that were
+behind the previous camera.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pyopencl as cl
+
+from hostsched.camera import CameraFrame
+from hostsched.features import FeatureSet
+from hostsched.program import CACHE, build
+from hostsched.stages.common import f4, grid2d
+
+READS = ("depth", "id")
+WRITES = ("velocity",)
+VEL_INVALID = 1.0e9
+
+
+def world_from_object(rotation: np.ndarray, position, scale: float) -> np.ndarray:
+    """(4, 4) float64 ``world = R (scale * local) + position``; ``rotation`` (3, 3) world_from_local."""
+    m = np.eye(4)
+    m[:3, :3] = np.asarray(rotation, np.float64) * float(scale)
+    m[:3, 3] = np.asarray(position, np.float64)
+    return m
+
+
+def motion_table(cur: np.ndarray, prev: np.ndarray, cam_pos, prev_cam_pos) -> np.ndarray:
+    """Per-object maps from this frame's camera-relative world to the previous frame's.
+
+    Parameters
+    ----------
+    cur, prev : (n, 4, 4) float64 world_from_object of this frame and of the previous one
+    cam_pos, prev_cam_pos : (3,) float64 world positions of the two cameras
+
+    Returns
+    -------
+    (max(n, 1), 3, 4) float32 rows of ``T(-prev_cam) prev inv(cur) T(cam)``
+    """
+    cur = np.asarray(cur, np.float64).reshape(-1, 4, 4)
+    prev = np.asarray(prev, np.float64).reshape(-1, 4, 4)
+    t_cam = np.eye(4)
+    t_cam[:3, 3] = np.asarray(cam_pos, np.float64)
+    t_prev = np.eye(4)
+    t_prev[:3, 3] = -np.asarray(prev_cam_pos, np.float64)
+    out = np.zeros((max(1, len(cur)), 3, 4), np.float32)
+    for i in range(len(cur)):
+        out[i] = (t_prev @ prev[i] @ np.linalg.inv(cur[i]) @ t_cam)[:3]
+    return out
+
+
+@dataclass
+class MotionState:
+    """What the host remembers of the previous frame: its camera and every object's world_from_object.
+
+    ``begin`` returns the previous frame's state (this frame's own on the first frame or after ``cut``, so the
+    velocity is then zero); ``end`` makes this frame the previous one.
+    """
+
+    prev_cam: CameraFrame | None = None
+    prev_transforms: np.ndarray | None = None
+    _cur: tuple | None = None
+
+    def begin(self, cam: CameraFrame, transforms: np.ndarray) -> tuple[CameraFrame, np.ndarray]:
+        transforms = np.asarray(transforms, np.float64).reshape(-1, 4, 4)
+        self._cur = (cam, transforms.copy())
+        fresh = (
+            self.prev_cam is None
+            or self.prev_transforms is None
+            or self.prev_transforms.shape != transforms.shape
+            or (self.prev_cam.width, self.prev_cam.height) != (cam.width, cam.height)
+        )
+        if fresh:
+            return cam, transforms
+        return self.prev_cam, self.prev_transforms
+
+    def end(self) -> None:
+        if self._cur is not None:
+            self.prev_cam, self.prev_transforms = self._cur
+            self._cur = None
+
+    def cut(self) -> None:
+        """Forget the previous frame (a camera cut): the next frame has zero velocity."""
+        self.prev_cam = self.prev_transforms = self._cur = None
+
+
+class Velocity:
+    name = "velocity"
+
+    def __init__(self, context: cl.Context, features: FeatureSet):
+        # One pixel per work-item everywhere: no loop for packets to help.
+        self.features = features.with_(pw=1, clsdf_builtins=0)
+        self.context = context
+        self.program = build(context, "velocity", self.features.options())
+        self.kernel = CACHE.kernel(self.program, "velocity")
+        self.local = (8, 8)
+
+    def upload(self, table: np.ndarray) -> cl.Buffer:
+        """A device copy of a :func:`motion_table` (kept alive by the caller until its frame completes)."""
+        mf = cl.mem_flags
+        return cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(table))
+
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        prev: CameraFrame,
+        gb: dict,
+        motion: cl.Buffer,
+        n_motion: int,
+        out: cl.Buffer,
+        wait_for=None,
+    ) -> cl.Event:
+        """``gb``: depth (H, W) float32, id (H, W) obj_id_t; ``out``: (H, W, 2) float32."""
+        if (prev.width, prev.height) != (cam.width, cam.height):
+            raise ValueError(
+                f"velocity: previous frame {prev.width}x{prev.height}, this one "
+                f"{cam.width}x{cam.height}; a resize is a cut (MotionState.cut)"
+            )
+        self.kernel.set_args(
+            np.int32(cam.width),
+            np.int32(cam.height),
+            cam.right,
+            cam.up,
+            cam.fwd,
+            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            prev.right,
+            prev.up,
+            prev.fwd,
+            gb["depth"],
+            gb["id"],
+            motion,
+            np.int32(n_motion),
+            out,
+        )
+        gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name="velocity", stage="velocity", wait_for=wait_for
+        )
