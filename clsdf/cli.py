@@ -1,6 +1,7 @@
 """The ``clsdf`` command line.
 
-    clsdf render SCENE [-o OUT] [--width W --height H] [--device D] [--preset P] [--set key=value ...]
+    clsdf render SCENE [-o OUT] [--width W --height H] [--device D] [--preset P] [--accel LEVEL]
+                 [--set key=value ...]
                  [--aov NAME ...] [--profile]
     clsdf info SCENE [--device D]       what the scene needs: primitives, stages, build options, buffers
     clsdf devices [--device D]          platforms and devices; '*' marks the one that would be used
@@ -21,10 +22,17 @@ from .errors import UserError
 
 
 def _settings(args, scene):
-    from .settings import Settings
+    from .settings import SPEC, Settings
 
     where = f"{scene.path}: [settings]" if scene.path else "scene [settings]"
-    return Settings.build(preset=args.preset, scene_settings=scene.settings, overrides=args.set or (),
+    overrides = list(args.set or ())
+    accel = getattr(args, "accel", None)
+    if accel is not None:  # the setting accel.level, checked here so that the message names the option
+        levels = SPEC["accel.level"].kind
+        if accel not in levels:
+            raise UserError(f"--accel {accel}: unknown level; expected one of: {', '.join(levels)}")
+        overrides.append(f"accel.level={accel}")
+    return Settings.build(preset=args.preset, scene_settings=scene.settings, overrides=overrides,
                           scene_where=where)
 
 
@@ -86,8 +94,10 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_devices(args) -> int:
-    from hostsched.device import devices_table
+    from hostsched.device import devices_table, select_device
 
+    if args.device:
+        select_device(args.device)  # a spec that matches nothing is an error (exit 2), not an unmarked table
     print(devices_table(args.device))
     return 0
 
@@ -97,6 +107,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, help="image width (overrides the scene's camera.resolution)")
     p.add_argument("--height", type=int, help="image height")
     p.add_argument("--preset", help="named settings: fast, balanced, reference")
+    p.add_argument("--accel", help="acceleration level (setting accel.level): naive, deferred, culled")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting, e.g. trace.max_steps=128")
 
 
