@@ -20,7 +20,9 @@
  *  - AO: taps lie within radius of the start point and a tap only sees distances below radius + offset
  *    (ao.cl), so an object is listed when its box is within R + 2 (offset + radius) of the centre.
  * This relies on each object's distance being at least the distance to its bounds, which holds for exact
- * distances; bounds (smooth operators, repetition) may be smaller, which is why the margins are doubled.
+ * distances; bounds (smooth operators, repetition) may be smaller, so the AO reach is doubled. The shadow
+ * margin is not (it is already 2 / k of the light distance, twice the penumbra cone): a bound that is less
+ * than half the true distance at a margin's distance could change a shadow sample.
  */
 #include "features.h"
 #include "gbuffer.h"
@@ -103,7 +105,7 @@ __kernel void light_cull(int width, int height, int cells_w, int cells_h, float4
     for (int j = 0; j < n_lights; ++j) {
         const float3 L = lights[j].xyz;
         const float reach = rad + sh.x * tmax + sh.y;
-        const float margin = 2.0f * sh.z * (distance(L, centre) + reach);
+        const float margin = sh.z * (distance(L, centre) + reach);
         __global uchar *list = shadow_lists + ((size_t)j * n_cells + cell) * LIST_STRIDE;
         int n = 0;
         for (int i = 0; i < n_obj; ++i) {
@@ -121,7 +123,7 @@ __kernel void light_cull(int width, int height, int cells_w, int cells_h, float4
         int n = 0;
         for (int i = 0; i < n_obj; ++i) {
             const float3 lo = bounds[2 * i].xyz, hi = bounds[2 * i + 1].xyz;
-            if (box_point_dist(centre, lo, hi) <= 2.0f * reach) {
+            if (box_point_dist(centre, lo, hi) <= reach) {
                 if (n < LIST_MAX) list[1 + n] = (uchar)i;
                 ++n;
             }

@@ -67,24 +67,53 @@ class AO:
         buf = self._dirs.get(key)
         if buf is None:
             mf = cl.mem_flags
-            buf = self._dirs[key] = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR,
-                                              hostbuf=directions(n, angle))
+            buf = self._dirs[key] = cl.Buffer(
+                self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=directions(n, angle)
+            )
         return buf
 
-    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: AOParams, gb: dict,
-                obj_bias: cl.Buffer, lists: cl.Buffer | None, dummy: cl.Buffer, out: cl.Buffer,
-                scene_args: list, wait_for=None) -> cl.Event:
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        p: AOParams,
+        gb: dict,
+        obj_bias: cl.Buffer,
+        lists: cl.Buffer | None,
+        dummy: cl.Buffer,
+        out: cl.Buffer,
+        scene_args: list,
+        wait_for=None,
+    ) -> cl.Event:
         """Enqueue AO into ``out`` ((lh, lw) uchar); ``lists`` the AO cull lists, or None for every object."""
         if p.divisor not in DIVISORS:
             raise ValueError(f"ao divisor {p.divisor}; expected one of 1, 2, 4")
         lw, lh = low_size(cam.width, cam.height, p.divisor)
         cw, _ = cells(cam.width, cam.height)
         self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), np.int32(lw), np.int32(lh), np.int32(p.divisor),
-            cam.right, cam.up, cam.fwd, f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-            f4([p.radius, p.offset * cam.footprint, p.strength, 0.0]), np.int32(p.taps),
-            self._dir_buffer(p.dirs, p.angle), np.int32(p.dirs), gb["depth"], gb["normal"], gb["id"], obj_bias,
-            lists if lists is not None else dummy, np.int32(cw), np.int32(lists is not None), out, *scene_args,
+            np.int32(cam.width),
+            np.int32(cam.height),
+            np.int32(lw),
+            np.int32(lh),
+            np.int32(p.divisor),
+            cam.right,
+            cam.up,
+            cam.fwd,
+            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            f4([p.radius, p.offset * cam.footprint, p.strength, 0.0]),
+            np.int32(p.taps),
+            self._dir_buffer(p.dirs, p.angle),
+            np.int32(p.dirs),
+            gb["depth"],
+            gb["normal"],
+            gb["id"],
+            obj_bias,
+            lists if lists is not None else dummy,
+            np.int32(cw),
+            np.int32(lists is not None),
+            out,
+            *scene_args,
         )
         gsize = grid2d(lw, lh, self.tile, self.local)
         return prof.kernel(queue, self.kernel, gsize, self.local, name="ao", stage="ao", wait_for=wait_for)

@@ -64,31 +64,55 @@ def effect_config(settings: Mapping[str, object], n_lights: int, has_sss: bool) 
     s = settings
     shadow = None
     if n_lights > 0 and int(s["shadow.enabled"]):
-        shadow = ShadowParams(k=float(s["shadow.k"]), divisor=int(s["shadow.divisor"]),
-                              max_steps=int(s["shadow.max_steps"]), offset=float(s["shadow.offset"]))
+        shadow = ShadowParams(
+            k=float(s["shadow.k"]),
+            divisor=int(s["shadow.divisor"]),
+            max_steps=int(s["shadow.max_steps"]),
+            offset=float(s["shadow.offset"]),
+        )
     ao = None
     if int(s["ao.enabled"]):
-        ao = AOParams(divisor=int(s["ao.divisor"]), taps=int(s["ao.taps"]), dirs=int(s["ao.dirs"]),
-                      radius=float(s["ao.radius"]), strength=float(s["ao.strength"]))
+        ao = AOParams(
+            divisor=int(s["ao.divisor"]),
+            taps=int(s["ao.taps"]),
+            dirs=int(s["ao.dirs"]),
+            radius=float(s["ao.radius"]),
+            strength=float(s["ao.strength"]),
+        )
     th = None
     if has_sss:
         th = ThicknessParams(max_thickness=float(s["sss.max_thickness"]), max_steps=int(s["sss.max_steps"]))
-    up = UpsampleParams(method=str(s["upsample.method"]), depth_sigma=float(s["upsample.depth_sigma"]),
-                        normal_power=int(s["upsample.normal_power"]))
-    return EffectConfig(shadow=shadow, ao=ao, thickness=th, upsample=up, cull=bool(int(s["light_cull.enabled"])))
+    up = UpsampleParams(
+        method=str(s["upsample.method"]),
+        depth_sigma=float(s["upsample.depth_sigma"]),
+        normal_power=int(s["upsample.normal_power"]),
+    )
+    return EffectConfig(
+        shadow=shadow, ao=ao, thickness=th, upsample=up, cull=bool(int(s["light_cull.enabled"]))
+    )
 
 
 def features_for(base: FeatureSet, cfg: EffectConfig, n_lights: int) -> FeatureSet:
     """The feature keys of the effects: has_shadow, has_ao, has_sss."""
-    return base.with_(has_shadow=int(cfg.shadow is not None and n_lights > 0), has_ao=int(cfg.ao is not None),
-                      has_sss=int(cfg.thickness is not None))
+    return base.with_(
+        has_shadow=int(cfg.shadow is not None and n_lights > 0),
+        has_ao=int(cfg.ao is not None),
+        has_sss=int(cfg.thickness is not None),
+    )
 
 
 class Effects:
-    """The effect stages of one scene; ``frame()`` returns (camera, profiler, scene_args) of the current frame."""
+    """The effect stages of one scene; ``frame()`` gives (camera, profiler, scene_args) of this frame."""
 
-    def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str], cfg: EffectConfig,
-                 tables: EffectTables, frame: Callable[[], tuple]):
+    def __init__(
+        self,
+        context: cl.Context,
+        features: FeatureSet,
+        generated: dict[str, str],
+        cfg: EffectConfig,
+        tables: EffectTables,
+        frame: Callable[[], tuple],
+    ):
         self.context = context
         self.features = features
         self.frame = frame
@@ -108,8 +132,9 @@ class Effects:
             return cl.Buffer(context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
 
         self.dummy = cl.Buffer(context, mf.READ_ONLY, 16)
-        self.obj_bias = upload(np.asarray(tables.obj_bias, np.float32).reshape(-1).copy() if n_obj else
-                               np.zeros(1, np.float32))
+        self.obj_bias = upload(
+            np.asarray(tables.obj_bias, np.float32).reshape(-1).copy() if n_obj else np.zeros(1, np.float32)
+        )
         self.bias_max = float(np.max(tables.obj_bias)) if n_obj else 0.0
         self.obj_sss = upload(np.asarray(tables.obj_sss, np.uint8) if n_obj else np.zeros(1, np.uint8))
         self.bounds = upload(np.asarray(tables.bounds, np.float32))
@@ -172,8 +197,12 @@ class Effects:
             reads = gb + (("shadow_lists",) if c.cull else ())
             g.add_pass("shadow", reads=reads, writes=(out,), run=self._run_shadow)
             if d > 1:
-                g.add_pass("upsample_shadow", reads=("shadow_lo", "depth", "normal"), writes=("shadow",),
-                           run=self._run_up_shadow)
+                g.add_pass(
+                    "upsample_shadow",
+                    reads=("shadow_lo", "depth", "normal"),
+                    writes=("shadow",),
+                    run=self._run_up_shadow,
+                )
             factors.append("shadow")
         if c.ao:
             d = c.ao.divisor
@@ -185,7 +214,9 @@ class Effects:
             reads = gb + (("ao_lists",) if c.cull else ())
             g.add_pass("ao", reads=reads, writes=(out,), run=self._run_ao)
             if d > 1:
-                g.add_pass("upsample_ao", reads=("ao_lo", "depth", "normal"), writes=("ao",), run=self._run_up_ao)
+                g.add_pass(
+                    "upsample_ao", reads=("ao_lo", "depth", "normal"), writes=("ao",), run=self._run_up_ao
+                )
             factors.append("ao")
         if c.thickness:
             g.resource("thickness", "uint8", (height, width))
@@ -206,10 +237,20 @@ class Effects:
         cam, prof, _ = self.frame()
         c = self.cfg
         return self.light_cull.enqueue(
-            prof, ctx.queue, cam, self.cull_params(cam.footprint), ctx.buffer("depth"), self.bounds, self.n_obj,
-            self.lights, self.n_lights if c.shadow else 0,
-            ctx.buffer("shadow_lists") if c.shadow else self.dummy, ctx.buffer("ao_lists") if c.ao else None,
-            self.dummy, wait_for=ctx.wait_for)
+            prof,
+            ctx.queue,
+            cam,
+            self.cull_params(cam.footprint),
+            ctx.buffer("depth"),
+            self.bounds,
+            self.n_obj,
+            self.lights,
+            self.n_lights if c.shadow else 0,
+            ctx.buffer("shadow_lists") if c.shadow else self.dummy,
+            ctx.buffer("ao_lists") if c.ao else None,
+            self.dummy,
+            wait_for=ctx.wait_for,
+        )
 
     def _run_shadow(self, ctx) -> list:
         cam, prof, scene_args = self.frame()
@@ -218,9 +259,23 @@ class Effects:
         lists = ctx.buffer("shadow_lists") if self.cfg.cull else None
         evs = []
         for i in range(self.n_lights):
-            evs.append(self.shadow.enqueue(prof, ctx.queue, cam, p, self.light_pos[i], i, self._gb(ctx),
-                                           self.obj_bias, lists, self.dummy, out, scene_args,
-                                           wait_for=ctx.wait_for))
+            evs.append(
+                self.shadow.enqueue(
+                    prof,
+                    ctx.queue,
+                    cam,
+                    p,
+                    self.light_pos[i],
+                    i,
+                    self._gb(ctx),
+                    self.obj_bias,
+                    lists,
+                    self.dummy,
+                    out,
+                    scene_args,
+                    wait_for=ctx.wait_for,
+                )
+            )
         return evs
 
     def _run_ao(self, ctx) -> cl.Event:
@@ -228,26 +283,67 @@ class Effects:
         p = self.cfg.ao
         out = ctx.buffer("ao_lo" if p.divisor > 1 else "ao")
         lists = ctx.buffer("ao_lists") if self.cfg.cull else None
-        return self.ao.enqueue(prof, ctx.queue, cam, p, self._gb(ctx), self.obj_bias, lists, self.dummy, out,
-                               scene_args, wait_for=ctx.wait_for)
+        return self.ao.enqueue(
+            prof,
+            ctx.queue,
+            cam,
+            p,
+            self._gb(ctx),
+            self.obj_bias,
+            lists,
+            self.dummy,
+            out,
+            scene_args,
+            wait_for=ctx.wait_for,
+        )
 
     def _run_up_shadow(self, ctx) -> cl.Event:
         cam, prof, _ = self.frame()
-        return self.upsample.enqueue(prof, ctx.queue, cam, self.cfg.upsample, self.cfg.shadow.divisor,
-                                     self.n_lights, self._gb(ctx, _DN), ctx.buffer("shadow_lo"), ctx.buffer("shadow"),
-                                     name="upsample shadow", wait_for=ctx.wait_for)
+        return self.upsample.enqueue(
+            prof,
+            ctx.queue,
+            cam,
+            self.cfg.upsample,
+            self.cfg.shadow.divisor,
+            self.n_lights,
+            self._gb(ctx, _DN),
+            ctx.buffer("shadow_lo"),
+            ctx.buffer("shadow"),
+            name="upsample shadow",
+            wait_for=ctx.wait_for,
+        )
 
     def _run_up_ao(self, ctx) -> cl.Event:
         cam, prof, _ = self.frame()
-        return self.upsample.enqueue(prof, ctx.queue, cam, self.cfg.upsample, self.cfg.ao.divisor, 1,
-                                     self._gb(ctx, _DN), ctx.buffer("ao_lo"), ctx.buffer("ao"), name="upsample ao",
-                                     wait_for=ctx.wait_for)
+        return self.upsample.enqueue(
+            prof,
+            ctx.queue,
+            cam,
+            self.cfg.upsample,
+            self.cfg.ao.divisor,
+            1,
+            self._gb(ctx, _DN),
+            ctx.buffer("ao_lo"),
+            ctx.buffer("ao"),
+            name="upsample ao",
+            wait_for=ctx.wait_for,
+        )
 
     def _run_thickness(self, ctx) -> cl.Event:
         cam, prof, scene_args = self.frame()
         gb = {"depth": ctx.buffer("depth"), "id": ctx.buffer("id")}
-        return self.thickness.enqueue(prof, ctx.queue, cam, self.cfg.thickness, gb, self.obj_sss, self.obj_bias,
-                                      ctx.buffer("thickness"), scene_args, wait_for=ctx.wait_for)
+        return self.thickness.enqueue(
+            prof,
+            ctx.queue,
+            cam,
+            self.cfg.thickness,
+            gb,
+            self.obj_sss,
+            self.obj_bias,
+            ctx.buffer("thickness"),
+            scene_args,
+            wait_for=ctx.wait_for,
+        )
 
     # -- AOVs -------------------------------------------------------------------------------------------
     def decode(self, name: str, raw: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The ``light_cull`` stage: per-cell lists of the objects that can change shadow or AO (kernels/light_cull.cl).
+"""The ``light_cull`` stage: per-cell lists of the objects that touch shadow or AO (kernels/light_cull.cl).
 
 Cells are ``CULL_CELL`` x ``CULL_CELL`` pixels (a quarter of the resolution). Each cell's list is
 ``LIST_STRIDE`` uchar: the count (or ``LIST_ALL`` on overflow: use every object) and up to ``LIST_MAX`` 8-bit
@@ -35,8 +35,12 @@ WRITES = ("shadow_lists", "ao_lists")
 
 def cull_options() -> list[str]:
     """The build keys of the list layout, for every program that reads the lists."""
-    return [f"-DCULL_CELL={CULL_CELL}", f"-DLIST_MAX={LIST_MAX}", f"-DLIST_STRIDE={LIST_STRIDE}",
-            f"-DLIST_ALL={LIST_ALL}"]
+    return [
+        f"-DCULL_CELL={CULL_CELL}",
+        f"-DLIST_MAX={LIST_MAX}",
+        f"-DLIST_STRIDE={LIST_STRIDE}",
+        f"-DLIST_ALL={LIST_ALL}",
+    ]
 
 
 def cells(width: int, height: int) -> tuple[int, int]:
@@ -58,7 +62,8 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
     n_objects : number of objects in the scene (mesh instances carry their own IDs)
 
     ``scene_dist_culled(p, mask, SCENE_ARGS)`` is the scene's distance over the objects whose bit is set; each
-    ``obj_<i>`` appears in it once, so a kernel that calls it once inlines the scene once. Its minimum is taken
+    ``obj_<i>`` appears in it once, so a kernel that calls it once inlines the scene once. Its minimum is
+    taken
     like ``scene_dist``'s, so with every bit set it gives the same distance.
     """
     for i in analytic:
@@ -70,7 +75,9 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
             "#define CULL_WORDS 1",
             "inline void cull_mask_init(uint *m, int use_lists) { m[0] = 0xffffffffu; }",
             "inline void cull_mask_add(uint *m, __global const uchar *lists, int cell) {}",
-            "inline VF scene_dist_culled(V3 p, const uint *m, SCENE_PARAMS) { return scene_dist(p, SCENE_ARGS); }",
+            "inline VF scene_dist_culled(V3 p, const uint *m, SCENE_PARAMS) {",
+            "    return scene_dist(p, SCENE_ARGS);",
+            "}",
         ]
         return "\n".join(lines) + "\n"
     words = max(1, (n_objects + 31) // 32)
@@ -173,20 +180,46 @@ class LightCull:
         self.kernel = CACHE.kernel(self.program, "light_cull")
         self.local = (8, 8)
 
-    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: CullParams, depth: cl.Buffer,
-                bounds: cl.Buffer, n_obj: int, lights: cl.Buffer, n_lights: int, shadow_lists: cl.Buffer,
-                ao_lists: cl.Buffer | None, dummy: cl.Buffer, wait_for=None) -> cl.Event:
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        p: CullParams,
+        depth: cl.Buffer,
+        bounds: cl.Buffer,
+        n_obj: int,
+        lights: cl.Buffer,
+        n_lights: int,
+        shadow_lists: cl.Buffer,
+        ao_lists: cl.Buffer | None,
+        dummy: cl.Buffer,
+        wait_for=None,
+    ) -> cl.Event:
         """Enqueue the lists for ``n_lights`` lights (``lights``: (n, 4) float32 camera-relative positions)
         and, when ``ao_lists`` is given, for AO. Never blocks."""
         cw, ch = cells(cam.width, cam.height)
         self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), np.int32(cw), np.int32(ch), cam.right, cam.up, cam.fwd,
+            np.int32(cam.width),
+            np.int32(cam.height),
+            np.int32(cw),
+            np.int32(ch),
+            cam.right,
+            cam.up,
+            cam.fwd,
             f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
             f4([p.shadow_offset, p.bias_max, p.shadow_margin, 0.0]),
             f4([p.ao_offset, p.bias_max, p.ao_radius, 0.0]),
-            depth, bounds, np.int32(n_obj), lights, np.int32(n_lights), shadow_lists,
-            ao_lists if ao_lists is not None else dummy, np.int32(ao_lists is not None),
+            depth,
+            bounds,
+            np.int32(n_obj),
+            lights,
+            np.int32(n_lights),
+            shadow_lists,
+            ao_lists if ao_lists is not None else dummy,
+            np.int32(ao_lists is not None),
         )
         gsize = grid2d(cw, ch, (1, 1), self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name="light_cull", stage="light_cull",
-                           wait_for=wait_for)
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name="light_cull", stage="light_cull", wait_for=wait_for
+        )

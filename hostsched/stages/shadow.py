@@ -53,24 +53,57 @@ class Shadow:
         self.tile = tile_of(features.pw)
         self.local = (4, 4) if features.pw > 1 else (8, 8)
 
-    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: ShadowParams, light_pos, plane: int,
-                gb: dict, obj_bias: cl.Buffer, lists: cl.Buffer | None, dummy: cl.Buffer, out: cl.Buffer,
-                scene_args: list, wait_for=None) -> cl.Event:
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        p: ShadowParams,
+        light_pos,
+        plane: int,
+        gb: dict,
+        obj_bias: cl.Buffer,
+        lists: cl.Buffer | None,
+        dummy: cl.Buffer,
+        out: cl.Buffer,
+        scene_args: list,
+        wait_for=None,
+    ) -> cl.Event:
         """Enqueue light ``plane`` (camera-relative position ``light_pos``, (3,) floats) into ``out``.
 
-        ``gb`` holds depth, normal, id; ``lists`` every light's cull lists (this one's plane is used), or None to use every object.
+        ``gb`` holds depth, normal, id; ``lists`` every light's cull lists (this one's plane is used), or None
+        to use every object.
         """
         if p.divisor not in DIVISORS:
             raise ValueError(f"shadow divisor {p.divisor}; expected one of 1, 2, 4")
         lw, lh = low_size(cam.width, cam.height, p.divisor)
         cw, ch = cells(cam.width, cam.height)
         self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), np.int32(lw), np.int32(lh), np.int32(p.divisor),
-            cam.right, cam.up, cam.fwd, f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-            f4([p.k, p.offset * cam.footprint, p.margin, 0.0]), np.int32(p.max_steps), f4(light_pos),
-            np.int32(plane), gb["depth"], gb["normal"], gb["id"], obj_bias,
-            lists if lists is not None else dummy, np.int32(cw), np.int32(ch), np.int32(lists is not None), out, *scene_args,
+            np.int32(cam.width),
+            np.int32(cam.height),
+            np.int32(lw),
+            np.int32(lh),
+            np.int32(p.divisor),
+            cam.right,
+            cam.up,
+            cam.fwd,
+            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            f4([p.k, p.offset * cam.footprint, p.margin, 0.0]),
+            np.int32(p.max_steps),
+            f4(light_pos),
+            np.int32(plane),
+            gb["depth"],
+            gb["normal"],
+            gb["id"],
+            obj_bias,
+            lists if lists is not None else dummy,
+            np.int32(cw),
+            np.int32(ch),
+            np.int32(lists is not None),
+            out,
+            *scene_args,
         )
         gsize = grid2d(lw, lh, self.tile, self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name=f"shadow[{plane}]", stage="shadow",
-                           wait_for=wait_for)
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name=f"shadow[{plane}]", stage="shadow", wait_for=wait_for
+        )

@@ -1,4 +1,4 @@
-"""The ``thickness`` stage: SSS thickness along the view ray, only for materials with sss (kernels/thickness.cl).
+"""The ``thickness`` stage: SSS thickness along the view ray, for materials with sss (kernels/thickness.cl).
 
 Output is (H, W) uchar, 255 * min(thickness / max_thickness, 1); shade scales it back with the material's
 ``sss_scale.y`` (which the renderer sets to ``max_thickness``).
@@ -40,16 +40,37 @@ class Thickness:
         self.tile = tile_of(features.pw)
         self.local = (4, 4) if features.pw > 1 else (8, 8)
 
-    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: ThicknessParams, gb: dict,
-                obj_sss: cl.Buffer, obj_bias: cl.Buffer, out: cl.Buffer, scene_args: list,
-                wait_for=None) -> cl.Event:
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        p: ThicknessParams,
+        gb: dict,
+        obj_sss: cl.Buffer,
+        obj_bias: cl.Buffer,
+        out: cl.Buffer,
+        scene_args: list,
+        wait_for=None,
+    ) -> cl.Event:
         """``gb``: depth and id; ``obj_sss``: (n_objects,) uchar, 1 where the object's material has sss."""
         self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), cam.right, cam.up, cam.fwd,
+            np.int32(cam.width),
+            np.int32(cam.height),
+            cam.right,
+            cam.up,
+            cam.fwd,
             f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-            f4([p.max_thickness, p.offset * cam.footprint, 0.0, 0.0]), np.int32(p.max_steps),
-            gb["depth"], gb["id"], obj_sss, obj_bias, out, *scene_args,
+            f4([p.max_thickness, p.offset * cam.footprint, 0.0, 0.0]),
+            np.int32(p.max_steps),
+            gb["depth"],
+            gb["id"],
+            obj_sss,
+            obj_bias,
+            out,
+            *scene_args,
         )
         gsize = grid2d(cam.width, cam.height, self.tile, self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name="thickness", stage="thickness",
-                           wait_for=wait_for)
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name="thickness", stage="thickness", wait_for=wait_for
+        )

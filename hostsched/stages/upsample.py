@@ -40,18 +40,43 @@ class Upsample:
         self.kernel = CACHE.kernel(self.program, "upsample_factors")  # upsample() is an OpenCL built-in
         self.local = (8, 8)
 
-    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: UpsampleParams, divisor: int,
-                planes: int, gb: dict, lo: cl.Buffer, out: cl.Buffer, name: str = "upsample",
-                wait_for=None) -> cl.Event:
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        p: UpsampleParams,
+        divisor: int,
+        planes: int,
+        gb: dict,
+        lo: cl.Buffer,
+        out: cl.Buffer,
+        name: str = "upsample",
+        wait_for=None,
+    ) -> cl.Event:
         """``lo``: (planes, ceil(H/divisor), ceil(W/divisor)) uchar; ``out``: (planes, H, W) uchar."""
         if p.method not in METHODS:
             raise ValueError(f"upsample method {p.method!r}; expected one of {', '.join(METHODS)}")
         lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
         self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), np.int32(lw), np.int32(lh), np.int32(divisor),
-            np.int32(METHODS.index(p.method)), f4([p.depth_sigma, p.normal_power, p.sigma, 0.0]),
-            cam.right, cam.up, cam.fwd, f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-            gb["depth"], gb["normal"], lo, np.int32(planes), out,
+            np.int32(cam.width),
+            np.int32(cam.height),
+            np.int32(lw),
+            np.int32(lh),
+            np.int32(divisor),
+            np.int32(METHODS.index(p.method)),
+            f4([p.depth_sigma, p.normal_power, p.sigma, 0.0]),
+            cam.right,
+            cam.up,
+            cam.fwd,
+            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            gb["depth"],
+            gb["normal"],
+            lo,
+            np.int32(planes),
+            out,
         )
         gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name=name, stage="upsample", wait_for=wait_for)
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name=name, stage="upsample", wait_for=wait_for
+        )

@@ -129,7 +129,9 @@ def upsample_twin(lo, depth, normal, rays, div, method, depth_sigma=0.1, normal_
                         ii, jj = i0 + aa, j0 + bb
                         if not (0 <= ii < lw and 0 <= jj < lh):
                             continue
-                        ww = np.exp(-((ii - u) ** 2) / (2 * sigma**2)) * np.exp(-((jj - v) ** 2) / (2 * sigma**2))
+                        ww = np.exp(-((ii - u) ** 2) / (2 * sigma**2)) * np.exp(
+                            -((jj - v) ** 2) / (2 * sigma**2)
+                        )
                         if method == "bilateral":
                             sx, sy = min(ii * div + div // 2, w - 1), min(jj * div + div // 2, h - 1)
                             if not depth[sy, sx] >= 0:

@@ -1,4 +1,4 @@
-"""shadow: soft shadows against a float64 twin and the analytic umbra; no acne, no leaks, culled without lights."""
+"""shadow: against a float64 twin and the analytic umbra; no acne, no leaks; dropped without lights."""
 
 from __future__ import annotations
 
@@ -96,8 +96,12 @@ def test_low_resolution_twin(device, divisor):
     """At 1/divisor, each low-resolution sample is its representative pixel's full-resolution shadow."""
     centre, light = np.array([0.0, 1.0, 0.0]), np.array([0.4, 3.0, 0.3])
     objs = [PLANE, {"shape": {"sphere": {"radius": 0.5}}, "position": centre.tolist()}]
-    r, f = _render(objs, device, [{"position": light.tolist()}], **{"shadow.divisor": divisor,
-                                                                  "upsample.method": "nearest"})
+    r, f = _render(
+        objs,
+        device,
+        [{"position": light.tolist()}],
+        **{"shadow.divisor": divisor, "upsample.method": "nearest"},
+    )
     cam, p, n, t = _geometry(r, f)
     ys, xs = ref.rep_pixels(32, 24, divisor)
     o = cam.position
@@ -130,8 +134,11 @@ def test_no_lights_no_shadow_stage(device):
     f = r.render(("color", "shadow"))
     assert np.all(f.aovs["shadow"] == 1.0)
     # Switched off with a light: the same.
-    r2 = Renderer(scene(objs, camera=CAM, lights=[{"position": [0, 3, 0]}]), device=device,
-                  settings=Settings.build(overrides={**BASE, "shadow.enabled": 0}))
+    r2 = Renderer(
+        scene(objs, camera=CAM, lights=[{"position": [0, 3, 0]}]),
+        device=device,
+        settings=Settings.build(overrides={**BASE, "shadow.enabled": 0}),
+    )
     assert r2.effects.shadow is None and "shadow" not in r2.info()["stages"]
 
 

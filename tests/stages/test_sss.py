@@ -1,4 +1,4 @@
-"""SSS thickness: the chord through a sphere along the view ray; only for materials with sss; dropped without."""
+"""SSS thickness: the chord through a sphere along the view ray; only for sss materials; dropped without."""
 
 from __future__ import annotations
 
@@ -8,15 +8,19 @@ from clsdf.render import Renderer
 from clsdf.settings import Settings
 from tests.util import scene
 
-MATS = {"jade": {"color": [0.3, 0.8, 0.4], "sss": {"color": [0.5, 1.0, 0.6], "density": 1.0}},
-        "stone": {"color": [0.5, 0.5, 0.5]}}
+MATS = {
+    "jade": {"color": [0.3, 0.8, 0.4], "sss": {"color": [0.5, 1.0, 0.6], "density": 1.0}},
+    "stone": {"color": [0.5, 0.5, 0.5]},
+}
 CAM = {"position": [0.0, 0.0, 5.0], "target": [0.0, 0.0, 0.0], "resolution": [32, 24]}
 
 
 def test_thickness_is_the_chord(device, scalar_device):
     for dev in (device, scalar_device):
-        objs = [{"shape": {"sphere": {"radius": 1.0}}, "material": "jade"},
-                {"shape": {"box": {"size": [0.6, 0.6, 0.6]}}, "position": [1.6, 0.0, 0.0], "material": "stone"}]
+        objs = [
+            {"shape": {"sphere": {"radius": 1.0}}, "material": "jade"},
+            {"shape": {"box": {"size": [0.6, 0.6, 0.6]}}, "position": [1.6, 0.0, 0.0], "material": "stone"},
+        ]
         sc = scene(objs, camera=CAM, materials=MATS, lights=[{"position": [0.0, 0.0, -5.0]}])
         r = Renderer(sc, device=dev, settings=Settings.build(overrides={"sss.max_thickness": 2.5}))
         f = r.render(("color", "depth", "id", "thickness"))

@@ -1,0 +1,86 @@
+"""upsample: every method against a float64 twin; bilateral beats bilinear at edges on the room scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+import pytest
+
+from clsdf.render import Renderer
+from clsdf.scene import Scene
+from clsdf.settings import Settings
+from hostsched.profile import Profiler
+from hostsched.stages.upsample import METHODS, Upsample, UpsampleParams
+from tests.conftest import REPO
+from tests.stages import effects_ref as ref
+from tests.util import scene
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("div", [2, 4])
+def test_twin(device, method, div):
+    objs = [
+        {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}},
+        {"shape": {"sphere": {"radius": 0.6}}, "position": [0.0, 0.6, 0.0]},
+    ]
+    sc = scene(objs, camera={"position": [0.0, 2.0, 3.0], "target": [0.0, 0.4, 0.0], "resolution": [27, 19]})
+    r = Renderer(sc, device=device)
+    f = r.render(("depth", "normal"))
+    cam = r.camera()
+    h, w = f.aovs["depth"].shape
+    lh, lw = (h + div - 1) // div, (w + div - 1) // div
+    lo = np.random.default_rng(div).integers(0, 256, (lh, lw), dtype=np.uint8)
+    ctx, q = device.context, device.queue
+    mf = cl.mem_flags
+    bufs = {k: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")}
+    lbuf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lo)
+    obuf = cl.Buffer(ctx, mf.WRITE_ONLY, h * w)
+    p = UpsampleParams(method=method)
+    Upsample(ctx, r.features).enqueue(Profiler(enabled=False), q, cam, p, div, 1, bufs, lbuf, obuf)
+    got = np.empty((h, w), np.uint8)
+    cl.enqueue_copy(q, got, obuf)
+    twin = ref.upsample_twin(
+        lo,
+        f.aovs["depth"].astype(np.float64),
+        f.aovs["normal"].astype(np.float64),
+        cam.rays(),
+        div,
+        method,
+        p.depth_sigma,
+        p.normal_power,
+        p.sigma,
+    )
+    diff = np.abs(got.astype(np.float64) - twin)
+    # Rounding to uchar; bilateral weights are float32 against float64 (a tie of samples may flip).
+    assert np.percentile(diff, 99) <= 1.0 and diff.mean() < 0.3, (diff.max(), diff.mean())
+    assert np.all(got[f.aovs["depth"] < 0] == 255)
+
+
+def test_error_against_full_resolution_room(device):
+    """The talk's scene: shadow and AO at divisor 2 against 1, every method; bilateral wins at edges."""
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    size = dict(width=96, height=54)
+    full = Renderer(
+        sc, device=device, settings=Settings.build(overrides={"shadow.divisor": 1, "ao.divisor": 1}), **size
+    ).render(("depth", "shadow", "ao"))
+    d = full.aovs["depth"]
+    # Object edges: a depth jump of more than 5% to a neighbour.
+    pad = np.pad(d, 1, mode="edge")
+    nb = np.stack([pad[1:-1, :-2], pad[1:-1, 2:], pad[:-2, 1:-1], pad[2:, 1:-1]])
+    edge = np.any(np.abs(nb - d) > 0.05 * d, 0) & (d > 0)
+    assert edge.sum() > 50
+    errs = {}
+    for m in METHODS:
+        s = Settings.build(overrides={"shadow.divisor": 2, "ao.divisor": 2, "upsample.method": m})
+        f = Renderer(sc, device=device, settings=s, **size).render(("shadow", "ao"))
+        e = np.concatenate([np.abs(f.aovs[k] - full.aovs[k]).ravel() for k in ("shadow", "ao")])
+        ee = np.concatenate([np.abs(f.aovs[k] - full.aovs[k])[edge] for k in ("shadow", "ao")])
+        errs[m] = (e.mean(), np.percentile(e, 99), ee.mean())
+    print({m: tuple(round(float(x), 4) for x in v) for m, v in errs.items()})
+    # At 96x54 a divisor-2 sample covers a lot of the room (measured: bilateral mean 0.044, p99 0.75; edges
+    # 0.070 against bilinear 0.084, Gaussian 0.121, nearest 0.099).
+    mean, p99, _ = errs["bilateral"]
+    assert mean < 0.06 and p99 < 0.85, errs["bilateral"]
+    assert mean <= min(v[0] for v in errs.values()) + 1e-6, errs
+    assert errs["bilateral"][2] < errs["bilinear"][2], errs
+    assert errs["bilateral"][2] < errs["gaussian"][2], errs
