@@ -12,7 +12,9 @@ The generated header defines, over the packet types of ``platform.h``:
 
 - ``VF obj_<i>(V3 p)`` for each analytic object ``i`` (its scene index, which is also its object ID);
 - ``VF scene_analytic_id(V3 p, VI *id)``: the union over analytic objects and the ID of the nearest one (ties:
-  lowest index). It is the only entry point, so that each kernel inlines the scene's code once.
+  lowest index). It is the only entry point, so that each kernel inlines the scene's code once;
+- ``VF scene_analytic_obj(V3 p, int oid)``: one object by its ID (a ``switch``; MAXFLOAT for a non-analytic
+  ID), for walking a tile's object list (kernels/include/scene_listed.h). A kernel calls one of the two.
 """
 
 from __future__ import annotations
@@ -200,7 +202,16 @@ def generate(scene: Scene, cam: np.ndarray | None = None) -> GeneratedScene:
         ]
     uid += ["    *id = best;", "    return d;", "}"]
     parts.append("\n".join(uid))
+    parts.append(_listed_function(analytic))
     return GeneratedScene("\n".join(parts) + "\n", tuple(analytic))
+
+
+def _listed_function(analytic: list[int]) -> str:
+    """``scene_analytic_obj``: a switch on the object ID with each ``obj_<i>`` called once (one call site)."""
+    lines = ["inline VF scene_analytic_obj(V3 p, int oid) {", "    switch (oid) {"]
+    lines += [f"    case {i}: return obj_{i}(p);" for i in analytic]
+    lines += ["    default: return VF_(MAXFLOAT);", "    }", "}"]
+    return "\n".join(lines)
 
 
 def is_exact(node: Shape) -> bool:

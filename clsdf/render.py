@@ -30,7 +30,7 @@ from hostsched.profile import Profiler
 from hostsched.stages.shade import LIGHT_DTYPE, MATERIAL_DTYPE, Shade, ShadeParams
 from hostsched.stages.trace import Trace, TraceParams, gbuffer_dtypes
 
-from . import codegen
+from . import accel, codegen
 from .errors import UserError
 from .scene import Scene
 from .settings import Settings
@@ -152,6 +152,9 @@ class Renderer:
         if len(scene.objects) > 65535:
             raise UserError(f"{len(scene.objects)} objects; at most 65535 are supported")
         self.features = scene_features(scene, self.settings, self.device)
+        self.accel_level = str(self.settings["accel.level"])
+        if self.accel_level == "culled":
+            self.features = self.features.with_(tile_cull=1)
         self.cam_origin = np.asarray(scene.camera.position, np.float64)
         self.generated = {"scene.h": codegen.generate(scene, self.cam_origin).header}
         ctx = self.device.context
@@ -160,6 +163,8 @@ class Renderer:
         self.profiler = Profiler(enabled=profile)
         self.pool = BufferPool(ctx)
         self._upload_tables()
+        self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
+                        if self.accel_level == "culled" else None)
 
     # -- scene tables -------------------------------------------------------------------------------------
     def _upload_tables(self) -> None:
@@ -270,13 +275,16 @@ class Renderer:
         g.resource("id", dt["id"].name, (h, w))
         g.resource("steps", dt["steps"].name, (h, w))
         g.resource("color", "float32", (h, w, 4))
-        g.add_pass("trace", reads=("scene",), writes=("depth", "normal", "id", "steps"), run=self._run_trace)
+        tiles = self.culling.add_passes(g, w, h) if self.culling is not None else ()
+        g.add_pass("trace", reads=("scene", *tiles), writes=("depth", "normal", "id", "steps"),
+                   run=self._run_trace)
         g.add_pass("shade", reads=("depth", "normal", "id"), writes=("color",), run=self._run_shade)
         return g.compile(outputs)
 
     def _run_trace(self, ctx) -> cl.Event:
         return self.trace.enqueue(self.profiler, ctx.queue, self._cam, self._tp,
-                                  {k: ctx.buffer(k) for k in ("depth", "normal", "id", "steps")}, self.scene_args,
+                                  {k: ctx.buffer(k) for k in ("depth", "normal", "id", "steps")},
+                                  self.scene_args + (self.culling.trace_args(ctx) if self.culling else []),
                                   wait_for=ctx.wait_for)
 
     def _run_shade(self, ctx) -> cl.Event:

@@ -30,6 +30,7 @@ class FeatureSet:
     has_shadow : some light casts shadows
     has_ao : ambient occlusion is on
     n_objects : number of objects (sizes loops that the compiler may unroll)
+    tile_cull : trace evaluates only its 8x8 tile's object list (tile_cull stage; lossless)
     """
 
     pw: int = 1
@@ -44,6 +45,7 @@ class FeatureSet:
     has_shadow: int = 0
     has_ao: int = 0
     n_objects: int = 0
+    tile_cull: int = 0
 
     def __post_init__(self) -> None:
         if self.pw not in (1, 4, 8, 16):

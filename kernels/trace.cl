@@ -5,7 +5,8 @@
  *         miss), steps (ushort)
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (1x1 on GPUs, 4x4 on PoCL: platform.h), padded to
  *         the work-group size; out-of-image lanes are masked.
- * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, TILE_CULL
+ *         (with TILE_CULL, the distance is the union over the tile's object list: scene_listed.h), N_OBJECTS
  *
  * A ray hits when d < eps_hit * t: eps_hit is the hit epsilon times the pixel footprint (the angle one pixel
  * subtends), so the tolerance is a fraction of a pixel at every distance. Negative distances count as hits
@@ -18,6 +19,7 @@
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
+#include "scene_listed.h"
 
 /* Normal samples follow the march in the same loop, so the scene's distance has exactly one call site in
  * this kernel: the generated scene code is inlined once (compile time grows with every call site, see
@@ -49,7 +51,7 @@ inline V3 normal_dir(VI k) {
  * np_: x normal step per unit t, y minimal normal step (scene units). */
 __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
                     int max_steps, __global float *depth, __global uint *normal, __global obj_id_t *ids,
-                    __global ushort *steps, SCENE_PARAMS) {
+                    __global ushort *steps, SCENE_PARAMS TILE_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
@@ -81,13 +83,20 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
     VF prev_step = VF_(0.0f);
 #endif
     const int max_iter = max_steps + N_NORMAL;
+#if TILE_CULL
+    TILE_LIST_BEGIN(bx, by, width, height)
+#endif
     for (int i = 0; i < max_iter; ++i) {
         if (!VANY(marching | sampling)) break;
         V3 nd = normal_dir(phase - 1);
         VF hs = select(VF_(0.0f), h, sampling);
         V3 p = v3(dir.x * t + nd.x * hs, dir.y * t + nd.y * hs, dir.z * t + nd.z * hs);
         VI did;
+#if TILE_CULL
+        VF d = SCENE_DIST_ID_LISTED(p, &did);
+#else
         VF d = scene_dist_id(p, &did, SCENE_ARGS);
+#endif
 
         /* Normal samples. */
         g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);

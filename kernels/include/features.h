@@ -35,6 +35,9 @@
 #ifndef HAS_AO
 #error "build key HAS_AO missing"
 #endif
+#ifndef TILE_CULL
+#error "build key TILE_CULL missing"
+#endif
 #ifndef N_OBJECTS
 #error "build key N_OBJECTS missing"
 #endif

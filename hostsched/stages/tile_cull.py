@@ -1,0 +1,129 @@
+"""The ``tile_cull`` stage: per 8x8 tile, the objects whose bounds meet its frustum (kernels/tile_cull.cl).
+
+Outputs, for ``tiles = ceil(H / 8) x ceil(W / 8)`` tiles in row-major order:
+
+- ``tile_count`` : (tiles,) uint16, the number of listed objects, or :data:`TILE_OVERFLOW` when more than
+  ``tile_max`` meet the tile (the tracer then walks all objects: culling never changes the image);
+- ``tile_ids`` : (tiles, tile_max) uint8 or uint16 (``features.id_bits``), ascending object IDs.
+
+Bounds are camera-relative oriented boxes with their bounding spheres (:func:`bounds_table`); an unbounded
+object (a plane) is in every list.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pyopencl as cl
+
+from hostsched.camera import CameraFrame
+from hostsched.features import FeatureSet
+from hostsched.program import CACHE, build
+from hostsched.stages.common import f4, pad
+
+TILE = 8
+TILE_OVERFLOW = 0xFFFF
+BOUNDS_DTYPE = np.dtype([("sphere", np.float32, 4), ("center", np.float32, 4), ("axis", np.float32, (3, 4))])
+
+
+def tiles_of(width: int, height: int) -> tuple[int, int]:
+    """(tiles_w, tiles_h) for an image, border tiles included."""
+    return (width + TILE - 1) // TILE, (height + TILE - 1) // TILE
+
+
+def bounds_table(centers: np.ndarray, axes: np.ndarray, halves: np.ndarray) -> np.ndarray:
+    """Oriented boxes to the kernel's table.
+
+    Parameters
+    ----------
+    centers : (n, 3) float64, box centres, camera-relative
+    axes : (n, 3, 3) float64, ``axes[i, k]`` is box i's k-th unit axis
+    halves : (n, 3) float64, half extents along the axes; any non-finite value marks an unbounded object
+
+    Returns
+    -------
+    (max(n, 1),) BOUNDS_DTYPE; the sphere is the box's circumsphere (radius -1 when unbounded).
+    """
+    n = len(centers)
+    out = np.zeros(max(n, 1), BOUNDS_DTYPE)
+    for i in range(n):
+        h = np.asarray(halves[i], np.float64)
+        c = np.asarray(centers[i], np.float64)
+        if not (np.all(np.isfinite(h)) and np.all(np.isfinite(c))):
+            out[i]["sphere"] = [0.0, 0.0, 0.0, -1.0]
+            continue
+        # float32 rounding of the centre must not shrink the sphere: pad by a few ulps of the magnitudes.
+        slack = 4e-7 * (np.abs(c).max() + np.abs(h).max())
+        out[i]["sphere"] = [*c, float(np.linalg.norm(h)) + slack]
+        out[i]["center"] = [*c, 0.0]
+        for k in range(3):
+            out[i]["axis"][k] = [*axes[i][k], h[k] + slack]
+    return out
+
+
+def cull_margin(cam: CameraFrame, hit_epsilon: float, normal_epsilon: float) -> float:
+    """Frustum widening in pixels such that no object left out of a list can change a traced G-buffer value.
+
+    A hit needs d < hit_epsilon footprints and the central-difference normal samples see objects within
+    2 * normal_epsilon footprints of the hit; half a pixel more covers the ray's offset from the pixel's
+    edge. A footprint is the centre pixel's angle; away from the centre one pixel subtends less, by up to
+    1 / (1 + |right|^2 + |up|^2) at the image corner, so the margin is scaled by the inverse.
+    """
+    r2 = float(np.dot(cam.right[:3], cam.right[:3]) + np.dot(cam.up[:3], cam.up[:3]))
+    need = max(hit_epsilon, 2.0 * normal_epsilon) + 0.5
+    return math.ceil(2.0 * need * (1.0 + r2)) / 2.0
+
+
+class TileCull:
+    name = "tile_cull"
+
+    def __init__(self, context: cl.Context, features: FeatureSet, tile_max: int):
+        hi = 255 if features.id_bits == 8 else 65534  # the count is uint16, TILE_OVERFLOW reserved
+        if not 1 <= tile_max <= hi:
+            raise ValueError(f"tile_cull.max = {tile_max}; expected 1 to {hi}")
+        self.features = features
+        self.tile_max = int(tile_max)
+        self.program = build(context, "tile_cull", features.options())
+        self.kernel = CACHE.kernel(self.program, "tile_cull")
+        self.local = (8, 1)
+        self.id_dtype = np.dtype(np.uint8 if features.id_bits == 8 else np.uint16)
+
+    def shapes(self, width: int, height: int) -> dict[str, tuple[str, tuple[int, ...]]]:
+        """Buffer dtypes and shapes for the frame graph."""
+        tw, th = tiles_of(width, height)
+        return {
+            "tile_count": ("uint16", (th * tw,)),
+            "tile_ids": (self.id_dtype.name, (th * tw, self.tile_max)),
+        }
+
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        margin: float,
+        bounds: cl.Buffer,
+        n_objects: int,
+        out: dict,
+        wait_for=None,
+    ) -> cl.Event:
+        self.kernel.set_args(
+            np.int32(cam.width),
+            np.int32(cam.height),
+            cam.right,
+            cam.up,
+            cam.fwd,
+            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            np.float32(margin),
+            bounds,
+            np.int32(n_objects),
+            np.int32(self.tile_max),
+            out["tile_count"],
+            out["tile_ids"],
+        )
+        tw, th = tiles_of(cam.width, cam.height)
+        gsize = (pad(tw, self.local[0]), pad(th, self.local[1]))
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name="tile_cull", stage="tile_cull", wait_for=wait_for
+        )

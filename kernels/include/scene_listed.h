@@ -1,0 +1,64 @@
+/* scene_listed.h: the scene's distance over one tile's object list (tile_cull.cl), for tracing with TILE_CULL.
+ *
+ * TILE_PARAMS are the extra kernel parameters of a culled build (nothing without TILE_CULL, so the kernel is
+ * unchanged): the tile counts and IDs, the list stride tile_max, and obj_inst (the instance record of each
+ * mesh object, -1 for analytic objects). TILE_LIST_BEGIN declares the list of the 8x8 tile holding pixel
+ * (bx, by): every packet (at most 4x4, aligned) lies inside one tile, so the list is uniform across lanes.
+ * An overflowed tile (count TILE_OVERFLOW) walks all N_OBJECTS objects instead.
+ *
+ * The list is walked in ascending object order with a strict "closer" test, so the distance equals the
+ * unculled union's over the same objects, and ties pick the lowest index as scene_analytic_id does. Each object
+ * is evaluated at one place (the generated switch in scene_analytic_obj), keeping one call site per object.
+ *
+ * Needs: TILE_CULL, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, N_OBJECTS.
+ */
+#ifndef CLSDF_SCENE_LISTED_H
+#define CLSDF_SCENE_LISTED_H
+
+#include "scene_eval.h"
+
+#ifndef TILE_CULL
+#error "build key TILE_CULL missing"
+#endif
+
+#if TILE_CULL
+#define TILE_OVERFLOW 0xFFFF
+#define TILE_PARAMS , __global const ushort *tile_count, __global const obj_id_t *tile_ids, int tile_max, \
+                      __global const int *obj_inst
+
+/* Declares tl_ids, tl_n, tl_all for the tile holding pixel (bx, by); padding work-items get an empty list. */
+#define TILE_LIST_BEGIN(bx, by, width, height)                                                              \
+    const int tl_ok = (bx) < (width) && (by) < (height);                                                    \
+    const int tl_tile = tl_ok ? ((by) / 8) * (((width) + 7) / 8) + (bx) / 8 : 0;                          \
+    const int tl_count = tl_ok ? (int)tile_count[tl_tile] : 0;                                              \
+    const int tl_all = tl_count == TILE_OVERFLOW;                                                           \
+    const int tl_n = tl_all ? N_OBJECTS : tl_count;                                                         \
+    __global const obj_id_t *tl_ids = tile_ids + (size_t)tl_tile * (size_t)tile_max;
+
+inline VF scene_dist_id_listed(V3 p, VI *id, __global const obj_id_t *list, int n, int all,
+                               __global const int *obj_inst, SCENE_PARAMS) {
+    VF d = VF_(MAXFLOAT);
+    VI best = VI_(ID_NONE);
+    for (int k = 0; k < n; ++k) {
+        const int oid = all ? k : (int)list[k];
+        VF di = VF_(MAXFLOAT);
+#if HAS_ANALYTIC
+        di = scene_analytic_obj(p, oid);
+#endif
+#if HAS_MESH
+        const int ii = obj_inst[oid];
+        if (ii >= 0) di = instance_dist(p, inst + ii, atlas, fdesc);
+#endif
+        VI closer = di < d;
+        d = select(d, di, closer);
+        best = select(best, VI_(oid), closer);
+    }
+    *id = best;
+    return d;
+}
+
+#define SCENE_DIST_ID_LISTED(p, id) scene_dist_id_listed(p, id, tl_ids, tl_n, tl_all, obj_inst, SCENE_ARGS)
+#else
+#define TILE_PARAMS
+#endif
+#endif

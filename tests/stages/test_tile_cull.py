@@ -1,0 +1,316 @@
+"""tile_cull: tile lists against a float64 numpy twin of the frustum tests; culled tracing is lossless.
+
+Lossless, stated: the lists leave out only objects that cannot change a G-buffer value (the frustum is widened
+by the hit and normal tolerances), but sphere tracing over fewer objects takes longer steps, so a ray may land
+elsewhere inside the same hit band. Hence, culled against unculled:
+- the same IDs (hit or miss, and which object) everywhere on the random analytic scenes; on the room, up to
+  0.3% of pixels may change ID: rays grazing a silhouette within the hit band, and thin parts of mesh fields
+  (not exact distances) that one step sequence tunnels through (measured 0.05-0.08%);
+- depth within hit_epsilon footprints x t (the hit band; measured up to 0.496 footprints);
+- where the depth is the same (78-91% of hits on the room), the packed normal is bitwise the same; elsewhere
+  normals agree within 0.5 degree at 90% of hits (the rest sit on creases, where half a footprint moves the
+  central differences across an edge: 99th percentile 2-6 degrees on the room).
+A tile that walks all objects (overflow) gives a bitwise identical G-buffer on analytic scenes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pyopencl as cl
+import pytest
+
+from clsdf.render import Renderer
+from clsdf.scene import Scene
+from clsdf.settings import Settings
+from hostsched.camera import camera_frame
+from hostsched.features import FeatureSet
+from hostsched.profile import Profiler
+from hostsched.stages.tile_cull import TILE_OVERFLOW, TileCull, bounds_table, tiles_of
+from tests.conftest import REPO
+from tests.util import scene
+
+GBUF = ("depth", "normal", "id", "steps")
+
+
+# -- float64 twin of kernels/tile_cull.cl ----------------------------------------------------------------
+def _tile_frustums(cam, margin):
+    """(th, tw, 4, 3) corner directions and (th, tw, 4, 3) inward unit plane normals."""
+    r, u, f = (np.asarray(v[:3], np.float64) for v in (cam.right, cam.up, cam.fwd))
+    tw, th = tiles_of(cam.width, cam.height)
+    x0 = np.arange(tw) * 8.0
+    y0 = np.arange(th) * 8.0
+    x1 = np.minimum(x0 + 8, cam.width)
+    y1 = np.minimum(y0 + 8, cam.height)
+    xa, xb = x0 + cam.jitter[0] - margin, x1 + cam.jitter[0] + margin
+    ya, yb = y0 + cam.jitter[1] - margin, y1 + cam.jitter[1] + margin
+
+    def corner(x, y):
+        sx = x * (2.0 / cam.width) - 1.0
+        sy = 1.0 - y * (2.0 / cam.height)
+        return f + sx[..., None] * r + sy[..., None] * u
+
+    X = np.broadcast_to
+    shape = (th, tw)
+    c = np.stack(
+        [
+            corner(X(xa[None], shape), X(ya[:, None], shape)),
+            corner(X(xb[None], shape), X(ya[:, None], shape)),
+            corner(X(xb[None], shape), X(yb[:, None], shape)),
+            corner(X(xa[None], shape), X(yb[:, None], shape)),
+        ],
+        2,
+    )
+    n = np.cross(c, np.roll(c, -1, axis=2))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    mid = c.sum(2, keepdims=True)
+    n = np.where(np.sum(n * mid, -1, keepdims=True) < 0, -n, n)
+    return c, n
+
+
+def reference_lists(cam, margin, centers, axes, halves, grow=0.0):
+    """(th, tw, n) bool: object i meets tile (ty, tx); ``grow`` inflates every box (scene units)."""
+    c, pn = _tile_frustums(cam, margin)
+    n_obj = len(centers)
+    out = np.ones(c.shape[:2] + (n_obj,), bool)
+    for i in range(n_obj):
+        h = halves[i] + grow
+        if not np.all(np.isfinite(h)):
+            continue
+        ctr = centers[i]
+        rad = np.linalg.norm(h)
+        inside = np.all(pn @ ctr >= -rad, -1)
+        ext = np.abs(pn @ axes[i].T) @ h  # (th, tw, 4)
+        inside &= np.all(pn @ ctr + ext >= 0, -1)
+        for k in range(3):
+            pr = c @ axes[i][k]
+            any_pos, any_neg = np.any(pr > 0, -1), np.any(pr < 0, -1)
+            pc = ctr @ axes[i][k]
+            inside &= ~(~any_neg & (pc + h[k] < 0)) & ~(~any_pos & (pc - h[k] > 0))
+        out[..., i] = inside
+    return out
+
+
+def run_tile_cull(dev, cam, margin, centers, axes, halves, tile_max, id_bits=8):
+    feats = FeatureSet(pw=dev.profile.packet, id_bits=id_bits, n_objects=len(centers))
+    stage = TileCull(dev.context, feats, tile_max)
+    tw, th = tiles_of(cam.width, cam.height)
+    count = np.zeros(tw * th, np.uint16)
+    ids = np.zeros((tw * th, tile_max), stage.id_dtype)
+    mf = cl.mem_flags
+    table = bounds_table(centers, axes, halves)
+    bbuf = cl.Buffer(dev.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
+    cbuf = cl.Buffer(dev.context, mf.READ_WRITE, count.nbytes)
+    ibuf = cl.Buffer(dev.context, mf.READ_WRITE, ids.nbytes)
+    stage.enqueue(
+        Profiler(enabled=False),
+        dev.queue,
+        cam,
+        margin,
+        bbuf,
+        len(centers),
+        {"tile_count": cbuf, "tile_ids": ibuf},
+    )
+    cl.enqueue_copy(dev.queue, count, cbuf)
+    cl.enqueue_copy(dev.queue, ids, ibuf)
+    dev.queue.finish()
+    return count.reshape(th, tw), ids.reshape(th, tw, tile_max)
+
+
+def _random_boxes(rng, n, unbounded=()):
+    centers = rng.uniform([-6, -3, -14], [6, 3, 2], (n, 3))
+    axes = np.array([np.linalg.qr(rng.normal(size=(3, 3)))[0] for _ in range(n)])
+    halves = rng.uniform(0.05, 1.5, (n, 3))
+    for i in unbounded:
+        halves[i] = np.inf
+    return centers, axes, halves
+
+
+@pytest.mark.parametrize("size", [(13, 11), (40, 24), (64, 8)])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lists_match_reference(device, size, seed):
+    """Border tiles of sizes that are not multiples of 8 included; jittered camera; one unbounded object."""
+    rng = np.random.default_rng(seed)
+    w, h = size
+    cam = camera_frame([0.3, 0.5, 8.0], [0.0, 0.0, -4.0], [0, 1, 0], 50.0, w, h, jitter=(0.25, -0.3))
+    centers, axes, halves = _random_boxes(rng, 40, unbounded=(7,))
+    centers -= cam.position  # camera-relative, as the renderer gives them
+    margin = 1.5
+    count, ids = run_tile_cull(device, cam, margin, centers, axes, halves, tile_max=40)
+    lo = reference_lists(cam, margin - 0.01, centers, axes, halves, grow=-1e-4)
+    hi = reference_lists(cam, margin + 0.01, centers, axes, halves, grow=1e-4)
+    th, tw = count.shape
+    assert (th, tw) == ((h + 7) // 8, (w + 7) // 8)
+    assert lo.sum() > 0 and (~hi).sum() > 0  # the scene exercises both answers
+    for ty in range(th):
+        for tx in range(tw):
+            n = int(count[ty, tx])
+            got = ids[ty, tx, :n].astype(int)
+            assert np.all(np.diff(got) > 0)  # ascending object order
+            listed = np.zeros(len(centers), bool)
+            listed[got] = True
+            assert listed[7]  # unbounded: always listed
+            assert np.all(listed[lo[ty, tx]]), (ty, tx)
+            assert not np.any(listed & ~hi[ty, tx]), (ty, tx)
+
+
+def test_overflow_flag(device):
+    cam = camera_frame([0, 0, 5.0], [0, 0, 0], [0, 1, 0], 40.0, 16, 8)
+    n = 5
+    centers = np.array([[0.0, 0.0, -5.0 - i] for i in range(n)])
+    axes = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    halves = np.full((n, 3), 3.0)  # every one covers the whole view
+    count, ids = run_tile_cull(device, cam, 1.0, centers, axes, halves, tile_max=4)
+    assert np.all(count == TILE_OVERFLOW)
+    count, ids = run_tile_cull(device, cam, 1.0, centers, axes, halves, tile_max=5)
+    assert np.all(count == 5) and np.all(ids == np.arange(5))
+
+
+def _tiny_spheres(n, spread=0.02):
+    """n objects packed in front of the camera, all inside the first tile's frustum."""
+    rng = np.random.default_rng(3)
+    centers = np.zeros((n, 3))
+    centers[:, :2] = rng.uniform(-spread, spread, (n, 2))
+    centers[:, 2] = -10.0 - rng.uniform(0, 1, n)
+    axes = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    return centers, axes, np.full((n, 3), 0.001)
+
+
+def test_255_objects_one_tile_8bit(device):
+    cam = camera_frame([0, 0, 0.0], [0, 0, -1], [0, 1, 0], 40.0, 8, 8)
+    count, ids = run_tile_cull(device, cam, 0.5, *_tiny_spheres(255), tile_max=255, id_bits=8)
+    assert ids.dtype == np.uint8
+    assert count[0, 0] == 255
+    assert np.array_equal(ids[0, 0], np.arange(255))
+
+
+def test_256_objects_switch_to_16bit(device):
+    sc = scene(
+        [
+            {"shape": {"sphere": {"radius": 0.01}}, "position": [0.0, 0.0, -float(i) * 0.01]}
+            for i in range(256)
+        ]
+    )
+    from clsdf.render import scene_features
+
+    feats = scene_features(sc, Settings(), device)
+    assert feats.id_bits == 16
+    cam = camera_frame([0, 0, 0.0], [0, 0, -1], [0, 1, 0], 40.0, 8, 8)
+    count, ids = run_tile_cull(device, cam, 0.5, *_tiny_spheres(300), tile_max=300, id_bits=16)
+    assert ids.dtype == np.uint16
+    assert count[0, 0] == 300
+    assert np.array_equal(ids[0, 0], np.arange(300))
+
+
+# -- lossless tracing -------------------------------------------------------------------------------------
+def random_scene(seed: int, n: int, w: int, h: int):
+    rng = np.random.default_rng(seed)
+    objs = [{"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 2.0}}}]
+    kinds = [
+        {"sphere": {"radius": 0.6}},
+        {"box": {"size": [1.0, 0.6, 0.8]}},
+        {"torus": {"major": 0.6, "minor": 0.2}},
+        {"round_box": {"size": [0.8, 0.8, 0.5], "radius": 0.1}},
+    ]
+    for i in range(n):
+        objs.append(
+            {
+                "shape": kinds[i % len(kinds)],
+                "position": rng.uniform([-5, -1.5, -8], [5, 2.5, 1]).tolist(),
+                "rotation": rng.uniform(0, 90, 3).tolist(),
+                "scale": float(rng.uniform(0.5, 1.5)),
+            }
+        )
+    return scene(
+        objs,
+        camera={"position": [0.0, 1.0, 7.0], "target": [0.0, 0.0, -2.0], "resolution": [w, h], "fov": 60.0},
+    )
+
+
+def render_levels(sc, dev, **settings):
+    out = {}
+    for lvl in ("deferred", "culled"):
+        r = Renderer(sc, device=dev, settings=Settings.build(overrides={**settings, "accel.level": lvl}))
+        out[lvl] = (r, r.render(GBUF))
+    return out
+
+
+def assert_lossless(out, id_fraction=0.0):
+    """The tolerances of the module docstring; ``id_fraction`` of pixels may change ID (grazing rays)."""
+    (r, fa), (_, fb) = out["deferred"], out["culled"]
+    a, b = fa.aovs, fb.aovs
+    same = a["id"] == b["id"]
+    assert np.mean(~same) <= id_fraction, np.argwhere(~same)[:10]
+    hit = (a["depth"] >= 0) & same
+    assert np.array_equal(a["depth"][same] < 0, b["depth"][same] < 0)
+    fp = r.camera().footprint
+    tol = float(r.settings["trace.hit_epsilon"]) * fp * a["depth"][hit] * 1.05 + 1e-5
+    assert np.all(np.abs(a["depth"][hit] - b["depth"][hit]) <= tol)
+    # The same hit point gives the same normal, bit for bit: the samples see the same nearest objects.
+    eq = hit & (a["depth"] == b["depth"])
+    assert eq.sum() >= 0.5 * hit.sum()
+    assert np.array_equal(fa.raw["normal"][eq], fb.raw["normal"][eq])
+    cosang = np.clip(np.sum(a["normal"][hit] * b["normal"][hit], -1), -1, 1)
+    ang = np.degrees(np.arccos(cosang))
+    assert np.quantile(ang, 0.9) < 0.5, np.quantile(ang, [0.5, 0.9])
+
+
+@pytest.fixture(params=["packet", "scalar"])
+def dev(request, device, scalar_device):
+    return device if request.param == "packet" else scalar_device
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_lossless_random_scene(dev, seed):
+    out = render_levels(random_scene(seed, 24, 45, 29), dev)
+    assert_lossless(out)
+    # Culling really culls here: the average tile lists under half of the objects.
+    r = out["culled"][0]
+    cam = r.camera()
+    from clsdf.accel import object_boxes
+
+    count, _ = run_tile_cull(dev, cam, 2.0, *object_boxes(r.scene, None, r.cam_origin), tile_max=25)
+    assert np.all(count != TILE_OVERFLOW) and count.mean() < 0.5 * 25
+
+
+@pytest.mark.parametrize("size", [(96, 54), (61, 35)])
+def test_lossless_room(device, size):
+    """The talk's scene (analytic hall and props, mesh fields). Trilinear fields are not exact distances, so a
+    different step sequence may tunnel through a thin part or graze a silhouette differently: measured 3 of
+    14400 pixels at 160x90, hence 0.3% of pixels may change ID."""
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    out = {}
+    for lvl in ("deferred", "culled"):
+        r = Renderer(
+            sc,
+            device=device,
+            settings=Settings.build(overrides={"accel.level": lvl}),
+            width=size[0],
+            height=size[1],
+        )
+        out[lvl] = (r, r.render(GBUF))
+    assert_lossless(out, id_fraction=0.003)
+
+
+def test_overflowing_tiles_render_right(dev):
+    """tile_cull.max = 2: nearly every tile overflows and walks all objects: bitwise the unculled frame."""
+    out = render_levels(random_scene(2, 12, 37, 21), dev, **{"tile_cull.max": 2})
+    (_, a), (_, b) = out["deferred"], out["culled"]
+    for k in GBUF:
+        assert np.array_equal(a.raw[k], b.raw[k]), k
+
+
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("packet", [1, 16])
+@pytest.mark.parametrize("tile_max", [3, 64])
+def test_oclgrind_clean(capfd, packet, tile_max):
+    """tile_cull and the culled trace on a tiny frame (two tiles across, the second a border tile)."""
+    from tests.conftest import assert_oclgrind_clean, oclgrind_device
+
+    dev = oclgrind_device(packet)
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    settings = Settings.build(overrides={"accel.level": "culled", "tile_cull.max": tile_max})
+    r = Renderer(sc, device=dev, settings=settings, width=9, height=3)
+    f = r.render(GBUF)
+    dev.queue.finish()
+    assert_oclgrind_clean(capfd.readouterr().err)
+    assert np.all(f.aovs["depth"] > 0)  # a closed hall
