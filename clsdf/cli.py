@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("devices", help="list OpenCL platforms and devices")
     p.add_argument("--device", help="mark the device this spec selects")
     p.set_defaults(func=_cmd_devices)
-    for mod in ("clsdf.bake_cmd",):
+    for mod in ("clsdf.bake_cmd", "clsdf.measure_cmd"):
         try:
             m = importlib.import_module(mod)
         except ImportError:

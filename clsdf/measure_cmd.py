@@ -1,0 +1,428 @@
+"""Measuring commands: error against references, per-stage profiles, and a search for the fastest settings.
+
+clsdf compare A B [--heatmap OUT.png] [--json]
+    A is the reference, B the test: two images of one size (PNG, JPEG, TIFF or EXR). Prints PSNR and FLIP
+    (on sRGB values: EXR colour is encoded first) and, when both are EXRs with AOV channels, depth (relative
+    error), normal angle, ID mismatch and silhouette; writes FLIP's per-pixel error as a heat map
+    (default: B's name with ``_err.png``).
+clsdf render SCENE ... --compare-reference
+    also renders the reference (the ``reference`` preset with float fields at twice the resolution) and the
+    exact ray-intersection G-buffer, and prints the frame's error against both.
+clsdf profile SCENE [--frames N] [--trace OUT.json] [--json]
+    per-stage device times (median over N frames, from OpenCL event timestamps), field samples per pixel
+    and memory per buffer; ``--trace`` writes every enqueue as a Chrome/Perfetto trace.
+clsdf tune SCENE --max-error METRIC=VALUE [...] [--evals N]
+    the fastest settings found whose error on this scene stays within every budget, printed as ``--set``
+    options. Metrics: see ``clsdf.metrics.METRICS`` (``psnr`` is a lower bound, in dB; the rest upper).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from .errors import UserError, choices
+
+# ---- measuring one setting ---------------------------------------------------------------------------------
+
+
+@dataclass
+class Refs:
+    """What a setting is measured against: the exact G-buffer and the ``reference`` preset's image."""
+
+    geometry: object  # clsdf.reference.Reference
+    image: np.ndarray  # (H, W, 3) float32 sRGB-encoded values in [0, 1]
+    footprint: float
+
+
+def _srgb(color: np.ndarray) -> np.ndarray:
+    from .image import linear_to_srgb8
+
+    return linear_to_srgb8(color[..., :3]).astype(np.float32) / 255.0
+
+
+def references(scene, settings, width: int | None, height: int | None, device=None) -> Refs:
+    """Exact G-buffer and reference image for ``scene`` at this size."""
+    from .reference import reference_frame, reference_renderer
+    from .render import Renderer
+
+    r = Renderer(scene, device=device, settings=settings, width=width, height=height)
+    geo = reference_frame(r)
+    img = reference_renderer(r).render(("color",)).color
+    return Refs(geo, _srgb(img), r.camera().footprint)
+
+
+def mesh_cell(renderer) -> float | None:
+    """The finest mesh field cell of the renderer's scene in world units (None without mesh objects)."""
+    fields = getattr(renderer, "fields", {})
+    cells = [float(f.cell) * float(renderer.scene.objects[i].scale) for i, f in fields.items()]
+    return min(cells) if cells else None
+
+
+def measure(
+    scene, settings, width: int | None, height: int | None, refs: Refs, device=None, frames: int = 3
+) -> dict:
+    """Render ``frames`` frames (after one warm-up) and measure the last against ``refs``.
+
+    Returns ``{"ms": median frame ms (sum of stage times), "stages": {stage: median ms}, metric: value, ...,
+    "steps": step histogram}``.
+    """
+    from .render import Renderer
+
+    r = Renderer(scene, device=device, settings=settings, width=width, height=height)
+    aovs = ("color", "depth", "normal", "id", "steps")
+    r.render(aovs)  # warm-up: first-use costs (buffer allocation, lazy kernel set-up) are not the setting's
+    r.profiler.reset()
+    totals = []
+    for _ in range(max(1, frames)):
+        f = r.render(aovs)
+        totals.append(sum(f.timings.values()))
+    out: dict = {"ms": statistics.median(totals), "stages": r.profiler.stage_medians()}
+    out.update(metrics.geometry_metrics(f.aovs, refs.geometry.aovs(), refs.footprint, mesh_cell(r)))
+    out.update(metrics.image_metrics(_srgb(f.color), refs.image))
+    out["steps"] = metrics.step_histogram(f.aovs["steps"], 16, int(r.settings["trace.max_steps"]))
+    return out
+
+
+def within(m: dict, budget: dict[str, float]) -> bool:
+    """Whether measured metrics ``m`` meet every budget (``psnr`` at least, the others at most)."""
+    for k, v in budget.items():
+        x = m.get(k, float("nan"))
+        if math.isnan(x):
+            return False
+        if (x < v) if not metrics.METRICS[k][1] else (x > v):
+            return False
+    return True
+
+
+# ---- the commands ------------------------------------------------------------------------------------------
+
+
+def _color_of(img: np.ndarray, names: list[str], path: Path) -> np.ndarray:
+    idx = [names.index(c) for c in ("R", "G", "B") if c in names]
+    if len(idx) != 3:
+        idx = list(range(min(3, img.shape[2])))
+    c = img[..., idx]
+    if c.shape[2] == 1:
+        c = np.repeat(c, 3, axis=2)
+    return _srgb(c) if path.suffix.lower() == ".exr" else c
+
+
+def _aovs_of(img: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
+    out = {}
+    if "depth" in names:
+        out["depth"] = img[..., names.index("depth")]
+    if all(f"normal.{c}" in names for c in "XYZ"):
+        out["normal"] = np.stack([img[..., names.index(f"normal.{c}")] for c in "XYZ"], -1)
+    if "id" in names:
+        out["id"] = np.rint(img[..., names.index("id")]).astype(np.int64)
+    return out
+
+
+def _cmd_compare(args) -> int:
+    from .image import check_output_path, read_image, write_image
+
+    a_path, b_path = Path(args.reference), Path(args.test)
+    a, an = read_image(a_path)
+    b, bn = read_image(b_path)
+    if a.shape[:2] != b.shape[:2]:
+        raise UserError(
+            f"{b_path}: {b.shape[1]}x{b.shape[0]} pixels but {a_path} has {a.shape[1]}x{a.shape[0]}; "
+            "expected images of one size"
+        )
+    heat = check_output_path(args.heatmap or b_path.with_name(b_path.stem + "_err.png"))
+    ca, cb = _color_of(a, an, a_path), _color_of(b, bn, b_path)
+    m: dict = {"psnr": metrics.psnr(cb, ca)}
+    fmean, fmap = metrics.flip(cb, ca)
+    m["flip"] = fmean
+    ga, gb = _aovs_of(a, an), _aovs_of(b, bn)
+    if "depth" in ga and "depth" in gb:
+        # No camera in an image file: depth error relative to the reference depth (footprint 1 per unit t).
+        g = metrics.geometry_metrics(gb, ga, footprint=1.0)
+        m.update({k.replace("depth_px", "depth_rel"): v for k, v in g.items()})
+    write_image(heat, metrics.heatmap(fmap, vmax=1.0))
+    if args.json:
+        print(json.dumps(m, indent=2))
+    else:
+        print(f"{b_path} against {a_path}:")
+        print(metrics.format_metrics(m))
+        print(f"wrote {heat} (FLIP error, black 0 to white 1)")
+    return 0
+
+
+def _compare_reference(args, render_cmd) -> int:
+    """``clsdf render --compare-reference``: the render, then its error against the references."""
+    if not args.compare_reference:
+        return render_cmd(args)
+    from .cli import _settings
+    from .image import check_output_path, write_image
+    from .render import AOVS, Renderer
+    from .scene import Scene
+
+    out = check_output_path(args.output)
+    aovs = tuple(args.aov) if args.aov else ()
+    for a in aovs:
+        if a not in AOVS or a == "color":
+            raise UserError(
+                f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}"
+            )
+    if aovs and out.suffix.lower() != ".exr":
+        raise UserError(
+            f"{out}: AOVs ({', '.join(aovs)}) need an .exr output; 8-bit formats hold colour only"
+        )
+    scene = Scene.load(args.scene)
+    settings = _settings(args, scene)
+    r = Renderer(scene, device=args.device, settings=settings, width=args.width, height=args.height)
+    refs = references(scene, settings, args.width, args.height, r.device)
+    f = r.render(("color", "depth", "normal", "id", "steps"))
+    write_image(out, f.color, {k: f.aovs[k] for k in aovs})
+    m = metrics.geometry_metrics(f.aovs, refs.geometry.aovs(), refs.footprint, mesh_cell(r))
+    m.update(metrics.image_metrics(_srgb(f.color), refs.image))
+    print(f"wrote {out} ({f.width}x{f.height}); {sum(f.timings.values()):.3f} ms on the device")
+    print("error against the exact G-buffer and the reference preset's image:")
+    print(metrics.format_metrics(m))
+    return 0
+
+
+def _cmd_profile(args) -> int:
+    from .cli import _settings
+    from .render import Renderer
+    from .scene import Scene
+
+    trace = Path(args.trace) if args.trace else None
+    if trace is not None:
+        parent = trace.parent if str(trace.parent) else Path(".")
+        if trace.suffix.lower() != ".json":
+            raise UserError(f"--trace {trace}: expected a .json file name")
+        if not parent.is_dir():
+            raise UserError(f"--trace {trace}: directory '{parent}' does not exist")
+    if args.frames < 1:
+        raise UserError(f"--frames {args.frames}: expected at least 1")
+    scene = Scene.load(args.scene)
+    r = Renderer(
+        scene, device=args.device, settings=_settings(args, scene), width=args.width, height=args.height
+    )
+    r.render(("color", "steps"))  # warm-up
+    r.profiler.reset()
+    steps = []
+    for _ in range(args.frames):
+        f = r.render(("color", "steps", "depth"))
+        steps.append(float(f.aovs["steps"].mean()))
+    info = r.info()
+    n = len(scene.objects)
+    # Estimate: in the deferred tracer every step evaluates every object (the culled level evaluates a tile's
+    # list, so this is its upper bound); shadow, AO and normal samples are not counted.
+    spp = statistics.median(steps) * n
+    buffers = dict(info["buffers"])
+    if info["atlas_bytes"]:
+        buffers["field atlas"] = info["atlas_bytes"]
+    result = {
+        "device": info["device"],
+        "packet": info["packet"],
+        "width": r.width,
+        "height": r.height,
+        "frames": args.frames,
+        "stages": r.profiler.to_json()["stages"],
+        "steps_per_pixel": statistics.median(steps),
+        "objects": n,
+        "field_samples_per_pixel_estimate": spp,
+        "buffers": buffers,
+    }
+    if trace is not None:
+        r.profiler.write_chrome_trace(trace)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    print(
+        f"{scene.path}: {r.width}x{r.height}, {info['device']}, packet {info['packet']}, "
+        f"accel {r.accel_level}"
+    )
+    print(r.profiler.table())
+    print(f"primary steps per pixel: {result['steps_per_pixel']:.2f} (median over frames of the mean)")
+    print(
+        f"field samples per pixel: {spp:.1f} (estimate: steps x {n} objects, each step evaluating every "
+        "object; normal, shadow and AO samples not counted)"
+    )
+    print("memory:")
+    for k, b in buffers.items():
+        print(f"  {k:12s} {b / 1024:10.1f} KiB")
+    print(f"  {'total':12s} {(info['total_bytes'] + info['atlas_bytes']) / 1024:10.1f} KiB (after aliasing)")
+    if trace is not None:
+        print(f"wrote {trace} (open in https://ui.perfetto.dev or chrome://tracing)")
+    return 0
+
+
+# The knobs tune walks, each from its most accurate value to its cheapest; the defaults are in the lists.
+TUNE_SPACE: dict[str, list] = {
+    "trace.max_steps": [250, 160, 112, 80, 56],
+    "trace.hit_epsilon": [0.5, 0.75, 1.0, 1.5, 2.0],
+    "trace.relax": [1.0, 1.2, 1.4],
+    "shadow.divisor": [1, 2, 4],
+    "shadow.max_steps": [64, 48, 32, 16],
+    "ao.divisor": [1, 2, 4],
+    "ao.taps": [4, 3, 2],
+    "ao.dirs": [5, 3],
+}
+
+
+def _budget(items: list[str]) -> dict[str, float]:
+    out = {}
+    for it in items:
+        if "=" not in it:
+            raise UserError(f"--max-error {it!r}: expected METRIC=VALUE, e.g. --max-error depth_px_p99=2")
+        k, v = (s.strip() for s in it.split("=", 1))
+        if k not in metrics.METRICS:
+            raise UserError(f"--max-error {k}: unknown metric; expected one of: {choices(metrics.METRICS)}")
+        try:
+            out[k] = float(v)
+        except ValueError:
+            raise UserError(f"--max-error {k}={v!r}: expected a number") from None
+    return out
+
+
+def tune(
+    scene,
+    budget: dict[str, float],
+    width: int | None,
+    height: int | None,
+    device=None,
+    evals: int = 24,
+    frames: int = 3,
+    log=print,
+) -> tuple[dict, dict, list[dict]]:
+    """Greedy search of :data:`TUNE_SPACE` from the defaults (or the ``reference`` preset when the defaults
+    miss the budget): at each round every knob moves one value cheaper, and the fastest candidate that stays
+    within ``budget`` is taken if it saves at least 3 %; it ends when none does or after ``evals``
+    measurements.
+
+    Returns (best settings diff, its measurement, every measurement as {"settings", "ms", metrics...}).
+    """
+    from .settings import PRESETS, Settings
+
+    base = Settings.build(scene_settings=scene.settings)
+    refs = references(scene, base, width, height, device)
+    history: list[dict] = []
+
+    def run(vals: dict) -> dict:
+        m = measure(scene, Settings({**dict(base), **vals}), width, height, refs, device, frames)
+        history.append({"settings": dict(vals), **{k: v for k, v in m.items() if k != "steps"}})
+        log(f"  {m['ms']:8.2f} ms  {'ok ' if within(m, budget) else 'no '} {_fmt_set(vals) or '(defaults)'}")
+        return m
+
+    cur: dict = {}
+    best = run(cur)
+    if not within(best, budget):
+        cur = dict(PRESETS["reference"])
+        best = run(cur)
+        if not within(best, budget):
+            raise UserError(
+                f"{scene.path}: even the reference preset misses the budget "
+                f"({', '.join(f'{k} = {best[k]:.4g}' for k in budget)})"
+            )
+    while len(history) < evals:
+        cands = []
+        for k, vals in TUNE_SPACE.items():
+            v = cur.get(k, base[k])
+            nxt = next((x for x in vals if _cheaper(k, x, v, vals)), None)
+            if nxt is not None:
+                cands.append({**cur, k: nxt})
+        found = None
+        for c in cands:
+            if len(history) >= evals:
+                break
+            m = run(c)
+            if (
+                within(m, budget)
+                and m["ms"] < 0.97 * best["ms"]
+                and (found is None or m["ms"] < found[1]["ms"])
+            ):
+                found = (c, m)
+        if found is None:
+            break
+        cur, best = found
+    return cur, best, history
+
+
+def _cheaper(k: str, x, v, vals: list) -> bool:
+    """Whether ``x`` comes after the current value ``v`` in the knob's list (v may be off the list)."""
+    if v in vals:
+        return vals.index(x) == vals.index(v) + 1
+    # Off the list (a preset's value): the first listed value cheaper than it, by the list's direction.
+    inc = vals[-1] > vals[0]
+    return (x > v) if inc else (x < v)
+
+
+def _fmt_set(vals: dict) -> str:
+    return " ".join(f"--set {k}={v}" for k, v in sorted(vals.items()))
+
+
+def _cmd_tune(args) -> int:
+    from .scene import Scene
+
+    budget = _budget(args.max_error or [])
+    if not budget:
+        raise UserError("tune: give at least one --max-error METRIC=VALUE, e.g. --max-error depth_px_p99=2")
+    scene = Scene.load(args.scene)
+    goals = [f"{k} {'<=' if metrics.METRICS[k][1] else '>='} {v:g}" for k, v in budget.items()]
+    print(f"tuning {scene.path} for {', '.join(goals)}:")
+    cur, best, hist = tune(scene, budget, args.width, args.height, args.device, args.evals, args.frames)
+    print(
+        f"fastest within the budget: {best['ms']:.2f} ms ({hist[0]['ms']:.2f} ms with the defaults), "
+        + ", ".join(f"{k} = {best[k]:.4g}" for k in budget)
+    )
+    print(_fmt_set(cur) or "(the defaults)")
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``compare``, ``profile`` and ``tune``, and ``--compare-reference`` to ``render``."""
+    from .cli import _add_common
+
+    p = sub.add_parser("compare", help="error of one image against a reference image (PSNR, FLIP, AOVs)")
+    p.add_argument("reference", help="the reference image (PNG, JPEG, TIFF, EXR)")
+    p.add_argument("test", help="the image to measure")
+    p.add_argument("--heatmap", help="where to write the error heat map (default: TEST_err.png beside TEST)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("profile", help="per-stage times, field samples per pixel, memory per buffer")
+    p.add_argument("scene")
+    p.add_argument("--frames", type=int, default=10, help="frames to time after one warm-up (default 10)")
+    p.add_argument("--trace", help="write a Chrome/Perfetto trace of every enqueue to this .json file")
+    p.add_argument("--json", action="store_true")
+    _add_common(p)
+    p.set_defaults(func=_cmd_profile)
+
+    p = sub.add_parser("tune", help="the fastest settings within an error budget, as --set options")
+    p.add_argument("scene")
+    p.add_argument(
+        "--max-error",
+        action="append",
+        metavar="METRIC=VALUE",
+        help=f"an error budget (repeatable); metrics: {', '.join(metrics.METRICS)}",
+    )
+    p.add_argument("--evals", type=int, default=24, help="most settings to measure (default 24)")
+    p.add_argument("--frames", type=int, default=3, help="timed frames per setting (default 3)")
+    p.add_argument("--device", help="PLATFORM:DEVICE, gpu, cpu, or a name")
+    p.add_argument("--width", type=int, help="image width (default: the scene's)")
+    p.add_argument("--height", type=int, help="image height")
+    p.set_defaults(func=_cmd_tune)
+
+    render = sub.choices.get("render")
+    if render is not None:
+        render.add_argument(
+            "--compare-reference",
+            action="store_true",
+            help="also render the reference and print this frame's error against it",
+        )
+        inner = render.get_default("func")
+        render.set_defaults(func=lambda args: _compare_reference(args, inner))
+
+
+__all__ = ["Refs", "TUNE_SPACE", "measure", "references", "register", "tune", "within"]
