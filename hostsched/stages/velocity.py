@@ -148,3 +148,116 @@ class Velocity:
         return prof.kernel(
             queue, self.kernel, gsize, self.local, name="velocity", stage="velocity", wait_for=wait_for
         )
+
+
+class Temporal:
+    """The motion chain as frame-graph passes: ``velocity``, then ``taa`` and ``motion_blur`` when enabled.
+
+    The resolve runs before the blur, so that the history holds unblurred frames. ``frame_state`` is the
+    renderer's callable returning ``(camera, profiler)`` of the frame being enqueued; call :meth:`begin` with
+    this frame's camera and every object's world_from_object before the plan executes, :meth:`end` after.
+
+    Parameters
+    ----------
+    taa : TaaParams or None (off)
+    blur : MotionBlurParams or None (off)
+    """
+
+    def __init__(self, context: cl.Context, features: FeatureSet, taa=None, blur=None, frame_state=None):
+        from hostsched.stages.motion_blur import MotionBlur
+        from hostsched.stages.taa import Taa
+
+        self.context, self.features, self.frame_state = context, features, frame_state
+        self.taa = Taa(context, features, taa) if taa is not None else None
+        self.blur = MotionBlur(context, features, blur) if blur is not None else None
+        self._velocity: Velocity | None = None
+        self.state = MotionState()
+        self.frame = 0  # frames since the last cut: the jitter sequence's position
+        self._prev_cam: CameraFrame | None = None
+        self._table: cl.Buffer | None = None
+        self._n = 0
+
+    @property
+    def active(self) -> bool:
+        """Whether a post-process rewrites the shaded colour (then shade writes ``lit``, not ``color``)."""
+        return self.taa is not None or self.blur is not None
+
+    @property
+    def velocity(self) -> Velocity:
+        if self._velocity is None:  # built on first use: a frame without motion needs no program
+            self._velocity = Velocity(self.context, self.features)
+        return self._velocity
+
+    def jitter(self) -> tuple[float, float]:
+        """This frame's sub-pixel jitter in pixels: Halton (2, 3) with TAA, none without."""
+        if self.taa is None:
+            return 0.0, 0.0
+        from hostsched.stages.taa import jitter
+
+        return jitter(self.frame, self.taa.params.samples)
+
+    def begin(self, cam: CameraFrame, transforms: np.ndarray) -> None:
+        """transforms: (n, 4, 4) float64 world_from_object of this frame."""
+        prev_cam, prev_t = self.state.begin(cam, transforms)
+        self._prev_cam = prev_cam
+        self._n = len(transforms)
+        table = motion_table(transforms, prev_t, cam.position, prev_cam.position)
+        mf = cl.mem_flags  # not Velocity.upload: a frame that does not ask for velocity builds no program
+        self._table = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=table)
+
+    def end(self) -> None:
+        self.state.end()
+        self.frame += 1
+
+    def cut(self, pool) -> None:
+        """A camera cut: forget the previous frame and empty the TAA history held by ``pool``."""
+        from hostsched.graph import GraphError
+        from hostsched.stages.taa import HISTORY
+
+        self.state.cut()
+        self.frame = 0
+        try:
+            pool.reset_persistent([HISTORY])
+        except GraphError:
+            pass  # no history yet
+
+    def add_passes(self, g, width: int, height: int, color_in: str) -> None:
+        """Declare ``velocity`` and its pass, and the post-processes from ``color_in`` to ``color``."""
+        g.resource("velocity", "float32", (height, width, 2))
+        g.add_pass("velocity", reads=("depth", "id"), writes=("velocity",), run=self._run_velocity)
+        prof = _LazyProfiler(self.frame_state)
+        cur = color_in
+        if self.taa is not None:
+            out = "color" if self.blur is None else "taa_out"
+            if out != "color":
+                g.resource(out, "float32", (height, width, 4))
+            self.taa.add_passes(g, width, height, cur, out, prof)
+            cur = out
+        if self.blur is not None:
+            self.blur.add_passes(g, width, height, cur, "color", prof)
+
+    def _run_velocity(self, ctx) -> cl.Event:
+        cam, prof = self.frame_state()
+        if self._table is None:
+            raise RuntimeError("Temporal.begin was not called before the frame")
+        return self.velocity.enqueue(
+            prof,
+            ctx.queue,
+            cam,
+            self._prev_cam,
+            {"depth": ctx.buffer("depth"), "id": ctx.buffer("id")},
+            self._table,
+            self._n,
+            ctx.buffer("velocity"),
+            wait_for=ctx.wait_for,
+        )
+
+
+class _LazyProfiler:
+    """The frame's profiler, looked up when a pass runs (the renderer may replace it between frames)."""
+
+    def __init__(self, frame_state):
+        self._get = frame_state
+
+    def __getattr__(self, name):
+        return getattr(self._get()[1], name)
