@@ -103,3 +103,71 @@ class Culling:
             np.int32(self.stage.tile_max),
             self.obj_inst,
         ]
+
+
+class NaiveLevel:
+    """The naive level of one renderer: a frame graph of one pass (kernels/naive.cl) over every object."""
+
+    def __init__(self, renderer):
+        from hostsched.stages.naive import Naive
+
+        self.r = renderer
+        sc = renderer.scene
+        n = max(1, len(sc.objects))
+        sss = np.zeros(n, np.uint8)
+        for i, o in enumerate(sc.objects):
+            sss[i] = sc.materials[sc.material_index(o.material)].sss is not None
+        bias = np.zeros(n, np.float32)  # as the deferred effects: analytic objects need no start bias
+        mf = cl.mem_flags
+        ctx = renderer.device.context
+        self.obj_sss = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=sss)
+        self.obj_bias = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=bias)
+        self.stage = Naive(ctx, renderer.features, renderer.generated)
+
+    def params(self):
+        from hostsched.stages.naive import NaiveParams
+
+        r, f = self.r, self.r.features
+        shadow = ao = th = None
+        if f.has_shadow or f.has_ao or f.has_sss:  # the effects' settings exist once effects are on
+            from hostsched.stages.effects import effect_config
+
+            cfg = effect_config(r.settings, len(r.scene.lights), bool(f.has_sss))
+            shadow = cfg.shadow if f.has_shadow else None
+            ao = cfg.ao if f.has_ao else None
+            th = cfg.thickness if f.has_sss else None
+        return NaiveParams(trace=r.trace_params(), shade=r.shade_params(), shadow=shadow, ao=ao, thickness=th)
+
+    def graph(self, outputs: tuple[str, ...]):
+        """The plan: resources as the deferred graph's, one pass writing them all."""
+        from hostsched.graph import FrameGraph
+        from hostsched.stages.trace import gbuffer_dtypes
+
+        r = self.r
+        w, h = r.width, r.height
+        dt = gbuffer_dtypes(r.features)
+        g = FrameGraph()
+        g.resource("scene", "uint8", (1,), external=True)
+        for name in ("depth", "normal", "id", "steps"):
+            g.resource(name, dt[name].name, (h, w))
+        g.resource("color", "float32", (h, w, 4))
+        g.add_pass(
+            "naive", reads=("scene",), writes=("depth", "normal", "id", "steps", "color"), run=self._run
+        )
+        return g.compile(tuple(o for o in outputs if o in ("color", "depth", "normal", "id", "steps")))
+
+    def _run(self, ctx) -> cl.Event:
+        r = self.r
+        out = {k: ctx.buffer(k) for k in ("depth", "normal", "id", "steps", "color")}
+        return self.stage.enqueue(
+            r.profiler,
+            ctx.queue,
+            r._cam,
+            self.params(),
+            r.tables,
+            self.obj_sss,
+            self.obj_bias,
+            out,
+            r.scene_args,
+            wait_for=ctx.wait_for,
+        )

@@ -165,6 +165,7 @@ class Renderer:
         self._upload_tables()
         self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
                         if self.accel_level == "culled" else None)
+        self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
 
     # -- scene tables -------------------------------------------------------------------------------------
     def _upload_tables(self) -> None:
@@ -266,6 +267,8 @@ class Renderer:
                            ground=sky.ground)
 
     def graph(self, outputs: tuple[str, ...]):
+        if self.naive is not None:  # accel.level = naive: one kernel for the whole frame
+            return self.naive.graph(outputs)
         w, h = self.width, self.height
         dt = gbuffer_dtypes(self.features)
         g = FrameGraph()

@@ -40,8 +40,9 @@ SPEC: dict[str, Knob] = {
     "shade.attenuation": Knob(float, 0.0005, 0.0, 1e6, "light falloff: 1 / (1 + attenuation x distance^2)"),
     "shade.exposure": Knob(float, 1.0, 1e-6, 1e6, "linear scale before sRGB encoding"),
     # Accelerations (issue 5): the talk's ladder, cumulative; the lossless ones never change the image.
-    "accel.level": Knob(("deferred", "culled"), "deferred", lossy=False,
-                        doc="deferred: all objects everywhere; culled: + per-8x8-tile object lists"),
+    "accel.level": Knob(("naive", "deferred", "culled"), "deferred", lossy=False,
+                        doc="naive: one kernel per frame; deferred: the stages over all objects; culled: "
+                        "+ per-8x8-tile object lists"),
     "tile_cull.max": Knob(int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects",
                           lossy=False),
 }

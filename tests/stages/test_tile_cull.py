@@ -202,9 +202,9 @@ def test_256_objects_switch_to_16bit(device):
 
 
 # -- lossless tracing -------------------------------------------------------------------------------------
-def random_scene(seed: int, n: int, w: int, h: int):
+def random_scene(seed: int, n: int, w: int, h: int, lights: list[dict] | None = None):
     rng = np.random.default_rng(seed)
-    objs = [{"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 2.0}}}]
+    objs = [{"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": -2.0}}}]  # the floor y = -2
     kinds = [
         {"sphere": {"radius": 0.6}},
         {"box": {"size": [1.0, 0.6, 0.8]}},
@@ -223,6 +223,7 @@ def random_scene(seed: int, n: int, w: int, h: int):
     return scene(
         objs,
         camera={"position": [0.0, 1.0, 7.0], "target": [0.0, 0.0, -2.0], "resolution": [w, h], "fov": 60.0},
+        lights=lights,
     )
 
 
@@ -262,6 +263,8 @@ def dev(request, device, scalar_device):
 @pytest.mark.parametrize("seed", [0, 1])
 def test_lossless_random_scene(dev, seed):
     out = render_levels(random_scene(seed, 24, 45, 29), dev)
+    hits = np.mean(out["deferred"][1].aovs["depth"] > 0)
+    assert 0.2 < hits < 0.95, hits  # objects, floor and sky
     assert_lossless(out)
     # Culling really culls here: the average tile lists under half of the objects.
     r = out["culled"][0]
@@ -292,11 +295,21 @@ def test_lossless_room(device, size):
 
 
 def test_overflowing_tiles_render_right(dev):
-    """tile_cull.max = 2: nearly every tile overflows and walks all objects: bitwise the unculled frame."""
+    """tile_cull.max = 2: most tiles overflow and walk all objects, bitwise as the unculled frame there."""
+    from clsdf.accel import object_boxes
+    from hostsched.stages.tile_cull import cull_margin
+
     out = render_levels(random_scene(2, 12, 37, 21), dev, **{"tile_cull.max": 2})
-    (_, a), (_, b) = out["deferred"], out["culled"]
+    (r, a), (_, b) = out["deferred"], out["culled"]
+    cam = r.camera()
+    tp = r.trace_params()
+    margin = cull_margin(cam, tp.hit_epsilon, tp.normal_epsilon)
+    count, _ = run_tile_cull(dev, cam, margin, *object_boxes(r.scene, None, r.cam_origin), tile_max=2)
+    over = np.repeat(np.repeat(count == TILE_OVERFLOW, 8, 0), 8, 1)[: cam.height, : cam.width]
+    assert 0.3 < over.mean() < 1.0, over.mean()
     for k in GBUF:
-        assert np.array_equal(a.raw[k], b.raw[k]), k
+        assert np.array_equal(a.raw[k][over], b.raw[k][over]), k
+    assert_lossless(out)
 
 
 @pytest.mark.oclgrind

@@ -1,0 +1,353 @@
+/* naive.cl: the whole frame per pixel in one kernel, the talk's "single shader": the baseline of the ladder.
+ *
+ * Reads:  the scene (generated analytic code, mesh atlas and instances: every object, no culling, no world
+ *         field), per-object material index, SSS flag and start bias, materials, point lights, sky, AO tap
+ *         directions
+ * Writes: depth, normal, id, steps (as trace.cl) and colour (float4, linear, exposure applied; as shade.cl)
+ * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (platform.h), padded to the work-group size;
+ *         out-of-image lanes are masked.
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, HAS_SHADOW,
+ *         HAS_AO, HAS_SSS
+ *
+ * Every effect runs at full resolution with no undersampling and float factors (no 8-bit packing). The math is
+ * that of the deferred stages, written again here because they keep it inside their kernels (no shared
+ * header yet): the march of trace.cl (with its normal samples), the SSS thickness of thickness.cl, the AO taps
+ * of ao.cl, the soft shadow of shadow.cl toward each light, the shading of shade.cl. The normal that the
+ * effects and shading use goes through the G-buffer's octahedral packing, as in the deferred path, so the two
+ * paths differ only by undersampling, 8-bit factors and culling lists.
+ *
+ * Single call site: the phases (trace, thickness, AO, one shadow per light) are steps of one loop with a
+ * packet-uniform phase, and the scene's distance is evaluated at one place.
+ */
+#include "platform.h"
+#include "features.h"
+#include "gbuffer.h"
+#include "scene_eval.h"
+
+#define NAIVE_MAX_LIGHTS 8
+
+#if NORMAL_TETRA
+#define N_NORMAL 4
+inline V3 normal_dir(VI k) {
+    VF sx = select(VF_(-1.0f), VF_(1.0f), (k == 0) | (k == 3));
+    VF sy = select(VF_(-1.0f), VF_(1.0f), k >= 2);
+    VF sz = select(VF_(-1.0f), VF_(1.0f), (k == 1) | (k == 3));
+    return v3(sx, sy, sz);
+}
+#else
+#define N_NORMAL 6
+inline V3 normal_dir(VI k) {
+    VF sgn = select(VF_(-1.0f), VF_(1.0f), (k & 1) == 0);
+    VI axis = k >> 1;
+    return v3(select(VF_(0.0f), sgn, axis == 0), select(VF_(0.0f), sgn, axis == 1),
+              select(VF_(0.0f), sgn, axis == 2));
+}
+#endif
+
+typedef struct {
+    float4 albedo_ks;
+    float4 spec_sss;
+    float4 sss_color_power;
+    float4 sss_scale;
+} Material;
+
+typedef struct {
+    float4 pos_radius;
+    float4 color_shadow;
+} Light;
+
+inline float3 sky_color(float3 d, float4 zen, float4 hor, float4 gnd) {
+    float y = d.y;
+    if (y >= 0.0f) return mix(hor.xyz, zen.xyz, sqrt(y));
+    return mix(hor.xyz, gnd.xyz, sqrt(-y));
+}
+
+#define PH_TRACE 0
+#define PH_SSS 1
+#define PH_AO 2
+#define PH_SHADOW 3
+#define PH_DONE 4
+
+/* tp, np_: as trace.cl. shp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the
+ * light (shadow.cl). ap: x radius, y start offset per unit t, z strength (ao.cl). thp: x max thickness, y start
+ * offset per unit t (thickness.cl). sp: x ambient, y attenuation, z exposure (shade.cl). */
+__kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
+                    int max_steps, float4 shp, int shadow_steps, float4 ap, int taps,
+                    __global const float4 *dirs, int n_dirs, float4 thp, int sss_steps, float4 sp, float4 zen,
+                    float4 hor, float4 gnd, __global const ushort *obj_material,
+                    __global const Material *materials, __global const Light *lights, int n_lights,
+                    __global const uchar *obj_sss, __global const float *obj_bias, __global float *depth,
+                    __global uint *normal, __global obj_id_t *ids, __global ushort *steps,
+                    __global float4 *color, SCENE_PARAMS) {
+    const int bx = (int)get_global_id(0) * TILE_W;
+    const int by = (int)get_global_id(1) * TILE_H;
+    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
+    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
+    VI active = (lx < width) & (ly < height);
+
+    VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
+    VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
+    V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                        fwd.z + sx * right.z + sy * up.z));
+
+    /* Trace state (trace.cl). */
+    const float eps_hit = tp.x, eps_fb = tp.y, t_far = tp.z;
+    VI marching = active, sampling = VI_(0), phase_n = VI_(0), hit = VI_(0), nsteps = VI_(0);
+    VF t = VF_(0.0f), best_t = VF_(0.0f), best_r = VF_(MAXFLOAT), h = VF_(0.0f);
+    VI best_id = VI_(ID_NONE), id = VI_(ID_NONE);
+    V3 g = v3s(0.0f, 0.0f, 0.0f);
+#if RELAX
+    VF omega = VF_(tp.w), prev_r = VF_(0.0f), prev_step = VF_(0.0f);
+#endif
+    const int max_iter = max_steps + N_NORMAL;
+    int trace_i = 0;
+
+    /* Surface, after the trace. */
+    V3 n = v3s(0.0f, 0.0f, 1.0f);
+    VF bias = VF_(0.0f);
+    /* Effects. */
+    VI run = VI_(0);
+    VF s = VF_(0.0f), res = VF_(1.0f), ph = VF_(1e20f), dist = VF_(0.0f), clamp_h = VF_(0.0f), eps_in = VF_(0.0f);
+    V3 start = v3s(0.0f, 0.0f, 0.0f), l = v3s(0.0f, 0.0f, 0.0f), tu = v3s(0.0f, 0.0f, 0.0f);
+    V3 tv = v3s(0.0f, 0.0f, 0.0f);
+    VF thick = VF_(0.0f), occ = VF_(0.0f), ao_f = VF_(1.0f), off = VF_(0.0f);
+    VF vis[NAIVE_MAX_LIGHTS];
+    VI want = VI_(0);
+    float wsum = 0.0f, w = 1.0f;
+    int it = 0, light = 0;
+    const int n_ao = taps * n_dirs;
+    int phase = PH_TRACE;
+
+    for (;;) {
+        /* Advance past phases that are finished (or compiled out). */
+        if (phase == PH_TRACE && (!VANY(marching | sampling) || trace_i >= max_iter)) {
+            VF len2 = v3_dot(g, g);
+            VI degenerate = !(len2 > 1e-30f);
+            n = v3_select(v3_scale(g, 1.0f / vsqrt(vmax(len2, VF_(1e-30f)))), v3_scalef(dir, -1.0f), degenerate);
+            for (int q = 0; q < PW; ++q) {
+                if (!LANEI(hit, q)) continue;
+                /* What the deferred stages read back: the packed normal, the object's bias and SSS flag. */
+                const float3 nq = oct_decode(oct_encode((float3)(LANE(n.x, q), LANE(n.y, q), LANE(n.z, q))));
+                LANE(n.x, q) = nq.x;
+                LANE(n.y, q) = nq.y;
+                LANE(n.z, q) = nq.z;
+                const int oid = LANEI(id, q);
+                LANE(bias, q) = obj_bias[oid];
+                LANEI(want, q) = obj_sss[oid] ? -1 : 0;
+            }
+#if PW == 1
+            want = want != 0;
+#endif
+            hit &= active;
+            phase = PH_SSS;
+            it = 0;
+#if HAS_SSS
+            off = VF_(thp.y) * t + bias;
+            eps_in = 0.1f * off;
+            s = off;
+            run = hit & want;
+#else
+            run = VI_(0);
+#endif
+        }
+        if (phase == PH_SSS && (!VANY(run) || it >= sss_steps)) {
+#if HAS_SSS
+            thick = select(VF_(0.0f), vclamp(s * (1.0f / thp.x), 0.0f, 1.0f) * thp.x, hit & want);
+#endif
+            phase = PH_AO;
+            it = 0;
+#if HAS_AO
+            off = VF_(ap.y) * t + bias;
+            start = v3_add(v3_scale(dir, t), v3_scale(n, off));
+            const VF sg = vsign(n.z);
+            const VF a = -1.0f / (sg + n.z);
+            const VF b = n.x * n.y * a;
+            tu = v3(1.0f + sg * n.x * n.x * a, sg * b, -sg * n.x);
+            tv = v3(b, sg + n.y * n.y * a, -n.y);
+            wsum = 0.0f;
+            w = 1.0f;
+            for (int i = 0; i < taps; ++i) {
+                wsum += w;
+                w *= 0.75f;
+            }
+            occ = VF_(0.0f);
+            if (!VANY(hit)) it = n_ao;
+#else
+            it = n_ao;
+#endif
+        }
+        if (phase == PH_AO && it >= n_ao) {
+#if HAS_AO
+            ao_f = select(VF_(1.0f), vclamp(1.0f - occ * (ap.z / ((float)n_dirs * wsum)), 0.0f, 1.0f), hit);
+#endif
+            phase = PH_SHADOW;
+            light = -1;
+            run = VI_(0);
+            it = 0;
+        }
+        while (phase == PH_SHADOW && (!VANY(run) || it >= shadow_steps)) {
+            if (light >= 0) vis[light] = select(VF_(1.0f), vclamp(res, 0.0f, 1.0f), hit);
+            ++light;
+            if (light >= n_lights || light >= NAIVE_MAX_LIGHTS) {
+                phase = PH_DONE;
+                break;
+            }
+            vis[light] = VF_(1.0f);
+#if HAS_SHADOW
+            res = VF_(1.0f);
+            if (lights[light].color_shadow.w < 0.0f) continue; /* this light casts no shadow */
+            const float4 lp = lights[light].pos_radius;
+            off = VF_(shp.y) * t + bias;
+            start = v3_add(v3_scale(dir, t), v3_scale(n, off));
+            const V3 tl = v3(VF_(lp.x) - start.x, VF_(lp.y) - start.y, VF_(lp.z) - start.z);
+            dist = v3_len(tl);
+            l = v3_scale(tl, 1.0f / vmax(dist, VF_(1e-30f)));
+            clamp_h = VF_(shp.z) * dist;
+            res = VF_(1.0f);
+            ph = VF_(1e20f);
+            s = VF_(0.0f);
+            run = hit;
+            it = 0;
+#endif
+        }
+        if (phase == PH_DONE) break;
+
+        /* The point to evaluate in this phase. */
+        V3 nd = normal_dir(phase_n - 1);
+        V3 p;
+        if (phase == PH_TRACE) {
+            VF hs = select(VF_(0.0f), h, sampling);
+            p = v3(dir.x * t + nd.x * hs, dir.y * t + nd.y * hs, dir.z * t + nd.z * hs);
+        } else if (phase == PH_SSS) {
+            p = v3_scale(dir, t + s);
+        } else if (phase == PH_AO) {
+            const int j = it / taps, i = it - j * taps;
+            const float4 dj = dirs[j];
+            const float hh = ap.x * (float)(i + 1) / (float)taps;
+            p = v3(start.x + (tu.x * dj.x + tv.x * dj.y + n.x * dj.z) * hh,
+                   start.y + (tu.y * dj.x + tv.y * dj.y + n.y * dj.z) * hh,
+                   start.z + (tu.z * dj.x + tv.z * dj.y + n.z * dj.z) * hh);
+        } else {
+            p = v3_add(start, v3_scale(l, s));
+        }
+        VI did;
+        VF d = scene_dist_id(p, &did, SCENE_ARGS);
+
+        if (phase == PH_TRACE) {
+            ++trace_i;
+            g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);
+            phase_n = select(phase_n, phase_n + 1, sampling);
+            sampling &= phase_n <= N_NORMAL;
+            nsteps += select(VI_(0), VI_(1), marching);
+            VF ad = vabs(d);
+#if RELAX
+            VI fail = marching & (omega > 1.0f) & (ad + prev_r < prev_step);
+            t = select(t, t - prev_step, fail);
+            omega = select(omega, VF_(1.0f), fail);
+            VI ok = marching & !fail;
+#else
+            VI ok = marching;
+#endif
+            VI hnow = ok & (d < eps_hit * t);
+            VF ratio = ad / vmax(t, VF_(1e-30f));
+            VI better = ok & (ratio < best_r);
+            best_r = select(best_r, ratio, better);
+            best_t = select(best_t, t, better);
+            best_id = select(best_id, did, better);
+            VI go = ok & !hnow;
+#if RELAX
+            VF step = d * omega;
+            prev_r = select(prev_r, ad, go);
+            prev_step = select(prev_step, step, go);
+            t = select(t, t + step, go);
+#else
+            t = select(t, t + d, go);
+#endif
+            VI out_far = go & (t >= t_far);
+            VI exhausted = marching & !hnow & !out_far & (nsteps >= max_steps);
+            VI fb = exhausted & (best_r < eps_fb);
+            t = select(t, best_t, fb);
+            VI newhit = hnow | fb;
+            id = select(id, select(best_id, did, hnow), newhit);
+            hit |= newhit;
+            marching &= !(newhit | out_far | exhausted);
+            h = select(h, vmax(t * np_.x, VF_(np_.y)), newhit);
+            phase_n = select(phase_n, VI_(1), newhit);
+            sampling |= newhit;
+        } else if (phase == PH_SSS) {
+            VI exited = d > -eps_in;
+            run &= !exited;
+            s = select(s, s + vmax(-d, eps_in), run);
+            run &= s < thp.x;
+            ++it;
+        } else if (phase == PH_AO) {
+            const int j = it / taps, i = it - j * taps;
+            if (i == 0) w = 1.0f;
+            const float hc = ap.x * (float)(i + 1) / (float)taps * dirs[j].z;
+            occ += w * vclamp((off + hc - d) * (1.0f / hc), 0.0f, 1.0f);
+            w *= 0.75f;
+            ++it;
+        } else {
+            VF hh = vmin(d, clamp_h);
+            VF y = hh * hh / (2.0f * ph);
+            VI circle = y < hh;
+            VF dd = select(hh, vsqrt(vmax(hh * hh - y * y, VF_(0.0f))), circle);
+            VF along = select(s, s - y, circle);
+            VF r = select(shp.x * dd / vmax(along, VF_(1e-30f)), VF_(0.0f), hh <= 0.0f);
+            res = select(res, vmin(res, r), run);
+            ph = select(ph, hh, run);
+            s = select(s, s + hh, run);
+            run &= (res > 1e-3f) & (s < dist);
+            ++it;
+        }
+    }
+
+    /* Shading, per lane (shade.cl). */
+    const float ambient = sp.x, atten = sp.y, exposure = sp.z;
+    for (int q = 0; q < PW; ++q) {
+        const int px = bx + q % TILE_W, py = by + q / TILE_W;
+        if (px >= width || py >= height) continue;
+        const int o = py * width + px;
+        const int hl = LANEI(hit, q) != 0;
+        const float tq = LANE(t, q);
+        const float3 v = (float3)(LANE(dir.x, q), LANE(dir.y, q), LANE(dir.z, q));
+        const float3 nq = (float3)(LANE(n.x, q), LANE(n.y, q), LANE(n.z, q));
+        depth[o] = hl ? tq : -1.0f;
+        normal[o] = hl ? oct_encode(nq) : 0u;
+        ids[o] = hl ? (obj_id_t)LANEI(id, q) : (obj_id_t)ID_NONE;
+        const int st = LANEI(nsteps, q);
+        steps[o] = (ushort)(st < 65535 ? st : 65535);
+        if (!hl) {
+            color[o] = (float4)(sky_color(v, zen, hor, gnd) * exposure, 0.0f);
+            continue;
+        }
+        const float3 pp = v * tq;
+        __global const Material *m = materials + obj_material[LANEI(id, q)];
+        const float3 albedo = m->albedo_ks.xyz;
+        float3 c = albedo * sky_color(nq, zen, hor, gnd) * ambient * LANE(ao_f, q);
+        for (int i = 0; i < n_lights; ++i) {
+            __global const Light *L = lights + i;
+            float3 tl = L->pos_radius.xyz - pp;
+            float dist2 = dot(tl, tl);
+            float3 ld = tl * rsqrt(fmax(dist2, 1e-30f));
+            float3 radiance = L->color_shadow.xyz / (1.0f + atten * dist2);
+            float vs = i < NAIVE_MAX_LIGHTS ? LANE(vis[i], q) : 1.0f;
+            float ndl = dot(nq, ld);
+            if (ndl > 0.0f) {
+                float3 hv = normalize(ld - v);
+                float spec = m->albedo_ks.w * pow(fmax(dot(nq, hv), 0.0f), m->spec_sss.x);
+                c += (albedo * ndl + spec) * radiance * vs;
+            }
+#if HAS_SSS
+            if (m->spec_sss.y > 0.0f) {
+                float th = LANE(thick, q);
+                float3 lt = ld + nq * m->spec_sss.w;
+                float vdl = clamp(dot(-v, -lt), 0.0f, 1.0f);
+                float tr = pow(vdl, m->sss_color_power.w) * m->sss_scale.x * exp(-m->spec_sss.z * th);
+                c += albedo * m->sss_color_power.xyz * tr * radiance;
+            }
+#endif
+        }
+        color[o] = (float4)(c * exposure, 1.0f);
+    }
+}
