@@ -327,3 +327,18 @@ def test_oclgrind_clean(capfd, packet, tile_max):
     dev.queue.finish()
     assert_oclgrind_clean(capfd.readouterr().err)
     assert np.all(f.aovs["depth"] > 0)  # a closed hall
+
+
+def test_cli_accel(tmp_path, capsys):
+    """--accel sets accel.level; a bad level is one line naming the choices, exit 2, nothing written."""
+    from clsdf.cli import main
+
+    room = str(REPO / "scenes" / "room.toml")
+    bad = tmp_path / "bad.png"
+    assert main(["render", room, "--accel", "cullled", "-o", str(bad), "--width", "8", "--height", "8"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "--accel cullled" in err and "naive, deferred, culled" in err
+    assert not bad.exists()
+    out = tmp_path / "culled.png"
+    assert main(["render", room, "--accel", "culled", "-o", str(out), "--width", "16", "--height", "9"]) == 0
+    assert out.stat().st_size > 0
