@@ -2,7 +2,7 @@
 
     clsdf render SCENE [-o OUT] [--width W --height H] [--device D] [--preset P] [--accel LEVEL]
                  [--set key=value ...]
-                 [--aov NAME ...] [--profile]
+                 [--aov NAME ...] [--profile] [--frames A:B  (-o out_####.png|exr or out.mp4)]
     clsdf info SCENE [--device D]       what the scene needs: primitives, stages, build options, buffers
     clsdf devices [--device D]          platforms and devices; '*' marks the one that would be used
     clsdf bake MESH -o FIELD.npz ...    bake a mesh into a distance field (see clsdf bake --help)
@@ -40,6 +40,11 @@ def _cmd_render(args) -> int:
     from .image import check_output_path, write_image
     from .render import AOVS, Renderer
     from .scene import Scene
+
+    if args.frames is not None:  # a sequence: clsdf/sequence.py
+        from .sequence import cli_render
+
+        return cli_render(args, _settings)
 
     out = check_output_path(args.output)
     aovs = tuple(args.aov) if args.aov else ()
@@ -124,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="out.png", help="output image: .png .jpg .tif (8-bit) or .exr")
     p.add_argument("--aov", action="append", help="extra EXR channel: depth, normal, id, steps (repeatable)")
     p.add_argument("--profile", action="store_true", help="print per-stage times from OpenCL events")
+    p.add_argument("--frames", metavar="A:B", help="render frames A to B (inclusive) of an animated scene to "
+                   "-o out_####.png|exr (# is the frame number; finished frames are skipped) or out.mp4")
     _add_common(p)
     p.set_defaults(func=_cmd_render)
     p = sub.add_parser("info", help="what a scene needs: primitives, stages, build options, buffers")

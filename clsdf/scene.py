@@ -15,6 +15,9 @@ reported with the nearest valid name::
                         field = { resolution = 64 (8..1024) | cell = S (> 0), border = 3 (1..16),
                                   precision = "half" | "float" }
     [sky]               zenith, horizon, ground: colours (>= 0)
+    [timeline]          fps = 24 (> 0); frames = [first, last] (integers); camera = [ KEY, ... ]: the
+                        camera's keyframes; objects have theirs in animation = [ KEY, ... ]
+                        (KEY = { frame = F, position, ..., interpolation }: see clsdf.animation)
     [settings]          renderer settings, kept raw as dotted keys ("trace.max_steps");
                         clsdf.settings checks them
 
@@ -38,6 +41,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from clsdf.animation import Timeline, parse_keys, parse_timeline
 from clsdf.errors import choices, nearest
 from clsdf.scene_check import (
     Ctx,
@@ -87,12 +91,12 @@ MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".off", ".ply", ".stl")
 PRECISIONS = ("half", "float")
 DEFAULT_FIELD_RESOLUTION = 64
 
-_TOP = ("camera", "lights", "materials", "objects", "settings", "sky")
+_TOP = ("camera", "lights", "materials", "objects", "settings", "sky", "timeline")
 _CAMERA = ("fov", "position", "resolution", "target", "up")
 _LIGHT = ("color", "intensity", "position", "radius")
 _MATERIAL = ("color", "specular", "specular_strength", "sss")
 _SSS = ("color", "density", "distortion", "power", "scale")
-_OBJECT = ("field", "material", "mesh", "name", "position", "rotation", "scale", "shape")
+_OBJECT = ("animation", "field", "material", "mesh", "name", "position", "rotation", "scale", "shape")
 _FIELD = ("border", "cell", "precision", "resolution")
 _SKY = ("ground", "horizon", "zenith")
 _SETTING_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
@@ -109,6 +113,7 @@ class Camera:
     up: Vec3
     fov: float
     resolution: tuple[int, int]
+    animation: tuple = ()  # clsdf.animation.Key, in frame order
 
 
 @dataclass(frozen=True)
@@ -168,6 +173,7 @@ class Object:
     shape: Shape | None
     mesh: MeshRef | None
     place: str
+    animation: tuple = ()  # clsdf.animation.Key, in frame order
 
 
 @dataclass(frozen=True)
@@ -194,6 +200,7 @@ class Scene:
     objects: tuple[Object, ...]
     sky: Sky = Sky()
     settings: tuple[tuple[str, object], ...] = ()
+    timeline: Timeline | None = None  # [timeline]: frame rate and range (clsdf.animation)
 
     def material_index(self, name: str) -> int:
         """Index of material ``name`` in :attr:`materials`; ``KeyError`` if there is none."""
@@ -243,9 +250,10 @@ class Scene:
     def with_camera(self, **changes: Any) -> Scene:
         """A copy with camera fields replaced (``resolution=(w, h)`` for --width/--height), checked again."""
         cam = dataclasses.replace(self.camera, **changes)
-        fields = {f.name: getattr(cam, f.name) for f in dataclasses.fields(cam)}
+        fields = {f.name: getattr(cam, f.name) for f in dataclasses.fields(cam) if f.name != "animation"}
         ctx = Ctx("<scene>" if self.path is None else str(self.path), None)
-        return dataclasses.replace(self, camera=_camera(ctx, fields, ("camera",)))
+        checked = dataclasses.replace(_camera(ctx, fields, ("camera",)), animation=cam.animation)
+        return dataclasses.replace(self, camera=checked)
 
 
 # -- reading the file -----------------------------------------------------------------------------------
@@ -323,7 +331,11 @@ def _scene(ctx: Ctx, data: Any, path: Path | None) -> Scene:
     _unique_names(ctx, objects)
     sky = _sky(ctx, d["sky"], ("sky",)) if "sky" in d else Sky()
     settings = _settings(ctx, d["settings"]) if "settings" in d else ()
-    return Scene(path, camera, lights, materials, objects, sky, settings)
+    timeline = None
+    if "timeline" in d:
+        timeline, cam_keys = parse_timeline(ctx, d["timeline"], ("timeline",))
+        camera = dataclasses.replace(camera, animation=cam_keys)
+    return Scene(path, camera, lights, materials, objects, sky, settings, timeline)
 
 
 def _array_of_tables(ctx: Ctx, d: dict[str, Any], key: str, limit: int) -> list[Any] | tuple[Any, ...]:
@@ -458,6 +470,7 @@ def _object(ctx: Ctx, v: Any, i: int, materials: tuple[Material, ...], base: Pat
         shape,
         mesh,
         f"objects[{i}]",
+        parse_keys(ctx, d["animation"], p + ("animation",), camera=False) if "animation" in d else (),
     )
 
 

@@ -45,6 +45,16 @@ SPEC: dict[str, Knob] = {
                         "+ per-8x8-tile object lists"),
     "tile_cull.max": Knob(int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects",
                           lossy=False),
+    # Motion (issue 9): temporal anti-aliasing and motion blur, both post-processes over the velocity buffer.
+    "taa.enabled": Knob(int, 0, 0, 1, "temporal anti-aliasing: jittered frames resolved against their history"),
+    "taa.feedback": Knob(float, 0.1, 0.01, 1.0, "TAA: weight of the current frame once the history is full"),
+    "taa.mode": Knob(("clamp", "clip"), "clip", doc="TAA history limit in YCoCg: min/max clamp or variance clip"),
+    "taa.gamma": Knob(float, 1.0, 0.1, 8.0, "TAA clip: box half-size in standard deviations of the 3x3"),
+    "taa.samples": Knob(int, 16, 1, 1024, "TAA: length of the Halton (2, 3) jitter cycle"),
+    "motion_blur.enabled": Knob(int, 0, 0, 1, "motion blur from the velocity buffer (object and camera motion)"),
+    "motion_blur.shutter": Knob(float, 0.5, 0.0, 4.0, "motion blur: exposure in frames (0.5: 180 degrees)"),
+    "motion_blur.samples": Knob(int, 16, 1, 256, "motion blur: time samples per pixel"),
+    "motion_blur.tile": Knob(int, 16, 1, 256, "motion blur: velocity tile in pixels; blurs stop at twice this"),
 }
 
 PRESETS: dict[str, dict[str, object]] = {

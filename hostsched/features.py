@@ -31,6 +31,8 @@ class FeatureSet:
     has_ao : ambient occlusion is on
     n_objects : number of objects (sizes loops that the compiler may unroll)
     tile_cull : trace evaluates only its 8x8 tile's object list (tile_cull stage; lossless)
+    taa : temporal anti-aliasing resolves the frame (taa stage; jittered projection)
+    motion_blur : motion blur from the velocity buffer (motion_blur stage)
     """
 
     pw: int = 1
@@ -46,6 +48,8 @@ class FeatureSet:
     has_ao: int = 0
     n_objects: int = 0
     tile_cull: int = 0
+    taa: int = 0
+    motion_blur: int = 0
 
     def __post_init__(self) -> None:
         if self.pw not in (1, 4, 8, 16):

@@ -38,6 +38,12 @@
 #ifndef TILE_CULL
 #error "build key TILE_CULL missing"
 #endif
+#ifndef TAA
+#error "build key TAA missing"
+#endif
+#ifndef MOTION_BLUR
+#error "build key MOTION_BLUR missing"
+#endif
 #ifndef N_OBJECTS
 #error "build key N_OBJECTS missing"
 #endif

@@ -1,0 +1,207 @@
+"""Image sequences: ``clsdf render SCENE --frames A:B -o out_####.png`` (or ``.exr``, or ``.mp4``).
+
+Each frame places the scene's animated objects and camera (clsdf.animation) and renders with one renderer, so
+velocity, TAA history and motion blur carry over from frame to frame. Every image is written atomically (to a
+temporary file in the same directory, then renamed), so an existing output file is a finished frame: a second
+run with the same arguments skips them and renders only the rest, with the same files as one straight run. To
+get there it re-renders, without writing, what the next frame depends on: the frame just before it (its
+velocity), or, with TAA on, every frame before it since the start of the range (the history is a running
+blend of all of them).
+
+An ``.mp4`` output (the ``imageio-ffmpeg`` package) encodes the frames as H.264 in one go and is not
+resumable.
+A progress bar goes to stderr.
+"""
+
+from __future__ import annotations
+
+import re
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from .errors import UserError
+
+_HASHES = re.compile(r"#+")
+
+
+def parse_frames(text: str) -> range:
+    """``"A:B"`` (inclusive, A <= B) or ``"A"`` as a range of frame numbers."""
+    m = re.fullmatch(r"\s*(-?\d+)\s*(?::\s*(-?\d+)\s*)?", text or "")
+    if m is None:
+        raise UserError(f"--frames {text!r}: expected FIRST:LAST (inclusive integers), e.g. --frames 1:48")
+    a = int(m.group(1))
+    b = int(m.group(2)) if m.group(2) is not None else a
+    if b < a:
+        raise UserError(f"--frames {text}: last frame {b} is before the first {a}; expected FIRST <= LAST")
+    if b - a >= 1_000_000:
+        raise UserError(f"--frames {text}: {b - a + 1} frames; expected at most 1000000")
+    return range(a, b + 1)
+
+
+def frame_path(pattern: str | Path, frame: int) -> Path:
+    """The output of ``frame``: the last run of ``#`` in the file name replaced by the zero-padded number."""
+    p = Path(pattern)
+    runs = list(_HASHES.finditer(p.name))
+    if not runs:
+        raise UserError(f"{p}: a sequence needs '#' in the file name for the frame number, e.g. out_####.png")
+    r = runs[-1]
+    num = f"{frame:0{len(r.group())}d}" if frame >= 0 else f"-{-frame:0{len(r.group())}d}"
+    return p.with_name(p.name[: r.start()] + num + p.name[r.end() :])
+
+
+class Progress:
+    """A one-line progress bar on a stream (stderr), redrawn in place."""
+
+    def __init__(self, total: int, stream=None, width: int = 30):
+        self.total, self.stream, self.width = max(1, total), stream or sys.stderr, width
+        self.t0 = time.perf_counter()
+        self.done = 0
+
+    def step(self, label: str) -> None:
+        self.done += 1
+        f = self.done / self.total
+        bar = "#" * round(f * self.width)
+        per = (time.perf_counter() - self.t0) / self.done
+        self.stream.write(f"\r[{bar:<{self.width}}] {self.done}/{self.total} {label} ({per:.2f} s/frame)")
+        self.stream.flush()
+
+    def close(self) -> None:
+        self.stream.write("\n")
+        self.stream.flush()
+
+
+def place(renderer, scene, frame: float) -> None:
+    """Move ``renderer``'s animated objects and camera to where ``scene``'s keys put them at ``frame``."""
+    from .animation import camera_at, object_at
+
+    for i, o in enumerate(scene.objects):
+        if o.animation:
+            m = object_at(o, frame)
+            renderer.set_transform(i, m.position, m.rotation, m.scale)
+    if scene.camera.animation:
+        c = camera_at(scene.camera, frame)
+        renderer.set_camera(c.position, c.target, c.up, c.fov)
+
+
+def render_sequence(
+    renderer,
+    scene,
+    frames: range,
+    pattern: str | Path,
+    aovs: tuple[str, ...] = (),
+    progress=None,
+    on_frame: Callable[[int, Path], None] | None = None,
+) -> list[Path]:
+    """Render ``frames`` of ``scene`` with ``renderer`` (built from ``scene``) to ``pattern``'s files.
+
+    Parameters
+    ----------
+    frames : frame numbers in increasing order
+    pattern : output path with ``#`` for the frame number (:func:`frame_path`); an ``.mp4`` is one video
+    aovs : extra EXR channels
+    progress : a stream for the progress bar (stderr when None; ``False``: none)
+    on_frame : called as ``on_frame(frame, path)`` after each written frame
+
+    Returns
+    -------
+    The paths of the frames (all of them, written now or before).
+    """
+    from .image import check_output_path, write_image
+
+    if Path(pattern).suffix.lower() == ".mp4":
+        return [_render_mp4(renderer, scene, frames, Path(pattern), progress)]
+    paths = [frame_path(pattern, f) for f in frames]
+    check_output_path(paths[0])
+    done = [p.exists() for p in paths]
+    taa = renderer.temporal.taa is not None
+    # Frames to render: the unfinished ones and what they depend on (see the module docstring).
+    need = [not d for d in done]
+    last_todo = max((i for i, d in enumerate(done) if not d), default=-1)
+    for i in range(len(frames)):
+        if done[i] and (taa and i < last_todo or i + 1 < len(frames) and not done[i + 1]):
+            need[i] = True
+    bar = None if progress is False else Progress(sum(need), progress)
+    try:
+        for i, f in enumerate(frames):
+            if not need[i]:
+                continue
+            place(renderer, scene, f)
+            fr = renderer.render(("color", *aovs))
+            if not done[i]:
+                write_image(paths[i], fr.color, {k: fr.aovs[k] for k in aovs})
+                if on_frame is not None:
+                    on_frame(f, paths[i])
+            if bar is not None:
+                bar.step(f"frame {f}" + (" (again, for the next)" if done[i] else ""))
+    finally:
+        if bar is not None:
+            bar.close()
+    return paths
+
+
+def _render_mp4(renderer, scene, frames: range, out: Path, progress) -> Path:
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise UserError(
+            f"{out}: MP4 output needs the imageio-ffmpeg package (pip install imageio-ffmpeg); "
+            "expected .png, .exr, .jpg or .tif frames otherwise"
+        ) from None
+    from .atomic import atomic_path
+
+    fps = scene.timeline.fps if scene.timeline is not None else 24.0
+    bar = None if progress is False else Progress(len(frames), progress)
+    with atomic_path(out) as tmp:
+        w = imageio_ffmpeg.write_frames(
+            str(tmp), (renderer.width, renderer.height), fps=fps, macro_block_size=1
+        )
+        w.send(None)
+        try:
+            for f in frames:
+                place(renderer, scene, f)
+                w.send(renderer.render(("color",)).rgb8().tobytes())
+                if bar is not None:
+                    bar.step(f"frame {f}")
+        finally:
+            w.close()
+            if bar is not None:
+                bar.close()
+    return out
+
+
+def cli_render(args, settings_of) -> int:
+    """``clsdf render ... --frames A:B``: ``settings_of(args, scene)`` builds the settings as the CLI does."""
+    from .render import AOVS, Renderer
+    from .scene import Scene
+
+    frames = parse_frames(args.frames)
+    out = Path(args.output)
+    aovs = tuple(args.aov) if args.aov else ()
+    for a in aovs:
+        if a not in AOVS or a == "color":
+            raise UserError(
+                f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}"
+            )
+    if out.suffix.lower() != ".mp4":
+        from .image import check_output_path
+
+        check_output_path(frame_path(out, frames[0]))  # the pattern and the directory, before rendering
+        if aovs and out.suffix.lower() != ".exr":
+            raise UserError(
+                f"{out}: AOVs ({', '.join(aovs)}) need .exr frames; 8-bit formats hold colour only"
+            )
+    elif aovs:
+        raise UserError(f"{out}: AOVs ({', '.join(aovs)}) need .exr frames; a video holds colour only")
+    scene = Scene.load(args.scene)
+    r = Renderer(
+        scene, device=args.device, settings=settings_of(args, scene), width=args.width, height=args.height
+    )
+    paths = render_sequence(r, scene, frames, out, aovs)
+    print(
+        f"wrote {len(frames)} frames: {paths[0]} .. {paths[-1]} ({r.width}x{r.height})"
+        if len(paths) > 1
+        else f"wrote {paths[0]} ({r.width}x{r.height})"
+    )
+    return 0
