@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import os
 import platform as _platform
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pyopencl as cl
@@ -29,13 +29,14 @@ from hostsched.pool import BufferPool
 from hostsched.profile import Profiler
 from hostsched.stages.shade import LIGHT_DTYPE, MATERIAL_DTYPE, Shade, ShadeParams
 from hostsched.stages.trace import Trace, TraceParams, gbuffer_dtypes
+from hostsched.stages.velocity import Temporal, world_from_object
 
 from . import accel, codegen
 from .errors import UserError
 from .scene import Scene
 from .settings import Settings
 
-AOVS = ("color", "depth", "normal", "id", "steps")
+AOVS = ("color", "depth", "normal", "id", "steps", "velocity")
 
 
 @dataclass
@@ -99,6 +100,8 @@ def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:
         normal_tetra=int(settings["trace.normal"] == "tetra"),
         relax=int(float(settings["trace.relax"]) > 1.0),
         n_objects=n,
+        taa=int(settings["taa.enabled"]),
+        motion_blur=int(settings["motion_blur.enabled"]),
     )
 
 
@@ -166,6 +169,7 @@ class Renderer:
         self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
                         if self.accel_level == "culled" else None)
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
+        self._init_motion()
 
     # -- scene tables -------------------------------------------------------------------------------------
     def _upload_tables(self) -> None:
@@ -199,8 +203,8 @@ class Renderer:
         }
         self._dummy = cl.Buffer(ctx, mf.READ_ONLY, 16)
         self.scene_args = [self._dummy, self._dummy, self._dummy, np.int32(0)]
-        if self.features.has_mesh:
-            self._upload_meshes()
+        if self.features.has_mesh:  # fields are baked and uploaded once; moves only rewrite the instances
+            self._upload_instances() if hasattr(self, "atlas") else self._upload_meshes()
         self.factors = {"shadow": self._dummy, "ao": self._dummy, "thickness": self._dummy}
 
     def _upload_meshes(self) -> None:
@@ -230,6 +234,83 @@ class Renderer:
         self.atlas = atlas
         self._mesh_host = inst
         self.scene_args = [abuf, dbuf, ibuf, np.int32(len(records))]
+
+    def _upload_instances(self) -> None:
+        """A new instance table for moved mesh objects (or a moved camera), the atlas as it is."""
+        from hostsched.instances import instance_record, instance_table
+
+        recs = []
+        for r in self._mesh_host[: self._n_instances]:
+            o = self.scene.objects[int(r["id"])]
+            recs.append(instance_record(codegen.rotation_matrix(o.rotation), o.position, o.scale, int(r["field"]),
+                                        int(r["id"]), self.cam_origin))
+        inst = instance_table(recs)
+        mf = cl.mem_flags
+        self._mesh_host = inst
+        ibuf = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
+        self.scene_args = [*self._atlas_args, ibuf, np.int32(len(recs))]
+
+    def _init_motion(self) -> None:
+        """Velocity, TAA and motion blur (hostsched/stages/velocity.py ``Temporal``)."""
+        from hostsched.stages.motion_blur import MotionBlurParams
+        from hostsched.stages.taa import TaaParams
+
+        s = self.settings
+        taa = blur = None
+        if int(s["taa.enabled"]):
+            taa = TaaParams(feedback=float(s["taa.feedback"]), mode=str(s["taa.mode"]), gamma=float(s["taa.gamma"]),
+                            samples=int(s["taa.samples"]))
+        if int(s["motion_blur.enabled"]):
+            blur = MotionBlurParams(shutter=float(s["motion_blur.shutter"]), samples=int(s["motion_blur.samples"]),
+                                    tile=int(s["motion_blur.tile"]))
+        self.temporal = Temporal(self.device.context, self.features, taa, blur, lambda: (self._cam, self.profiler))
+
+    def world_transforms(self) -> np.ndarray:
+        """(n, 4, 4) float64 world_from_object of every object, as the scene now places them."""
+        return np.array([world_from_object(codegen.rotation_matrix(o.rotation), o.position, o.scale)
+                         for o in self.scene.objects]).reshape(-1, 4, 4)
+
+    # -- moving things between frames -------------------------------------------------------------------------
+    def set_transform(self, index: int, position=None, rotation=None, scale: float | None = None) -> None:
+        """Move object ``index`` (None keeps a part). Analytic objects are literals in the generated code: this
+        regenerates scene.h and rebuilds the programs that include it; mesh objects rewrite the instance table.
+        Moves take effect at the next :meth:`render`, all of them at once."""
+        from .animation import moved_object
+
+        objs = list(self.scene.objects)
+        if not 0 <= index < len(objs):
+            raise UserError(f"set_transform: object {index}; expected 0 to {len(objs) - 1}")
+        objs[index] = moved_object(objs[index], position, rotation, scale)
+        self.scene = replace(self.scene, objects=tuple(objs))
+        self._moved = True
+
+    def set_camera(self, position=None, target=None, up=None, fov: float | None = None) -> None:
+        """Move the camera (None keeps a part). Kernels work relative to the camera, so this regenerates the
+        scene code like :meth:`set_transform` of an analytic object."""
+        from .animation import moved_camera
+
+        self.scene = replace(self.scene, camera=moved_camera(self.scene.camera, position, target, up, fov))
+        self._moved = True
+
+    def cut(self) -> None:
+        """A camera cut: the next frame has no previous one (zero velocity, TAA history emptied)."""
+        self.temporal.cut(self.pool)
+
+    def _scene_changed(self) -> None:
+        self._moved = False
+        if self.features.has_mesh:  # _upload_tables resets scene_args: keep the atlas for _upload_instances
+            self._atlas_args, self._n_instances = self.scene_args[:2], int(self.scene_args[3])
+        ctx = self.device.context
+        self.cam_origin = np.asarray(self.scene.camera.position, np.float64)
+        gen = codegen.generate(self.scene, self.cam_origin)
+        generated = {"scene.h": gen.header}
+        if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
+            self.generated = generated
+            self.trace = Trace(ctx, self.features, self.generated)
+        self._upload_tables()
+        self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
+                        if self.accel_level == "culled" else None)
+        self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
 
     # -- per frame ----------------------------------------------------------------------------------------
     def camera(self, jitter: tuple[float, float] = (0.0, 0.0)) -> CameraFrame:
@@ -281,7 +362,11 @@ class Renderer:
         tiles = self.culling.add_passes(g, w, h) if self.culling is not None else ()
         g.add_pass("trace", reads=("scene", *tiles), writes=("depth", "normal", "id", "steps"),
                    run=self._run_trace)
-        g.add_pass("shade", reads=("depth", "normal", "id"), writes=("color",), run=self._run_shade)
+        lit = "lit" if self.temporal.active else "color"  # TAA and motion blur write the final colour
+        if lit != "color":
+            g.resource(lit, "float32", (h, w, 4))
+        g.add_pass("shade", reads=("depth", "normal", "id"), writes=(lit,), run=self._run_shade)
+        self.temporal.add_passes(g, w, h, lit)
         return g.compile(outputs)
 
     def _run_trace(self, ctx) -> cl.Event:
@@ -293,26 +378,31 @@ class Renderer:
     def _run_shade(self, ctx) -> cl.Event:
         return self.shade.enqueue(self.profiler, ctx.queue, self._cam, self.shade_params(),
                                   {k: ctx.buffer(k) for k in ("depth", "normal", "id")}, self.tables,
-                                  self.factors, ctx.buffer("color"), wait_for=ctx.wait_for)
+                                  self.factors, ctx.buffer(ctx.pass_.writes[0]), wait_for=ctx.wait_for)
 
-    def render(self, aovs: tuple[str, ...] = AOVS, jitter: tuple[float, float] = (0.0, 0.0)) -> Frame:
+    def render(self, aovs: tuple[str, ...] = AOVS, jitter: tuple[float, float] | None = None) -> Frame:
         """Render one frame and read back the requested AOVs (``color`` and any of depth, normal, id, steps)."""
         bad = [a for a in aovs if a not in AOVS]
         if bad:
             raise UserError(f"unknown AOV '{bad[0]}'; expected one of: {', '.join(AOVS)}")
+        if getattr(self, "_moved", False):  # set_transform / set_camera since the last frame
+            self._scene_changed()
         plan = self.graph(tuple(aovs))
         bufs = self.pool.buffers(plan, external={"scene": self._dummy})
-        self._cam = self.camera(jitter)
+        # None: the TAA's Halton jitter when TAA is on, else none.
+        self._cam = self.camera(self.temporal.jitter() if jitter is None else jitter)
+        self.temporal.begin(self._cam, self.world_transforms())
         self._tp = self.trace_params()
         q = self.device.queue
         plan.execute(bufs, q, profiler=self.profiler)
         raw = {}
-        for name in aovs:
+        for name in plan.outputs:
             r = plan.resources[name]
             host = np.empty(r.shape, np.dtype(r.dtype))
             self.profiler.copy(q, host, bufs[name], name=f"read {name}", stage="readback")
             raw[name] = host
         q.finish()
+        self.temporal.end()
         timings = self.profiler.end_frame()
         out = dict(raw)
         if "normal" in out:
@@ -322,7 +412,8 @@ class Renderer:
 
     def info(self) -> dict:
         """What this scene needs: primitives, stages, build options, buffer sizes."""
-        plan = self.graph(AOVS)
+        # The velocity AOV is there on request; the scene needs its stage only for TAA or motion blur.
+        plan = self.graph(tuple(a for a in AOVS if a != "velocity" or self.temporal.active))
         return {
             "device": f"{self.device.profile.name} ({self.device.profile.platform})",
             "packet": self.features.pw,

@@ -111,3 +111,40 @@ def test_motion_state():
     st.cut()
     pc, pt = st.begin(cam, a)
     assert pc is cam and np.array_equal(pt, a)
+
+
+def test_renderer_sphere_and_camera_motion(device):
+    # A sphere translates and turns while the camera moves: the renderer keeps the previous camera and the
+    # previous world_from_object, and the velocity of every surface point follows its analytic motion.
+    from clsdf.codegen import rotation_matrix
+    from clsdf.render import Renderer
+    from clsdf.settings import Settings
+    from tests.util import scene
+
+    w, h = 40, 30
+    c0, c1 = np.array([0.1, 0.0, 0.0]), np.array([0.4, 0.2, -0.3])
+    rot1 = (10.0, 25.0, 0.0)
+    sc = scene([{"shape": {"sphere": {"radius": 1.0}}, "position": list(c0)}], camera={"resolution": [w, h]})
+    # A tight hit tolerance: the velocity of a turning surface is only as good as its depth (half a pixel
+    # footprint, the default, is 0.15 units of depth at this size, 0.6 pixels of motion for this turn).
+    r = Renderer(sc, device=device, settings=Settings.build(overrides={"trace.hit_epsilon": 0.005}))
+    f0 = r.render(("depth", "velocity"))
+    assert np.abs(f0.aovs["velocity"]).max() < 1e-3  # the first frame has no previous one
+    prev = r.camera()
+    r.set_transform(0, position=c1, rotation=rot1)
+    r.set_camera(position=[0.3, 0.4, 5.5], target=[0.2, 0.1, 0.0])
+    f1 = r.render(("depth", "velocity"))
+    cam = r.camera()
+    rays = cam.rays()
+    t = _sphere_t(rays, cam.position, c1, 1.0)
+    p1 = cam.position + rays * t[..., None]
+    local = (p1 - c1) @ rotation_matrix(rot1)  # R^T (p - c) for row vectors
+    p0 = local + c0  # the first frame had no rotation
+    px, py, _ = _prev_pixel(p0, prev)
+    ref = np.stack([np.arange(w)[None, :] + 0.5 - px, np.arange(h)[:, None] + 0.5 - py], -1)
+    # Away from the silhouette, where the traced hit and the exact one are the same point.
+    ok = np.isfinite(t) & (f1.aovs["depth"] >= 0) & (np.abs(np.sum(rays * (p1 - c1), -1)) > 0.3)
+    assert ok.sum() > 100
+    assert np.abs(ref[ok]).max() > 2.0
+    err = np.abs(f1.aovs["velocity"][ok] - ref[ok])
+    assert err.max() < 0.05, err.max()
