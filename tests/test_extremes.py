@@ -1,0 +1,212 @@
+"""Numerical stability at the extremes (issue 8): each case of ``perf/extremes.py`` rendered on the real
+device and its measured figures checked against the renderer's stated tolerances.
+
+The contract being checked, from trace.cl: a ray hits when its distance is below hit_epsilon (0.5) pixel
+footprints at its t, and a ray out of steps keeps its best candidate if that is below fallback_epsilon (8).
+So ``surface_px`` (the exact float64 distance from a rendered hit point to the true surface, in footprints)
+must stay below 0.5 for rays that did not run out of steps and below 8 for any ray; mesh fields add their
+interpolation bound (sqrt(3)/2 cell). Every case also counts NaN/Inf over every AOV and the colour of every
+frame it rendered: that count must be 0.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from perf import extremes as ex
+
+HIT = 0.5 + 0.02  # hit_epsilon plus float32 rounding of t (measured maxima: 0.4999 to 0.5102)
+FALLBACK = 8.0 + 0.02
+
+
+@pytest.fixture(autouse=True)
+def _empty_cache(tmp_path, monkeypatch):
+    """Mesh bakes go to a temporary field cache, never the user's."""
+    monkeypatch.setenv("CLSDF_CACHE", str(tmp_path / "cache"))
+
+
+def _finite(r: dict) -> None:
+    assert r["frames"] > 0
+    assert r["nonfinite"] == 0, f"{r['nonfinite']} NaN/Inf values in the AOVs"
+
+
+def test_large_coordinates(device):
+    """Translated by 1e3, 1e5 (scene file limits) and 1e7 (API): camera-relative float64 placement makes the
+    kernels see the same numbers, so the images are equal (PSNR >= 50 dB stated; measured: identical)."""
+    r = ex.case_large_coordinates(device)
+    _finite(r)
+    assert r["error"] >= ex.PSNR_SAME
+    assert r["depth_abs_max"] <= 1e-5
+    assert "1e+06" in r["loader_1e7"]  # the loader's documented limit, as a one-line error
+
+
+def test_scale(device):
+    """The scene at 1e-4 and 1e4 times its size with its scene-unit settings scaled: the same image."""
+    r = ex.case_scale(device)
+    _finite(r)
+    assert r["error"] >= ex.PSNR_SAME
+    assert r["depth_rel_max"] <= 1e-5
+
+
+def test_scale_mixed(device):
+    """A 1e-4 sphere and a 1e4 box in one frame: both rendered, every hit within the hit tolerance."""
+    r = ex.case_scale_mixed(device)
+    _finite(r)
+    assert r["holes"] == 0.0
+    assert r["error"] <= HIT
+    assert r["sphere_px_rendered"] >= r["sphere_px"] > 0
+    assert r["box_px_rendered"] > 0.9 * r["box_px"]
+
+
+def test_fields_8_and_256(device):
+    """Box mesh fields of 8^3 and 256^3 nodes: no holes, hits within the hit tolerance plus the trilinear
+    bound."""
+    r = ex.case_fields_8_256(device)
+    _finite(r)
+    for res in (8, 256):
+        assert r[f"holes_{res}"] == 0.0
+        assert r[f"beyond_bound_px_max_{res}"] <= HIT
+    assert r["surface_px_max_256"] <= HIT + 0.05  # a cell of 0.008 adds at most 0.05 footprints here
+
+
+def test_grazing_plane(device):
+    """A camera 1e-3 above a plane: no holes or speckle at any step budget; hits past the horizon (rays out of
+    steps keeping their best candidate) stay within the fallback tolerance, in a band that narrows as the
+    budget grows (measured: 8.3, 3 and 1 rows at 64, 250 and 2000 steps)."""
+    r = ex.case_grazing_plane(device)
+    _finite(r)
+    for steps in (64, 250, 2000):
+        assert r[f"holes_{steps}"] == 0.0
+        assert r[f"speckle_{steps}"] == 0
+        assert r[f"surface_px_max_{steps}"] <= FALLBACK
+        assert r[f"band_rows_{steps}"] <= 9
+    assert r["band_rows_2000"] < r["band_rows_250"] < r["band_rows_64"]
+    assert r["surface_px_max_2000"] <= HIT  # with enough steps no ray needs the fallback
+
+
+def test_grazing_box(device):
+    """A long thin box seen along its length: with the fallback no holes (the price: a halo within 8
+    footprints); without it, every hit is exact and the holes are what it costs (measured 4 %)."""
+    r = ex.case_grazing_box(device)
+    _finite(r)
+    assert r["holes_250_fb8"] == 0.0 and r["holes_2000_fb8"] == 0.0
+    assert r["surface_px_max_250_fb8"] <= FALLBACK
+    assert r["surface_px_max_250_fb0"] <= HIT
+    assert 0.0 < r["holes_250_fb0"] < 0.1
+    assert r["halo_2000_fb8"] < r["halo_250_fb8"]
+    assert all(r[k] == 0 for k in r if k.startswith("speckle_"))
+
+
+def test_thin_mesh(device):
+    """A plate 0.02 thick: whole at cells up to 5.9x its thickness; at 11x it vanishes whole (a limit of
+    sampled fields, recorded in the table), never in speckles."""
+    r = ex.case_thin_mesh(device)
+    _finite(r)
+    for res in (24, 64):
+        assert r[f"missing_{res}"] <= 0.01
+        assert r[f"beyond_bound_px_max_{res}"] <= HIT
+    assert r["missing_16"] in (0.0, 1.0) or r["missing_16"] < 0.01
+
+
+def test_touching_overlapping(device):
+    """Overlapping and nearly touching spheres on a floor: every ID names a surface within 1 footprint of the
+    hit point; no holes."""
+    r = ex.case_touching_overlapping(device)
+    _finite(r)
+    assert r["error"] == 0.0
+    assert r["holes"] == 0.0
+    assert r["surface_px_max"] <= HIT
+    assert r["id_differs_from_nearest"] <= 0.03  # only where a silhouette's tolerance overlaps another object
+
+
+def test_camera_inside_and_on_surfaces(device):
+    """Inside a solid: every pixel a hit at 0 in one step. Inside a hollow box: every pixel a hit within the
+    tolerance. On a surface: a hit at 0 everywhere (the distance is 0 at the eye)."""
+    r = ex.case_camera_inside(device)
+    _finite(r)
+    assert r["solid_hit_fraction"] == 1.0 and r["solid_depth_max"] == 0.0 and r["solid_steps_max"] == 1
+    assert r["hollow_hit_fraction"] == 1.0 and r["hollow_surface_px_max"] <= HIT
+    for side in ("surface_out", "surface_in"):
+        assert r[f"{side}_depth_max"] == 0.0
+        assert r[f"{side}_steps_max"] <= 2, "a camera on a surface must not spin through every step"
+
+
+def test_far_plane(device):
+    """The far plane just before, just after and beyond the nearest surface: no hit beyond it, none missing
+    before it (the hit tolerance may keep a surface less than a footprint behind it)."""
+    r = ex.case_far_plane(device)
+    _finite(r)
+    for far in ("3.999", "4.001", "5"):
+        assert r[f"holes_{far}"] == 0.0
+        assert r[f"beyond_{far}"] <= 0.03
+        assert r[f"depth_max_{far}"] <= float(far)
+        assert r[f"surface_px_max_{far}"] <= HIT
+    assert r["hits_3.999"] == 0 and r["hits_4.001"] > 0
+
+
+def test_light_inside_object(device):
+    """A light inside a solid sphere: the floor gets no direct light (shadow 0) and equals the unlit frame."""
+    r = ex.case_light_inside(device)
+    _finite(r)
+    assert r["floor_px"] > 0
+    assert r["shadow_max"] == 0.0
+    assert r["error"] <= 1e-6
+
+
+def test_half_precision_limits(device):
+    """Distances beyond half's 65504 clamp (rounded toward zero, still a bound) and render like float."""
+    r = ex.case_half_limits(device)
+    _finite(r)
+    assert r["field_absmax_half"] == 65504.0 and r["field_absmax_float"] > 65504.0
+    assert r["hit_mismatch"] == 0.0
+    assert r["error"] <= 1.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bake.cl squares h = dot(p - a, cross(ba, ac)) ~ L^3: it underflows "
+    "for triangles under ~5e-7 units, so tiny meshes bake to zero distances (issue 8 report)",
+)
+def test_tiny_mesh_bakes_a_true_field(device):
+    r = ex.case_half_limits(device)
+    tiny = r["tiny_float"]
+    assert isinstance(tiny, dict) and tiny["spurious"] <= 0.02 and tiny["zero_nodes"] < 0.2
+
+
+def test_image_sizes(device):
+    """1x1, 7x5, 33x17 (no multiple of the tile or packet) and 4096x2160 (depth): right shapes, no holes,
+    every hit within the tolerance."""
+    r = ex.case_sizes(device)
+    _finite(r)
+    for size in ("1x1", "7x5", "33x17", "4096x2160"):
+        s = r[size]
+        assert s["shape_ok"] and s["holes"] == 0.0, size
+        assert s["surface_px_max"] <= HIT, size
+
+
+def test_object_counts(device):
+    """0, 1, 255, 256 and 1000 spheres: 8-bit IDs to 255 objects, 16-bit from 256; every visible sphere
+    seen with its own ID, misses ID_NONE, no holes."""
+    r = ex.case_object_counts(device)
+    _finite(r)
+    for n in (0, 1, 255, 256, 1000):
+        c = r[str(n)]
+        assert c["id_bits"] == (8 if n <= 255 else 16)
+        assert c["id_dtype"] == ("uint8" if n <= 255 else "uint16")
+        assert c["ids_seen"] == n and c["misses_are_none"]
+        assert c["holes"] == 0.0 and c["id_mismatch"] == 0.0
+        assert c["surface_px_max"] <= HIT
+
+
+def test_cross_device(device):
+    """The same frame on PoCL's default work-group method, with POCL_WORK_GROUP_METHOD=cbs, and (5x3, packet
+    1) on Oclgrind against PoCL: equal within float noise."""
+    if not device.profile.is_pocl:
+        pytest.skip("the work-group method is a PoCL setting")
+    r = ex.case_cross_device(device, oclgrind=True)
+    assert r["nonfinite"] == 0
+    assert "cbs" in r, r.get("cbs_error")
+    assert r["cbs"]["psnr"] >= 60.0 and r["cbs"]["depth"] <= 1e-4 and r["cbs"]["id_mismatch"] == 0.0
+    if "oclgrind_5x3_error" in r:
+        pytest.skip(f"Oclgrind: {r['oclgrind_5x3_error']}")
+    assert r["oclgrind"]["psnr"] >= 60.0 and r["oclgrind"]["depth"] <= 1e-4
