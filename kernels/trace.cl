@@ -115,7 +115,9 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 #else
         VI ok = marching;
 #endif
-        VI hnow = ok & (d < eps_hit * t);
+        /* d <= 0 as well: at t = 0 (the eye on a surface) d = 0 is not below eps_hit * t, the step is 0 and
+         * the ray would spin through every step before the fallback kept the same t = 0. */
+        VI hnow = ok & ((d < eps_hit * t) | (d <= 0.0f));
         VF ratio = ad / vmax(t, VF_(1e-30f));
         VI better = ok & (ratio < best_r);
         best_r = select(best_r, ratio, better);
