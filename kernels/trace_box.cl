@@ -1,0 +1,261 @@
+/* trace_box.cl: per-box dispatch, the compute form of rasterized sphere tracing (DESIGN.md section 5).
+ *
+ * Three kernels, run after the environment pass (trace.cl over the environment objects alone, which writes
+ * the G-buffer first):
+ *   box_seed     keys from the environment's depth and ID; clears the per-pixel box step counter.
+ *   trace_box    one work-item per packet of one work-list item (an object and an 8x8 tile its screen
+ *                rectangle covers): each lane intersects its ray with the object's oriented box, skips the
+ *                trace when the stored depth is nearer than the box entry (the depth test), traces only that
+ *                object's distance between the entry (the camera, when it is inside) and the exit or the stored
+ *                depth, and writes a hit as an atomic min of a packed (depth, ID) key.
+ *   box_resolve  decodes the keys; where a box object won, writes its depth and ID and its normal (the same
+ *                samples as trace.cl, of the winning object's distance alone); adds the box steps.
+ *
+ * Reads:  the scene (generated analytic code, mesh atlas and instances), boxes (BOUNDS_DTYPE of
+ *         hostsched/stages/tile_cull.py, camera-relative, already widened by the hit tolerance), obj_inst
+ *         (mesh instance of each object, -1 for analytic), the work list (int2: object, tile), the G-buffer
+ * Writes: key (one per pixel), box_steps (uint per pixel), depth, normal, id, steps (resolve)
+ * Grid:   box_seed, box_resolve: 2-D, one work-item per TILE_W x TILE_H packet, padded to the work-group
+ *         size and masked at the image border. trace_box: 1-D, (8 / TILE_W) * (8 / TILE_H) work-items per
+ *         work-list item from item0 (a dispatch per object passes its own range; one launch passes all),
+ *         padded; work-items past n_items, and lanes outside the image, do nothing.
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, N_OBJECTS, and
+ *         BOX_KEY64 (from hostsched/stages/trace_box.py, not a feature key: the device's atomics decide it).
+ *
+ * Keys (box_key.h): 64-bit depth bits << 32 | ID with 64-bit atomics, else 32 bits with the depth truncated
+ * to 2^-(24 - ID_BITS) relative (then box_resolve reports the truncated depth). Ties go to the lowest ID, as in
+ * the fullscreen union; only finite t >= 0 is ever packed.
+ */
+#include "platform.h"
+#include "features.h"
+#include "gbuffer.h"
+#include "scene_eval.h"
+
+#include "box_key.h"
+
+/* A true mask lane (platform.h: all bits set in packets, 1 in the scalar form). */
+#define MASK_TRUE (PW == 1 ? 1 : -1)
+
+/* Bounds as in tile_cull.cl: sphere; box centre; unit axes with the half extent in .w. */
+typedef struct {
+    float4 sphere;
+    float4 center;
+    float4 axis[3];
+} Bounds;
+
+/* One object's distance: the generated switch (analytic) or its instance's field (mesh). Call it from one
+ * place per kernel: each call site inlines every analytic object. */
+inline VF box_obj_dist(V3 p, int oid, __global const int *obj_inst, SCENE_PARAMS) {
+    VF d = VF_(MAXFLOAT);
+#if HAS_ANALYTIC
+    d = scene_analytic_obj(p, oid);
+#endif
+#if HAS_MESH
+    const int ii = obj_inst[oid];
+    if (ii >= 0) d = instance_dist(p, inst + ii, atlas, fdesc);
+#endif
+    return d;
+}
+
+inline V3 primary_dir(VI lx, VI ly, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
+    VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
+    VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
+    return v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                      fwd.z + sx * right.z + sy * up.z));
+}
+
+__kernel void box_seed(int width, int height, __global const float *depth, __global const obj_id_t *ids,
+                       __global key_t *key, __global uint *box_steps) {
+    const int bx = (int)get_global_id(0) * TILE_W, by = (int)get_global_id(1) * TILE_H;
+    for (int l = 0; l < PW; ++l) {
+        const int px = bx + l % TILE_W, py = by + l / TILE_W;
+        if (px < width && py < height) {
+            const int o = py * width + px;
+            const float t = depth[o];
+            /* A miss (-1) or anything that is not a finite t >= 0 seeds "no hit". */
+            key[o] = key_valid(t) ? key_pack(t, (uint)ids[o]) : KEY_FAR;
+            box_steps[o] = 0u;
+        }
+    }
+}
+
+/* tp: x eps_hit, y eps_fallback (per unit t), z t_far, w omega: as trace.cl. */
+__kernel void trace_box(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
+                        int max_steps, __global const Bounds *boxes, __global const int2 *items, int item0,
+                        int n_items, __global const int *obj_inst, __global key_t *key, __global uint *box_steps,
+                        SCENE_PARAMS) {
+    const int per_item = (8 / TILE_W) * (8 / TILE_H);
+    const int gid = (int)get_global_id(0);
+    const int item = item0 + gid / per_item;
+    const int sub = gid % per_item;
+    const int ok = gid / per_item < n_items;
+    const int2 it = ok ? items[item] : (int2)(0, 0);
+    const int oid = it.x;
+    const int tiles_w = (width + 7) / 8;
+    const int bx = (it.y % tiles_w) * 8 + (sub % (8 / TILE_W)) * TILE_W;
+    const int by = (it.y / tiles_w) * 8 + (sub / (8 / TILE_W)) * TILE_H;
+    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
+    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
+    VI active = VI_(ok) != 0;
+    active &= (lx < width) & (ly < height);
+    V3 dir = primary_dir(lx, ly, width, height, right, up, fwd, jit);
+
+    /* The ray against the oriented box (slabs in the box's frame; the camera is the origin). */
+    const Bounds b = boxes[oid];
+    VF t0 = VF_(0.0f), t1 = VF_(MAXFLOAT);
+    for (int k = 0; k < 3; ++k) {
+        const float4 a = b.axis[k];
+        const float oc = -(b.center.x * a.x + b.center.y * a.y + b.center.z * a.z);
+        VF dk = v3_dotf(dir, a.x, a.y, a.z);
+        /* A ray parallel to a slab: a tiny positive slope keeps (h - oc) / dk an infinity of the right sign
+         * (never 0 / 0, which a camera on a face would give). */
+        dk = select(dk, VF_(1e-30f), vabs(dk) < 1e-30f);
+        VF inv = 1.0f / dk;
+        VF ta = (-a.w - oc) * inv, tb = (a.w - oc) * inv;
+        t0 = vmax(t0, vmin(ta, tb));
+        t1 = vmin(t1, vmax(ta, tb));
+    }
+    /* The depth test: read the stored key once (it only ever decreases, so a stale read costs work, never
+     * correctness); the trace stops where it could no longer win. */
+    VF stored = VF_(MAXFLOAT);
+    for (int l = 0; l < PW; ++l) {
+        const int px = bx + l % TILE_W, py = by + l / TILE_W;
+        if (LANEI(active, l) && px < width && py < height) {
+            const key_t k = key[py * width + px];
+            if (k != KEY_FAR) LANE(stored, l) = key_depth(k);
+        }
+    }
+    const float eps_hit = tp.x, eps_fb = tp.y;
+    t1 = vmin(vmin(t1, VF_(tp.z)), stored);
+    VI marching = active & (t0 <= t1);
+    VF t = select(VF_(0.0f), t0, marching);
+    VI hit = VI_(0);
+    VI nsteps = VI_(0);
+    VF best_t = VF_(0.0f);
+    VF best_r = VF_(MAXFLOAT);
+#if RELAX
+    VF omega = VF_(tp.w);
+    VF prev_r = VF_(0.0f);
+    VF prev_step = VF_(0.0f);
+#endif
+    for (int i = 0; i < max_steps; ++i) {
+        if (!VANY(marching)) break;
+        V3 p = v3_scale(dir, t);
+        VF d = box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+        nsteps += select(VI_(0), VI_(1), marching);
+        VF ad = vabs(d);
+#if RELAX
+        VI fail = marching & (omega > 1.0f) & (ad + prev_r < prev_step);
+        t = select(t, t - prev_step, fail);
+        omega = select(omega, VF_(1.0f), fail);
+        VI okm = marching & !fail;
+#else
+        VI okm = marching;
+#endif
+        VI hnow = okm & ((d < eps_hit * t) | (d <= 0.0f)); /* as trace.cl: d = 0 at t = 0 is a hit */
+        VF ratio = ad / vmax(t, VF_(1e-30f));
+        VI better = okm & (ratio < best_r);
+        best_r = select(best_r, ratio, better);
+        best_t = select(best_t, t, better);
+        VI go = okm & !hnow;
+#if RELAX
+        VF step = d * omega;
+        prev_r = select(prev_r, ad, go);
+        prev_step = select(prev_step, step, go);
+        t = select(t, t + step, go);
+#else
+        t = select(t, t + d, go);
+#endif
+        VI out = go & (t > t1);
+        VI exhausted = marching & !hnow & !out & (nsteps >= max_steps);
+        VI fb = exhausted & (best_r < eps_fb);
+        t = select(t, best_t, fb);
+        hit |= hnow | fb;
+        marching &= !(hnow | fb | out | exhausted);
+    }
+
+    for (int l = 0; l < PW; ++l) {
+        const int px = bx + l % TILE_W, py = by + l / TILE_W;
+        if (LANEI(active, l) && px < width && py < height) {
+            const int o = py * width + px;
+            const float tl = LANE(t, l);
+            if (LANEI(hit, l)) key_write(key + o, tl, (uint)oid);
+            if (LANEI(nsteps, l)) atomic_add(box_steps + o, (uint)LANEI(nsteps, l));
+        }
+    }
+}
+
+#if NORMAL_TETRA
+#define N_NORMAL 4
+inline V3 normal_dir(int k) {
+    return v3s((k == 0 || k == 3) ? 1.0f : -1.0f, k >= 2 ? 1.0f : -1.0f, (k == 1 || k == 3) ? 1.0f : -1.0f);
+}
+#else
+#define N_NORMAL 6
+inline V3 normal_dir(int k) {
+    const float s = (k & 1) == 0 ? 1.0f : -1.0f;
+    const int axis = k >> 1;
+    return v3s(axis == 0 ? s : 0.0f, axis == 1 ? s : 0.0f, axis == 2 ? s : 0.0f);
+}
+#endif
+
+/* np_: x normal step per unit t, y minimal normal step (scene units), as trace.cl. */
+__kernel void box_resolve(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 np_,
+                          __global const key_t *key, __global const uint *box_steps,
+                          __global const int *obj_inst, __global float *depth, __global uint *normal,
+                          __global obj_id_t *ids, __global ushort *steps, SCENE_PARAMS) {
+    const int bx = (int)get_global_id(0) * TILE_W, by = (int)get_global_id(1) * TILE_H;
+    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
+    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
+    const VI inside = (lx < width) & (ly < height);
+    V3 dir = primary_dir(lx, ly, width, height, right, up, fwd, jit);
+    /* Lanes whose winner is a box object (not the environment's hit, which the G-buffer already holds). */
+    VI todo = VI_(0);
+    VI wid = VI_(0);
+    VF t = VF_(0.0f);
+    for (int l = 0; l < PW; ++l) {
+        const int px = bx + l % TILE_W, py = by + l / TILE_W;
+        if (LANEI(inside, l) && px < width && py < height) {
+            const int o = py * width + px;
+            const key_t k = key[o];
+            if (k != KEY_FAR && (obj_id_t)key_id(k) != ids[o]) {
+                LANEI(todo, l) = MASK_TRUE;
+                LANEI(wid, l) = (int)key_id(k);
+                LANE(t, l) = key_depth(k);
+            }
+        }
+    }
+    const VF h = vmax(t * np_.x, VF_(np_.y));
+    V3 g = v3s(0.0f, 0.0f, 0.0f);
+    /* Each distinct winner in the packet in turn (usually one or two): the object switch needs one ID. */
+    VI pending = todo;
+    while (VANY(pending)) {
+        int oid = 0;
+        for (int l = PW - 1; l >= 0; --l)
+            if (LANEI(pending, l)) oid = LANEI(wid, l);
+        const VI mine = pending & (wid == oid);
+        for (int k = 0; k < N_NORMAL; ++k) {
+            const V3 nd = normal_dir(k);
+            const V3 p = v3_add(v3_scale(dir, t), v3_scale(nd, h));
+            const VF d = box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+            g = v3_select(g, v3_add(g, v3_scale(nd, d)), mine);
+        }
+        pending &= !mine;
+    }
+    VF len2 = v3_dot(g, g);
+    VI degenerate = !(len2 > 1e-30f);
+    V3 n = v3_select(v3_scale(g, 1.0f / vsqrt(vmax(len2, VF_(1e-30f)))), v3_scalef(dir, -1.0f), degenerate);
+    for (int l = 0; l < PW; ++l) {
+        const int px = bx + l % TILE_W, py = by + l / TILE_W;
+        if (px < width && py < height) {
+            const int o = py * width + px;
+            if (LANEI(todo, l)) {
+                depth[o] = LANE(t, l);
+                ids[o] = (obj_id_t)LANEI(wid, l);
+                normal[o] = oct_encode((float3)(LANE(n.x, l), LANE(n.y, l), LANE(n.z, l)));
+            }
+            const uint s = (uint)steps[o] + box_steps[o];
+            steps[o] = (ushort)(s < 65535u ? s : 65535u);
+        }
+    }
+}
