@@ -55,6 +55,22 @@ def check_mesh(vertices: np.ndarray, faces: np.ndarray, source: str) -> None:
         raise UserError(f"{source}: all {len(f)} triangles are degenerate (zero area); expected a surface")
 
 
+def _check_binary_stl_size(p: Path) -> None:
+    """A binary STL (not starting with ``solid``) is 84 + 50 n bytes for the n triangles its header counts;
+    trimesh would fall back to its text parser on a mismatch and fail with an unrelated message."""
+    with open(p, "rb") as fh:
+        head = fh.read(84)
+    if head[:5].lower() == b"solid" or len(head) < 84:
+        return
+    n = int.from_bytes(head[80:84], "little")
+    size = p.stat().st_size
+    if size != 84 + 50 * n:
+        raise UserError(
+            f"{p}: truncated or corrupt binary STL: its header counts {n} triangles ({84 + 50 * n} bytes), "
+            f"the file has {size}; expected a whole STL file"
+        )
+
+
 def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
     """Load a triangle mesh from ``path``, unprocessed (no vertex merging, no repairs).
 
@@ -71,6 +87,8 @@ def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
         raise UserError(f"{p}: no such file; expected a mesh file ({', '.join(FORMATS)})")
     if p.stat().st_size == 0:
         raise UserError(f"{p}: the file is empty; expected a mesh ({', '.join(FORMATS)})")
+    if ext == "stl":
+        _check_binary_stl_size(p)
     try:
         # no force='mesh': trimesh then deep-copies textures, which needs Pillow (not a dependency); we
         # concatenate a scene's geometry ourselves and keep only vertices and faces
@@ -79,6 +97,8 @@ def load_mesh(path: str | os.PathLike) -> trimesh.Trimesh:
         raise
     except Exception as exc:  # trimesh raises many types on malformed files
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, ImportError):  # a fallback parser's optional module: say what is wrong instead
+            msg = "neither a valid binary nor a valid text file of this format"
         raise UserError(f"{p}: cannot read it as .{ext} ({msg}); expected a valid mesh file") from None
     if isinstance(loaded, trimesh.Scene):
         parts = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
