@@ -115,13 +115,13 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
         t0 = vmax(t0, vmin(ta, tb));
         t1 = vmin(t1, vmax(ta, tb));
     }
-    /* The depth test: read the stored key once (it only ever decreases, so a stale read costs work, never
-     * correctness); the trace stops where it could no longer win. */
+    /* The depth test: read the stored key once, atomically (it only ever decreases, so a stale value costs
+     * work, never correctness); the trace stops where it could no longer win. */
     VF stored = VF_(MAXFLOAT);
     for (int l = 0; l < PW; ++l) {
         const int px = bx + l % TILE_W, py = by + l / TILE_W;
         if (LANEI(active, l) && px < width && py < height) {
-            const key_t k = key[py * width + px];
+            const key_t k = KEY_READ(key + py * width + px);
             if (k != KEY_FAR) LANE(stored, l) = key_depth(k);
         }
     }

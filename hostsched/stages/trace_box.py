@@ -60,11 +60,14 @@ def widen(bounds: np.ndarray, hit_tol: float) -> np.ndarray:
 
     Returns
     -------
-    (n,) BOUNDS_DTYPE, a copy; unbounded entries unchanged.
+    (n,) BOUNDS_DTYPE, a copy; an unbounded entry becomes an axis-aligned box of half extent 1e30 (its
+    slabs give t from 0 to infinity; the kernel clips t to the far plane).
     """
     out = bounds.copy()
     for b in out:
         if b["sphere"][3] < 0:
+            b["center"] = 0.0
+            b["axis"] = np.hstack([np.eye(3), np.full((3, 1), 1e30)])
             continue
         far = float(np.linalg.norm(b["center"][:3])) + float(b["sphere"][3])
         grow = hit_tol * far * 1.01 + 1e-6 * far  # 1%, and float32 ulps of t, so rounding never shrinks it

@@ -7,6 +7,8 @@
  * step of 2^-(24 - ID_BITS) (2^-16 with 8-bit IDs, 2^-8 with 16-bit), and hits within one step tie to the
  * lowest ID. Either way KEY_FAR (all bits set) is "no hit"; key_write packs only finite t >= 0 (a NaN, an
  * infinity or a negative t never reaches a key), and depth 0 (the eye inside a solid) packs as 0 | id.
+ * KEY_READ is an atomic read (an add of 0): a plain load would race with other work-items' atom_min in the
+ * same launch (harmless, keys only decrease, but a data race all the same, and Oclgrind reports it).
  *
  * Needs: BOX_KEY64, ID_BITS.
  */
@@ -22,18 +24,21 @@
 #pragma OPENCL EXTENSION cl_khr_int64_extended_atomics : enable
 typedef ulong key_t;
 #define KEY_FAR 0xFFFFFFFFFFFFFFFFUL
-inline key_t key_pack(float t, uint id) { return ((ulong)as_uint(t) << 32) | (ulong)id; }
+/* The sign bit is cleared: -0.0 (which passes t >= 0) packs as 0. */
+inline key_t key_pack(float t, uint id) { return ((ulong)(as_uint(t) & 0x7FFFFFFFu) << 32) | (ulong)id; }
 inline float key_depth(key_t k) { return as_float((uint)(k >> 32)); }
 inline uint key_id(key_t k) { return (uint)(k & 0xFFFFFFFFUL); }
 #define KEY_MIN(p, k) atom_min((p), (k))
+#define KEY_READ(p) atom_add((p), 0UL)
 #else
 typedef uint key_t;
 #define KEY_FAR 0xFFFFFFFFu
 #define KEY_ID_MASK ((1u << ID_BITS) - 1u)
-inline key_t key_pack(float t, uint id) { return ((as_uint(t) >> (ID_BITS - 1)) << ID_BITS) | id; }
+inline key_t key_pack(float t, uint id) { return (((as_uint(t) & 0x7FFFFFFFu) >> (ID_BITS - 1)) << ID_BITS) | id; }
 inline float key_depth(key_t k) { return as_float((k >> ID_BITS) << (ID_BITS - 1)); }
 inline uint key_id(key_t k) { return k & KEY_ID_MASK; }
 #define KEY_MIN(p, k) atomic_min((p), (k))
+#define KEY_READ(p) atomic_add((p), 0u)
 #endif
 
 /* Finite and not negative: NaN fails both comparisons. */
