@@ -210,3 +210,15 @@ def test_cross_device(device):
     if "oclgrind_5x3_error" in r:
         pytest.skip(f"Oclgrind: {r['oclgrind_5x3_error']}")
     assert r["oclgrind"]["psnr"] >= 60.0 and r["oclgrind"]["depth"] <= 1e-4
+
+
+def test_soak_short(device):
+    """50 frames with two mesh instances moving (perf/soak.py --quick): the device pool holds the same bytes
+    every frame, the Python heap does not grow, and RSS stays within a few MiB (allocator settling)."""
+    from perf import soak
+
+    r = soak.soak(50, device=device)
+    assert r["pool_bytes_min"] == r["pool_bytes_max"] == r["pool_bytes_first"] > 0
+    assert r["py_objects_growth"] <= 50
+    assert r["rss_growth"] <= 16 * 2**20
+    assert r["ids_last_frame"][:4] == [0, 1, 2, 3]  # both moving instances still in view
