@@ -6,8 +6,15 @@
 - ``culled``: ``deferred`` with per-8x8-tile object lists (hostsched/stages/tile_cull.py) that ``trace`` walks
   in place of the whole scene; lossless.
 
-The levels are cumulative, as in the talk's chart; later levels (undersampled, world, tight) come with the
-world field.
+- ``undersampled``: ``culled`` with the effects at their divisors (``shadow.divisor``, ``ao.divisor``); the
+  renderer takes the divisors from the settings at every level, and perf/ladder runs the levels below this
+  one at divisor 1, as the talk's chart does;
+- ``world``: ``undersampled`` with the world field (hostsched/world.py): trace steps on it in empty space and
+  evaluates the culled objects only near surfaces; lossless;
+- ``tight``: ``world``; the tight storage (half fields, octahedral normals, 8-bit factors and IDs) is already
+  the renderer's default at every level, so the ladder runs the lower levels with float32 fields.
+
+The levels are cumulative, as in the talk's chart.
 """
 
 from __future__ import annotations
@@ -19,7 +26,9 @@ from hostsched.stages.tile_cull import TileCull, bounds_table, cull_margin
 
 from . import codegen
 
-LEVELS = ("naive", "deferred", "culled")
+LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight")
+CULLED = ("culled", "undersampled", "world", "tight")  # levels with tile lists
+WORLD = ("world", "tight")  # levels with the world field
 
 
 def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -171,3 +180,71 @@ class NaiveLevel:
             r.scene_args,
             wait_for=ctx.wait_for,
         )
+
+
+def _world_state(scene, fields: dict | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World AABBs lo, hi (n, 3) float64 (non-finite when unbounded or unknown) and poses (n, 7) float64."""
+    n = len(scene.objects)
+    lo, hi = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
+    poses = np.zeros((n, 7))
+    for i, o in enumerate(scene.objects):
+        if o.shape is not None:
+            lo[i], hi[i] = codegen.object_bounds(o)
+        elif fields is not None and i in fields:
+            flo, fhi = fields[i].bounds
+            lo[i], hi[i] = codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale)
+        poses[i] = [*o.position, *o.rotation, o.scale]
+    return lo, hi, poses
+
+
+class WorldLevel:
+    """The world field of one renderer (hostsched/world.py): built at construction, synced on every move."""
+
+    def __init__(self, renderer):
+        from hostsched.world import World, WorldGrid
+
+        from .render import scene_bounds
+
+        self.r = renderer
+        s, sc = renderer.settings, renderer.scene
+        fields = getattr(renderer, "fields", None)
+        b = scene_bounds(sc, fields)
+        lo, hi = b if b is not None else (np.full(3, -1.0), np.full(3, 1.0))
+        grid = WorldGrid.over(lo, hi, int(s["world.resolution"]))
+        inst = np.full(max(1, len(sc.objects)), -1, np.int32)
+        k = 0
+        for i, o in enumerate(sc.objects):  # instance records are appended in object order (render.py)
+            if o.mesh is not None:
+                inst[i] = k
+                k += 1
+        self.world = World(
+            renderer.device.context,
+            renderer.features,
+            renderer.generated,
+            grid,
+            inst,
+            band_cells=float(s["world.band"]),
+            switch_cells=float(s["world.switch_cells"]),
+            budget=int(s["world.budget"]),
+        )
+        self.sync()
+
+    def sync(self) -> None:
+        """Queue what moved since the last sync (the renderer calls this after set_transform / set_camera)."""
+        r = self.r
+        lo, hi, poses = _world_state(r.scene, getattr(r, "fields", None))
+        self.world.sync(lo, hi, poses, r.cam_origin, r.generated)
+
+    def add_passes(self, g) -> tuple[str, ...]:
+        """The world_update pass; its output ``world`` is a token ordering it before trace (the field's
+        buffers persist in the World, outside the pool)."""
+        g.resource("world", "uint8", (1,))
+        g.add_pass("world_update", reads=("scene",), writes=("world",), run=self._run)
+        return ("world",)
+
+    def _run(self, ctx):
+        r = self.r
+        return self.world.frame(r.profiler, ctx.queue, r.scene_args, wait_for=ctx.wait_for)
+
+    def trace_args(self) -> list:
+        return self.world.trace_args()

@@ -156,8 +156,8 @@ class Renderer:
             raise UserError(f"{len(scene.objects)} objects; at most 65535 are supported")
         self.features = scene_features(scene, self.settings, self.device)
         self.accel_level = str(self.settings["accel.level"])
-        if self.accel_level == "culled":
-            self.features = self.features.with_(tile_cull=1)
+        if self.accel_level in accel.CULLED:
+            self.features = self.features.with_(tile_cull=1, world_field=int(self.accel_level in accel.WORLD))
         self.cam_origin = np.asarray(scene.camera.position, np.float64)
         self.generated = {"scene.h": codegen.generate(scene, self.cam_origin).header}
         ctx = self.device.context
@@ -167,9 +167,10 @@ class Renderer:
         self.pool = BufferPool(ctx)
         self._upload_tables()
         self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
-                        if self.accel_level == "culled" else None)
+                        if self.accel_level in accel.CULLED else None)
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
         self._init_motion()
+        self.world = accel.WorldLevel(self) if self.accel_level in accel.WORLD else None
 
     # -- scene tables -------------------------------------------------------------------------------------
     def _upload_tables(self) -> None:
@@ -309,8 +310,10 @@ class Renderer:
             self.trace = Trace(ctx, self.features, self.generated)
         self._upload_tables()
         self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
-                        if self.accel_level == "culled" else None)
+                        if self.accel_level in accel.CULLED else None)
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
+        if getattr(self, "world", None) is not None:
+            self.world.sync()
 
     # -- per frame ----------------------------------------------------------------------------------------
     def camera(self, jitter: tuple[float, float] = (0.0, 0.0)) -> CameraFrame:
@@ -360,6 +363,7 @@ class Renderer:
         g.resource("steps", dt["steps"].name, (h, w))
         g.resource("color", "float32", (h, w, 4))
         tiles = self.culling.add_passes(g, w, h) if self.culling is not None else ()
+        tiles += self.world.add_passes(g) if self.world is not None else ()
         g.add_pass("trace", reads=("scene", *tiles), writes=("depth", "normal", "id", "steps"),
                    run=self._run_trace)
         lit = "lit" if self.temporal.active else "color"  # TAA and motion blur write the final colour
@@ -372,7 +376,8 @@ class Renderer:
     def _run_trace(self, ctx) -> cl.Event:
         return self.trace.enqueue(self.profiler, ctx.queue, self._cam, self._tp,
                                   {k: ctx.buffer(k) for k in ("depth", "normal", "id", "steps")},
-                                  self.scene_args + (self.culling.trace_args(ctx) if self.culling else []),
+                                  self.scene_args + (self.culling.trace_args(ctx) if self.culling else [])
+                                  + (self.world.trace_args() if self.world else []),
                                   wait_for=ctx.wait_for)
 
     def _run_shade(self, ctx) -> cl.Event:

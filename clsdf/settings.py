@@ -40,9 +40,18 @@ SPEC: dict[str, Knob] = {
     "shade.attenuation": Knob(float, 0.0005, 0.0, 1e6, "light falloff: 1 / (1 + attenuation x distance^2)"),
     "shade.exposure": Knob(float, 1.0, 1e-6, 1e6, "linear scale before sRGB encoding"),
     # Accelerations (issue 5): the talk's ladder, cumulative; the lossless ones never change the image.
-    "accel.level": Knob(("naive", "deferred", "culled"), "deferred", lossy=False,
-                        doc="naive: one kernel per frame; deferred: the stages over all objects; culled: "
-                        "+ per-8x8-tile object lists"),
+    "accel.level": Knob(
+        ("naive", "deferred", "culled", "undersampled", "world", "tight"), "deferred", lossy=False,
+        doc="naive: one kernel per frame; deferred: the stages over all objects; culled: + per-8x8-tile "
+        "object lists; undersampled: culled; world, tight: + the world field (clsdf/accel.py)"),
+    "world.resolution": Knob(int, 64, 2, 1024, "world field: cells along the scene bounds' longest side",
+                             lossy=False),
+    "world.band": Knob(float, 8.0, 1.0, 1e4, "world field: values clamp here, moves dirty this far (cells)",
+                       lossy=False),
+    "world.switch_cells": Knob(float, 2.0, 0.0, 1e4, "world field: step on it alone above this, in cells",
+                               lossy=False),
+    "world.budget": Knob(int, 1 << 18, 1, 1 << 30, "world field: cells recomputed per frame after the first",
+                         lossy=False),
     "tile_cull.max": Knob(int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects",
                           lossy=False),
     # Motion (issue 9): temporal anti-aliasing and motion blur, both post-processes over the velocity buffer.

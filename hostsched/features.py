@@ -33,6 +33,8 @@ class FeatureSet:
     tile_cull : trace evaluates only its 8x8 tile's object list (tile_cull stage; lossless)
     taa : temporal anti-aliasing resolves the frame (taa stage; jittered projection)
     motion_blur : motion blur from the velocity buffer (motion_blur stage)
+    box_key64 : per-box keys are 64-bit (cl_khr_int64_extended_atomics), else 32-bit (trace_box stage)
+    world_field : trace steps on the world field in empty space (world_update stage; lossless)
     """
 
     pw: int = 1
@@ -50,6 +52,8 @@ class FeatureSet:
     tile_cull: int = 0
     taa: int = 0
     motion_blur: int = 0
+    box_key64: int = 0
+    world_field: int = 0
 
     def __post_init__(self) -> None:
         if self.pw not in (1, 4, 8, 16):

@@ -6,7 +6,10 @@
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (1x1 on GPUs, 4x4 on PoCL: platform.h), padded to
  *         the work-group size; out-of-image lanes are masked.
  * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, TILE_CULL
- *         (with TILE_CULL, the distance is the union over the tile's object list: scene_listed.h), N_OBJECTS
+ *         (with TILE_CULL, the distance is the union over the tile's object list: scene_listed.h), N_OBJECTS,
+ *         WORLD_FIELD (a marching lane whose world-field sample is at least w_switch steps by that sample, a
+ *         lower bound, and never hits there; the scene is evaluated only when some lane needs it, still at
+ *         its one call site: world_field.h)
  *
  * A ray hits when d < eps_hit * t: eps_hit is the hit epsilon times the pixel footprint (the angle one pixel
  * subtends), so the tolerance is a fraction of a pixel at every distance. Negative distances count as hits
@@ -20,6 +23,7 @@
 #include "gbuffer.h"
 #include "scene_eval.h"
 #include "scene_listed.h"
+#include "world_field.h"
 
 /* Normal samples follow the march in the same loop, so the scene's distance has exactly one call site in
  * this kernel: the generated scene code is inlined once (compile time grows with every call site, see
@@ -51,7 +55,7 @@ inline V3 normal_dir(VI k) {
  * np_: x normal step per unit t, y minimal normal step (scene units). */
 __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
                     int max_steps, __global float *depth, __global uint *normal, __global obj_id_t *ids,
-                    __global ushort *steps, SCENE_PARAMS TILE_PARAMS) {
+                    __global ushort *steps, SCENE_PARAMS TILE_PARAMS WORLD_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
@@ -91,11 +95,23 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         V3 nd = normal_dir(phase - 1);
         VF hs = select(VF_(0.0f), h, sampling);
         V3 p = v3(dir.x * t + nd.x * hs, dir.y * t + nd.y * hs, dir.z * t + nd.z * hs);
-        VI did;
-#if TILE_CULL
-        VF d = SCENE_DIST_ID_LISTED(p, &did);
+        VI did = VI_(ID_NONE);
+        VF d = VF_(MAXFLOAT);
+#if WORLD_FIELD
+        VF wv = WORLD_SAMPLE(p);
+        const VI wl = marching & (wv >= w_switch); /* world-stepping lanes */
+        if (VANY((marching | sampling) & !wl)) {
 #else
-        VF d = scene_dist_id(p, &did, SCENE_ARGS);
+        const VI wl = VI_(0);
+#endif
+#if TILE_CULL
+        d = SCENE_DIST_ID_LISTED(p, &did);
+#else
+        d = scene_dist_id(p, &did, SCENE_ARGS);
+#endif
+#if WORLD_FIELD
+        }
+        d = select(d, wv, wl);
 #endif
 
         /* Normal samples. */
@@ -108,12 +124,12 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         VF ad = vabs(d);
 #if RELAX
         /* The previous over-relaxed step left the union of the two unbounding spheres: undo it. */
-        VI fail = marching & (omega > 1.0f) & (ad + prev_r < prev_step);
+        VI fail = marching & !wl & (omega > 1.0f) & (ad + prev_r < prev_step);
         t = select(t, t - prev_step, fail);
         omega = select(omega, VF_(1.0f), fail);
-        VI ok = marching & !fail;
+        VI ok = marching & !wl & !fail;
 #else
-        VI ok = marching;
+        VI ok = marching & !wl;
 #endif
         /* d <= 0 as well: at t = 0 (the eye on a surface) d = 0 is not below eps_hit * t, the step is 0 and
          * the ray would spin through every step before the fallback kept the same t = 0. */
@@ -129,10 +145,12 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         prev_r = select(prev_r, ad, go);
         prev_step = select(prev_step, step, go);
         t = select(t, t + step, go);
+        prev_step = select(prev_step, VF_(0.0f), wl); /* a world step is never undone */
 #else
         t = select(t, t + d, go);
 #endif
-        VI out_far = go & (t >= t_far);
+        t = select(t, t + d, wl);
+        VI out_far = (go | wl) & (t >= t_far);
         /* Out of steps: the best candidate, if it is close enough to a surface. */
         VI exhausted = marching & !hnow & !out_far & (nsteps >= max_steps);
         VI fb = exhausted & (best_r < eps_fb);

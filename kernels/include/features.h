@@ -44,6 +44,12 @@
 #ifndef MOTION_BLUR
 #error "build key MOTION_BLUR missing"
 #endif
+#ifndef WORLD_FIELD
+#error "build key WORLD_FIELD missing"
+#endif
+#ifndef BOX_KEY64
+#error "build key BOX_KEY64 missing"
+#endif
 #ifndef N_OBJECTS
 #error "build key N_OBJECTS missing"
 #endif
