@@ -19,8 +19,8 @@
  *         size and masked at the image border. trace_box: 1-D, (8 / TILE_W) * (8 / TILE_H) work-items per
  *         work-list item from item0 (a dispatch per object passes its own range; one launch passes all),
  *         padded; work-items past n_items, and lanes outside the image, do nothing.
- * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, N_OBJECTS, and
- *         BOX_KEY64 (from hostsched/stages/trace_box.py, not a feature key: the device's atomics decide it).
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, N_OBJECTS,
+ *         BOX_KEY64 (set by hostsched/stages/trace_box.py for this program only: the device's atomics).
  *
  * Keys (box_key.h): 64-bit depth bits << 32 | ID with 64-bit atomics, else 32 bits with the depth truncated
  * to 2^-(24 - ID_BITS) relative (then box_resolve reports the truncated depth). Ties go to the lowest ID, as in

@@ -188,7 +188,7 @@ class TraceBox:
         self.ctx = context
         self.features = features
         self.key64 = bool(key64)
-        opts = [*features.options(), f"-DBOX_KEY64={int(self.key64)}"]
+        opts = features.with_(box_key64=int(self.key64)).options()
         self.program = build(context, "trace_box", opts, generated)
         self.k_seed = CACHE.kernel(self.program, "box_seed")
         self.k_trace = CACHE.kernel(self.program, "trace_box")

@@ -10,14 +10,12 @@
  * KEY_READ is an atomic read (an add of 0): a plain load would race with other work-items' atom_min in the
  * same launch (harmless, keys only decrease, but a data race all the same, and Oclgrind reports it).
  *
- * Needs: BOX_KEY64, ID_BITS.
+ * Needs: BOX_KEY64 (the device's atomics: hostsched/stages/trace_box.py), ID_BITS.
  */
 #ifndef CLSDF_BOX_KEY_H
 #define CLSDF_BOX_KEY_H
 
-#ifndef BOX_KEY64
-#error "build key BOX_KEY64 missing"
-#endif
+#include "features.h"
 
 #if BOX_KEY64
 #pragma OPENCL EXTENSION cl_khr_int64_base_atomics : enable

@@ -20,6 +20,7 @@ from clsdf.render import Renderer
 from clsdf.scene import Scene
 from clsdf.settings import Settings
 from hostsched.camera import camera_frame
+from hostsched.features import FeatureSet
 from hostsched.program import CACHE, expand_includes
 from hostsched.stages.tile_cull import bounds_table
 from hostsched.stages.trace_box import screen_rects, widen, work_list
@@ -196,9 +197,8 @@ __kernel void kd(__global const key_t *keys, __global float *t, __global uint *i
 
 
 def _run_keys(dev, key64: bool, id_bits: int, t, ids, slots, n_slots):
-    prg = CACHE.program(
-        dev.context, expand_includes(_KEYS), [f"-DBOX_KEY64={int(key64)}", f"-DID_BITS={id_bits}"]
-    )
+    opts = FeatureSet(pw=1, id_bits=id_bits, box_key64=int(key64)).options()
+    prg = CACHE.program(dev.context, expand_includes(_KEYS), opts)
     kt = np.uint64 if key64 else np.uint32
     mf = cl.mem_flags
     ctx, q = dev.context, dev.queue
