@@ -15,6 +15,18 @@
  * A history colour that the neighbourhood does not explain is pulled onto it: that is what stops ghost trails.
  */
 
+/* Ternaries and arithmetic in place of fmin, fmax, clamp, mix and fabs: the PoCL 3.0 wheel calls those
+ * built-ins out of line (shared/notes/pocl-packets.md), which made this kernel 10x slower. */
+inline float3 min3(float3 a, float3 b) {
+    return (float3)(a.x < b.x ? a.x : b.x, a.y < b.y ? a.y : b.y, a.z < b.z ? a.z : b.z);
+}
+inline float3 max3(float3 a, float3 b) {
+    return (float3)(a.x > b.x ? a.x : b.x, a.y > b.y ? a.y : b.y, a.z > b.z ? a.z : b.z);
+}
+inline int clampi(int v, int lo, int hi) { return v < lo ? lo : (v > hi ? hi : v); }
+inline float absf(float v) { return v < 0.0f ? -v : v; }
+inline float4 lerp4(float4 a, float4 b, float t) { return a + (b - a) * t; }
+
 inline float3 rgb_to_ycocg(float3 c) {
     return (float3)(0.25f * c.x + 0.5f * c.y + 0.25f * c.z, 0.5f * c.x - 0.5f * c.z,
                     -0.25f * c.x + 0.5f * c.y - 0.25f * c.z);
@@ -27,13 +39,15 @@ inline float3 clip_box(float3 h, float3 lo, float3 hi) {
     float3 c = 0.5f * (hi + lo);
     float3 e = 0.5f * (hi - lo) + 1e-7f;
     float3 d = h - c;
-    float3 u = fabs(d / e);
-    float m = fmax(u.x, fmax(u.y, u.z));
+    float3 u = d / e;
+    float m = absf(u.x);
+    m = absf(u.y) > m ? absf(u.y) : m;
+    m = absf(u.z) > m ? absf(u.z) : m;
     return m > 1.0f ? c + d / m : h;
 }
 
 inline float4 fetch4(__global const float4 *b, int x, int y, int w, int h) {
-    return b[clamp(y, 0, h - 1) * w + clamp(x, 0, w - 1)];
+    return b[clampi(y, 0, h - 1) * w + clampi(x, 0, w - 1)];
 }
 
 /* p: x feedback, y mode (0 clamp, 1 clip), z gamma (clip), w unused. */
@@ -52,11 +66,11 @@ __kernel void taa(int width, int height, float4 p, __global const float4 *color,
     int bo = o;
     for (int j = -1; j <= 1; ++j) {
         for (int i = -1; i <= 1; ++i) {
-            int xx = clamp(x + i, 0, width - 1), yy = clamp(y + j, 0, height - 1);
+            int xx = clampi(x + i, 0, width - 1), yy = clampi(y + j, 0, height - 1);
             int k = yy * width + xx;
             float3 s = rgb_to_ycocg(color[k].xyz);
-            lo = fmin(lo, s);
-            hi = fmax(hi, s);
+            lo = min3(lo, s);
+            hi = max3(hi, s);
             m1 += s;
             m2 += s * s;
             float t = depth[k];
@@ -67,26 +81,32 @@ __kernel void taa(int width, int height, float4 p, __global const float4 *color,
 
     float2 v = vel[bo];
     float hx = (float)x + 0.5f - v.x, hy = (float)y + 0.5f - v.y;
-    int have = fabs(v.x) < 1e8f && hx >= 0.0f && hy >= 0.0f && hx < (float)width && hy < (float)height;
+    int have = absf(v.x) < 1e8f && hx >= 0.0f && hy >= 0.0f && hx < (float)width && hy < (float)height;
     float4 hs = (float4)(0.0f);
     if (have) {
         float fx = hx - 0.5f, fy = hy - 0.5f;
-        int x0 = (int)floor(fx), y0 = (int)floor(fy);
+        int x0 = (int)(fx + 1.0f) - 1, y0 = (int)(fy + 1.0f) - 1; /* floor: fx, fy >= -0.5 */
         float ax = fx - (float)x0, ay = fy - (float)y0;
-        hs = mix(mix(fetch4(hist, x0, y0, width, height), fetch4(hist, x0 + 1, y0, width, height), ax),
-                 mix(fetch4(hist, x0, y0 + 1, width, height), fetch4(hist, x0 + 1, y0 + 1, width, height), ax), ay);
+        hs = lerp4(lerp4(fetch4(hist, x0, y0, width, height), fetch4(hist, x0 + 1, y0, width, height), ax),
+                   lerp4(fetch4(hist, x0, y0 + 1, width, height), fetch4(hist, x0 + 1, y0 + 1, width, height), ax),
+                   ay);
     }
     float count = have ? hs.w : 0.0f;
     float3 h = rgb_to_ycocg(hs.xyz);
     if (p.y > 0.5f) {
         float3 mu = m1 / 9.0f;
-        float3 sigma = sqrt(fmax(m2 / 9.0f - mu * mu, 0.0f));
-        h = clip_box(h, fmax(lo, mu - p.z * sigma), fmin(hi, mu + p.z * sigma));
+        float3 var = max3(m2 / 9.0f - mu * mu, (float3)(0.0f));
+        float3 sigma = (float3)(sqrt(var.x), sqrt(var.y), sqrt(var.z));
+        h = clip_box(h, max3(lo, mu - p.z * sigma), min3(hi, mu + p.z * sigma));
     } else {
-        h = clamp(h, lo, hi);
+        h = min3(max3(h, lo), hi);
     }
-    float a = count > 0.5f ? fmax(p.x, 1.0f / (count + 1.0f)) : 1.0f;
-    float3 res = ycocg_to_rgb(mix(h, cy, a));
+    float a = 1.0f;
+    if (count > 0.5f) {
+        float r = 1.0f / (count + 1.0f);
+        a = r > p.x ? r : p.x;
+    }
+    float3 res = ycocg_to_rgb(h + (cy - h) * a);
     out[o] = (float4)(res, cur.w);
-    next[o] = (float4)(res, fmin(count + 1.0f, 65535.0f));
+    next[o] = (float4)(res, count + 1.0f < 65535.0f ? count + 1.0f : 65535.0f);
 }
