@@ -5,14 +5,16 @@
 - ``deferred``: the deferred stages (trace, the effects at their resolutions, shade) over all objects;
 - ``culled``: ``deferred`` with per-8x8-tile object lists (hostsched/stages/tile_cull.py) that ``trace`` walks
   in place of the whole scene; lossless.
-
 - ``undersampled``: ``culled`` with the effects at their divisors (``shadow.divisor``, ``ao.divisor``); the
   renderer takes the divisors from the settings at every level, and perf/ladder runs the levels below this
   one at divisor 1, as the talk's chart does;
 - ``world``: ``undersampled`` with the world field (hostsched/world.py): trace steps on it in empty space and
   evaluates the culled objects only near surfaces; lossless;
 - ``tight``: ``world``; the tight storage (half fields, octahedral normals, 8-bit factors and IDs) is already
-  the renderer's default at every level, so the ladder runs the lower levels with float32 fields.
+  the renderer's default at every level, so the ladder runs the lower levels with float32 fields;
+- ``perbox``: outside the ladder: ``deferred`` with the trace pass as per-box dispatch (clsdf/perbox.py):
+  the environment in its own full-screen pass, then each other object only inside its box, front to back,
+  with a depth test.
 
 The levels are cumulative, as in the talk's chart.
 """
@@ -26,7 +28,7 @@ from hostsched.stages.tile_cull import TileCull, bounds_table, cull_margin
 
 from . import codegen
 
-LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight")
+LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox")
 CULLED = ("culled", "undersampled", "world", "tight")  # levels with tile lists
 WORLD = ("world", "tight")  # levels with the world field
 

@@ -169,6 +169,7 @@ class Renderer:
         self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
                         if self.accel_level in accel.CULLED else None)
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
+        self.perbox = self._perbox() if self.accel_level == "perbox" else None
         self._init_motion()
         self.world = accel.WorldLevel(self) if self.accel_level in accel.WORLD else None
 
@@ -312,6 +313,7 @@ class Renderer:
         self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
                         if self.accel_level in accel.CULLED else None)
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
+        self.perbox = self._perbox() if self.accel_level == "perbox" else None
         if getattr(self, "world", None) is not None:
             self.world.sync()
 
@@ -365,13 +367,18 @@ class Renderer:
         tiles = self.culling.add_passes(g, w, h) if self.culling is not None else ()
         tiles += self.world.add_passes(g) if self.world is not None else ()
         g.add_pass("trace", reads=("scene", *tiles), writes=("depth", "normal", "id", "steps"),
-                   run=self._run_trace)
+                   run=self.perbox.run if self.perbox is not None else self._run_trace)
         lit = "lit" if self.temporal.active else "color"  # TAA and motion blur write the final colour
         if lit != "color":
             g.resource(lit, "float32", (h, w, 4))
         g.add_pass("shade", reads=("depth", "normal", "id"), writes=(lit,), run=self._run_shade)
         self.temporal.add_passes(g, w, h, lit)
         return g.compile(outputs)
+
+    def _perbox(self):
+        from .perbox import PerBoxLevel
+
+        return PerBoxLevel(self, str(self.settings["trace_box.dispatch"]))
 
     def _run_trace(self, ctx) -> cl.Event:
         return self.trace.enqueue(self.profiler, ctx.queue, self._cam, self._tp,

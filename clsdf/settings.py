@@ -41,9 +41,10 @@ SPEC: dict[str, Knob] = {
     "shade.exposure": Knob(float, 1.0, 1e-6, 1e6, "linear scale before sRGB encoding"),
     # Accelerations (issue 5): the talk's ladder, cumulative; the lossless ones never change the image.
     "accel.level": Knob(
-        ("naive", "deferred", "culled", "undersampled", "world", "tight"), "deferred", lossy=False,
+        ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox"), "deferred", lossy=False,
         doc="naive: one kernel per frame; deferred: the stages over all objects; culled: + per-8x8-tile "
-        "object lists; undersampled: culled; world, tight: + the world field (clsdf/accel.py)"),
+        "object lists; undersampled: culled; world, tight: + the world field (clsdf/accel.py); perbox: each "
+        "object traced in its own box"),
     "world.resolution": Knob(int, 64, 2, 1024, "world field: cells along the scene bounds' longest side",
                              lossy=False),
     "world.band": Knob(float, 8.0, 1.0, 1e4, "world field: values clamp here, moves dirty this far (cells)",
@@ -52,6 +53,8 @@ SPEC: dict[str, Knob] = {
                                lossy=False),
     "world.budget": Knob(int, 1 << 18, 1, 1 << 30, "world field: cells recomputed per frame after the first",
                          lossy=False),
+    "trace_box.dispatch": Knob(("list", "object"), "list", lossy=False,
+                               doc="perbox: one launch over all (object, tile) pairs, or one per object"),
     "tile_cull.max": Knob(int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects",
                           lossy=False),
     # Motion (issue 9): temporal anti-aliasing and motion blur, both post-processes over the velocity buffer.
