@@ -4,14 +4,16 @@
 
 Each case is a function ``case(dev) -> dict`` that renders on the real device and returns what it measured:
 ``error`` (the case's headline error, its unit in ``unit``), ``steps`` (largest step count of any primary
-ray), ``ms`` (wall time of the frames, host included), ``nonfinite`` (NaN/Inf values over every AOV and the
+ray), ``ms`` (wall time of ``Renderer.render`` summed over the case's frames, read-back included;
+``build_ms`` the constructions, program builds included), ``nonfinite`` (NaN/Inf values over every AOV and the
 colour of every frame the case rendered; 0 is the only good value) and case-specific figures.
 ``tests/test_extremes.py`` calls the same functions and asserts on their figures, so the table in
 ``perf/results/extremes.md`` is what the tests check. ``--quick`` leaves out the 4096x2160 frame and the
 cross-device runs.
 
 References are independent float64 numpy: closed-form ray-sphere, ray-box (slabs) and ray-plane hits, and
-for meshes Embree through :mod:`clsdf.reference`.
+the exact float64 distance of the true surface at every rendered hit point (``surface_px``; for a box mesh,
+its analytic box twin through :mod:`clsdf.reference`).
 """
 
 from __future__ import annotations
@@ -86,6 +88,7 @@ class Run:
     def __init__(self, dev):
         self.dev = dev
         self.ms = 0.0
+        self.build_ms = 0.0
         self.steps = 0
         self.nonfinite = 0
         self.frames = 0
@@ -101,8 +104,10 @@ class Run:
         s = Settings.build(scene_settings=sc.settings, overrides=settings)
         t0 = time.perf_counter()
         r = Renderer(sc, device=self.dev, settings=s, width=width, height=height)
+        t1 = time.perf_counter()
         f = r.render(aovs)
-        self.ms += 1e3 * (time.perf_counter() - t0)
+        self.build_ms += 1e3 * (t1 - t0)  # program builds (cached per process and by PoCL) and uploads
+        self.ms += 1e3 * (time.perf_counter() - t1)
         if "steps" in f.aovs:
             self.steps = max(self.steps, int(f.aovs["steps"].max()))
         self.nonfinite += nonfinite(f)
@@ -115,6 +120,7 @@ class Run:
             "unit": unit,
             "steps": self.steps,
             "ms": round(self.ms, 1),
+            "build_ms": round(self.build_ms, 1),
             "nonfinite": self.nonfinite,
             "frames": self.frames,
             **extra,
@@ -648,7 +654,7 @@ def case_sizes(dev, big: bool = True) -> dict:
     sizes = [(1, 1), (7, 5), (33, 17)] + ([(4096, 2160)] if big else [])
     for w, h in sizes:
         aovs = ("depth", "id") if w * h > 10**6 else AOVS
-        t0 = time.perf_counter()
+        before = run.ms
         r, f = run.render(sc, aovs, width=w, height=h, **({"ao.enabled": 0} if w * h > 10**6 else {}))
         o, d = rays(r)
         ref, _ = hit_spheres(o, d, c, rr)
@@ -658,7 +664,7 @@ def case_sizes(dev, big: bool = True) -> dict:
             "holes": holes,
             "halo": spur,
             "surface_px_max": surf,
-            "ms": round(1e3 * (time.perf_counter() - t0), 1),
+            "ms": round(run.ms - before, 1),
             "shape_ok": f.aovs["depth"].shape == (h, w) and (f.color is None or f.color.shape == (h, w, 4)),
         }
         worst = max(worst, surf)
@@ -763,7 +769,8 @@ def case_cross_device(dev, oclgrind: bool = True) -> dict:
         "error": worst,
         "unit": "largest colour difference",
         "steps": 0,
-        "ms": round(1e3 * (time.perf_counter() - t0), 1),
+        "ms": round(1e3 * (time.perf_counter() - t0), 1),  # whole subprocesses: imports and builds included
+        "build_ms": 0.0,
         "nonfinite": nf,
         "frames": len(frames),
         **out,
@@ -799,15 +806,15 @@ def _fmt(v) -> str:
 
 def markdown(results: dict[str, dict]) -> str:
     lines = [
-        "| case | error | unit | max steps | ms | NaN/Inf | details |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| case | error | unit | max steps | frames | render ms | NaN/Inf | details |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
-    skip = {"error", "unit", "steps", "ms", "nonfinite", "frames"}
+    skip = {"error", "unit", "steps", "ms", "build_ms", "nonfinite", "frames"}
     for name, r in results.items():
         details = "; ".join(f"{k} {_fmt(v)}" for k, v in r.items() if k not in skip).replace("|", "/")
         lines.append(
-            f"| {name} | {_fmt(r['error'])} | {r['unit']} | {r['steps']} | {r['ms']} | {r['nonfinite']} "
-            f"| {details} |"
+            f"| {name} | {_fmt(r['error'])} | {r['unit']} | {r['steps']} | {r['frames']} | {r['ms']} "
+            f"| {r['nonfinite']} | {details} |"
         )
     return "\n".join(lines) + "\n"
 

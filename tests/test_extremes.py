@@ -222,3 +222,79 @@ def test_soak_short(device):
     assert r["py_objects_growth"] <= 50
     assert r["rss_growth"] <= 16 * 2**20
     assert r["ids_last_frame"][:4] == [0, 1, 2, 3]  # both moving instances still in view
+
+
+def _feature_scene(on: bool):
+    """All features on (mesh and analytic objects, SSS, a light with shadows, AO, TAA, motion blur, tetra
+    normals, relaxation, tile culling) or all off (one analytic sphere, nothing else)."""
+    from clsdf.scene import Scene
+    from tests.conftest import REPO
+
+    if not on:
+        return Scene.from_dict(
+            {
+                "camera": {"position": [0, 0, 5], "target": [0, 0, 0], "resolution": [5, 3]},
+                "materials": {"m": {"color": [0.8, 0.8, 0.8]}},
+                "objects": [{"shape": {"sphere": {"radius": 1.0}}, "material": "m"}],
+                "settings": {"ao": {"enabled": 0}, "shadow": {"enabled": 0}},
+            }
+        )
+    tetra = str(REPO / "tests" / "data" / "scenes" / "assets" / "tetra.obj")
+    return Scene.from_dict(
+        {
+            "camera": {"position": [0, 1, 5], "target": [0, 0, 0], "resolution": [5, 3]},
+            "lights": [{"position": [2, 4, 3], "radius": 0.2}],
+            "materials": {
+                "m": {"color": [0.8, 0.8, 0.8]},
+                "jade": {"color": [0.3, 0.8, 0.4], "sss": {"color": [1, 1, 1], "density": 1.5}},
+            },
+            "objects": [
+                {"shape": {"plane": {"normal": [0, 1, 0], "offset": -1.0}}, "material": "m"},
+                {
+                    "shape": {
+                        "op": "smooth_union",
+                        "k": 0.2,
+                        "a": {"sphere": {"radius": 0.6}},
+                        "b": {"box": {"size": [0.8, 0.8, 0.8]}},
+                    },
+                    "position": [-0.8, 0, 0],
+                    "material": "jade",
+                },
+                {
+                    "mesh": tetra,
+                    "field": {"resolution": 8},
+                    "position": [0.9, 0, 0],
+                    "scale": 0.5,
+                    "material": "m",
+                },
+            ],
+            "settings": {
+                "taa": {"enabled": 1},
+                "motion_blur": {"enabled": 1},
+                "trace": {"normal": "tetra", "relax": 1.5},
+                "accel": {"level": "culled"},
+            },
+        }
+    )
+
+
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("on", [True, False], ids=["all_on", "all_off"])
+def test_feature_sets_clean_under_oclgrind(capfd, device, on):
+    """Every stage of a 5x3 frame, with the all-on and all-off feature sets, in the GPU form (packet 1): no
+    invalid access or data race (Oclgrind), no NaN/Inf, and the same G-buffer as PoCL."""
+    import numpy as np
+
+    from clsdf.render import Renderer
+    from tests.conftest import assert_oclgrind_clean, oclgrind_device
+
+    sc = _feature_scene(on)
+    ref = Renderer(sc, device=device).render()  # also bakes the mesh into the (temporary) cache on PoCL
+    dev = oclgrind_device(1)
+    capfd.readouterr()
+    f = Renderer(sc, device=dev).render()
+    dev.queue.finish()
+    assert_oclgrind_clean(capfd.readouterr().err)
+    assert ex.nonfinite(f) == 0 and ex.nonfinite(ref) == 0
+    assert np.array_equal(f.aovs["id"], ref.aovs["id"])
+    assert np.allclose(f.aovs["depth"], ref.aovs["depth"], rtol=1e-4, atol=1e-5)
