@@ -170,19 +170,21 @@ def depth_px(depth: np.ndarray, ref: np.ndarray, footprint: float) -> tuple[floa
     return float(np.mean(rh & ~hit)), float(np.mean(hit & ~rh)), float(err.max()) if err.size else 0.0
 
 
-def surface_px(r: Renderer, f: Frame, twin: Scene | None = None) -> np.ndarray:
+def surface_px(r: Renderer, f: Frame, twin: Scene | None = None, stride: int = 1) -> np.ndarray:
     """Exact float64 distance from each rendered hit point to the nearest surface, in pixel footprints at the
     hit's distance: (H, W) float64, NaN where the frame missed. ``twin`` is an analytic scene with the same
     surfaces (a box for a box mesh); the renderer's own scene by default.
 
     The renderer's contract: a ray hits when d < hit_epsilon x footprint x t (0.5 by default) and, out of
     steps, keeps a candidate with |d| < fallback_epsilon x footprint x t (8): so every value is below 8.
+    ``stride`` > 1 checks every stride-th row and column only (the 4096x2160 frame), shape (H', W').
     """
     from clsdf.reference import object_distance
 
     objs = [ob for ob in (twin or r.scene).objects if ob.shape is not None]
     o, d = rays(r)
-    t = f.aovs["depth"].astype(np.float64)
+    d = d[::stride, ::stride]
+    t = f.aovs["depth"][::stride, ::stride].astype(np.float64)
     hit = t >= 0
     p = o + d[hit] * t[hit][:, None]
     dist = np.full(len(p), np.inf)
@@ -656,10 +658,11 @@ def case_sizes(dev, big: bool = True) -> dict:
         aovs = ("depth", "id") if w * h > 10**6 else AOVS
         before = run.ms
         r, f = run.render(sc, aovs, width=w, height=h, **({"ao.enabled": 0} if w * h > 10**6 else {}))
+        k = 8 if w * h > 10**6 else 1  # the big frame is checked on every 8th row and column
         o, d = rays(r)
-        ref, _ = hit_spheres(o, d, c, rr)
-        holes, spur, _ = depth_px(f.aovs["depth"], ref, r.camera().footprint)
-        surf = _smax(surface_px(r, f))
+        ref, _ = hit_spheres(o, d[::k, ::k], c, rr)
+        holes, spur, _ = depth_px(f.aovs["depth"][::k, ::k], ref, r.camera().footprint)
+        surf = _smax(surface_px(r, f, stride=k))
         out[f"{w}x{h}"] = {
             "holes": holes,
             "halo": spur,

@@ -153,9 +153,20 @@ def test_light_inside_object(device):
     assert r["error"] <= 1e-6
 
 
-def test_half_precision_limits(device):
+@pytest.fixture(scope="module")
+def half_limits(device, tmp_path_factory):
+    """One run of the half-precision case for the two tests below (bakes go to a temporary cache)."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("CLSDF_CACHE", str(tmp_path_factory.mktemp("cache")))
+    try:
+        yield ex.case_half_limits(device)
+    finally:
+        mp.undo()
+
+
+def test_half_precision_limits(half_limits):
     """Distances beyond half's 65504 clamp (rounded toward zero, still a bound) and render like float."""
-    r = ex.case_half_limits(device)
+    r = half_limits
     _finite(r)
     assert r["field_absmax_half"] == 65504.0 and r["field_absmax_float"] > 65504.0
     assert r["hit_mismatch"] == 0.0
@@ -164,12 +175,11 @@ def test_half_precision_limits(device):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="bake.cl squares h = dot(p - a, cross(ba, ac)) ~ L^3: it underflows "
-    "for triangles under ~5e-7 units, so tiny meshes bake to zero distances (issue 8 report)",
+    reason="bake.cl squares h = dot(p - a, cross(ba, ac)) ~ L^3: it underflows for triangles under ~5e-7 "
+    "units, so tiny meshes bake to zero distances (issue 8 report)",
 )
-def test_tiny_mesh_bakes_a_true_field(device):
-    r = ex.case_half_limits(device)
-    tiny = r["tiny_float"]
+def test_tiny_mesh_bakes_a_true_field(half_limits):
+    tiny = half_limits["tiny_float"]
     assert isinstance(tiny, dict) and tiny["spurious"] <= 0.02 and tiny["zero_nodes"] < 0.2
 
 
@@ -199,17 +209,15 @@ def test_object_counts(device):
 
 
 def test_cross_device(device):
-    """The same frame on PoCL's default work-group method, with POCL_WORK_GROUP_METHOD=cbs, and (5x3, packet
-    1) on Oclgrind against PoCL: equal within float noise."""
+    """The same frame on PoCL's default work-group method and with POCL_WORK_GROUP_METHOD=cbs (each in its
+    own process: PoCL reads it when it loads): equal within float noise. Oclgrind against PoCL is
+    test_feature_sets_clean_under_oclgrind (perf.extremes runs both here)."""
     if not device.profile.is_pocl:
         pytest.skip("the work-group method is a PoCL setting")
-    r = ex.case_cross_device(device, oclgrind=True)
+    r = ex.case_cross_device(device, oclgrind=False)
     assert r["nonfinite"] == 0
     assert "cbs" in r, r.get("cbs_error")
     assert r["cbs"]["psnr"] >= 60.0 and r["cbs"]["depth"] <= 1e-4 and r["cbs"]["id_mismatch"] == 0.0
-    if "oclgrind_5x3_error" in r:
-        pytest.skip(f"Oclgrind: {r['oclgrind_5x3_error']}")
-    assert r["oclgrind"]["psnr"] >= 60.0 and r["oclgrind"]["depth"] <= 1e-4
 
 
 def test_soak_short(device):
