@@ -279,3 +279,21 @@ def test_oclgrind_clean(capfd, packet):
     assert_oclgrind_clean(capfd.readouterr().err)
     assert np.all(f.aovs["depth"] > 0)  # a closed hall: every ray hits something
     assert f.timings.get("trace_box", 0.0) > 0.0
+
+
+def test_full_frame_colour_matches(device):
+    """The later stages read the per-box G-buffer as they read trace's. Measured on the room at 48x27: IDs
+    differ at 0.54% of pixels (contacts: at equal depth the key keeps the lower ID, the union the smaller
+    distance; grazing rays), and where IDs agree 1.6% of pixels differ by more than 0.1 (culled: 0.23%):
+    shadow and SSS rays start from a hit point that moved within the hit band. Median difference 0."""
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    frames = []
+    for lvl in ("deferred", "perbox"):
+        st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": lvl})
+        frames.append(Renderer(sc, device=device, settings=st, width=48, height=27).render(("color", "id")))
+    a, b = (np.clip(f.color[..., :3], 0, 1) for f in frames)
+    same = frames[0].aovs["id"] == frames[1].aovs["id"]
+    assert same.mean() >= 0.99
+    d = np.abs(a - b).max(-1)
+    assert np.median(d) < 1e-3
+    assert (d[same] > 0.1).mean() <= 0.03
