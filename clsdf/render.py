@@ -27,6 +27,8 @@ from hostsched.features import FeatureSet
 from hostsched.graph import FrameGraph
 from hostsched.pool import BufferPool
 from hostsched.profile import Profiler
+from hostsched.stages.effects import FACTORS, Effects, EffectTables, effect_config
+from hostsched.stages.light_cull import bounds_table, cull_header
 from hostsched.stages.shade import LIGHT_DTYPE, MATERIAL_DTYPE, Shade, ShadeParams
 from hostsched.stages.trace import Trace, TraceParams, gbuffer_dtypes
 from hostsched.stages.velocity import Temporal, world_from_object
@@ -36,7 +38,7 @@ from .errors import UserError
 from .scene import Scene
 from .settings import Settings
 
-AOVS = ("color", "depth", "normal", "id", "steps", "velocity")
+AOVS = ("color", "depth", "normal", "id", "steps", "shadow", "ao", "thickness", "velocity")
 
 
 @dataclass
@@ -74,9 +76,10 @@ def _use_builtins(dev: Device) -> int:
     env = os.environ.get("CLSDF_BUILTINS")
     if env is not None:
         return int(env == "1")
-    # The AVX-512 sqrt builtin exists only for 16 lanes on x86 (pocl-packets.md); PoCL compiles for the host.
+    # The sqrt builtins exist for 16 lanes (AVX-512) and 8 (AVX) on x86 (pocl-packets.md, perf/README.md);
+    # PoCL compiles for the host.
     p = dev.profile
-    return int(p.is_pocl and p.is_cpu and p.packet == 16 and _platform.machine() in ("x86_64", "AMD64")
+    return int(p.is_pocl and p.is_cpu and p.packet in (8, 16) and _platform.machine() in ("x86_64", "AMD64")
                and _host_has_avx512())
 
 
@@ -99,10 +102,18 @@ def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:
         id_bits=8 if n <= 255 else 16,
         normal_tetra=int(settings["trace.normal"] == "tetra"),
         relax=int(float(settings["trace.relax"]) > 1.0),
+        has_sss=int(_uses_sss(scene)),
+        has_shadow=int(len(scene.lights) > 0 and int(settings["shadow.enabled"]) == 1),
+        has_ao=int(settings["ao.enabled"]),
         n_objects=n,
         taa=int(settings["taa.enabled"]),
         motion_blur=int(settings["motion_blur.enabled"]),
     )
+
+
+def _uses_sss(scene: Scene) -> bool:
+    """Whether some object's material asks for translucency (then the thickness stage runs)."""
+    return any(scene.materials[scene.material_index(o.material)].sss is not None for o in scene.objects)
 
 
 def scene_bounds(scene: Scene, fields: dict | None = None) -> tuple[np.ndarray, np.ndarray] | None:
@@ -159,7 +170,8 @@ class Renderer:
         if self.accel_level in accel.CULLED:
             self.features = self.features.with_(tile_cull=1, world_field=int(self.accel_level in accel.WORLD))
         self.cam_origin = np.asarray(scene.camera.position, np.float64)
-        self.generated = {"scene.h": codegen.generate(scene, self.cam_origin).header}
+        gen = codegen.generate(scene, self.cam_origin)
+        self.generated = {"scene.h": gen.header, "scene_cull.h": cull_header(gen.analytic, len(scene.objects))}
         ctx = self.device.context
         self.trace = Trace(ctx, self.features, self.generated)
         self.shade = Shade(ctx, self.features)
@@ -170,6 +182,7 @@ class Renderer:
                         if self.accel_level in accel.CULLED else None)
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
         self.perbox = self._perbox() if self.accel_level == "perbox" else None
+        self._init_effects()
         self._init_motion()
         self.world = accel.WorldLevel(self) if self.accel_level in accel.WORLD else None
 
@@ -185,7 +198,8 @@ class Renderer:
                 s = m.sss
                 mats[i]["spec_sss"] = [m.specular, 1.0, s.density, s.distortion]
                 mats[i]["sss_color_power"] = [*s.color, s.power]
-                mats[i]["sss_scale"] = [s.scale, 1.0, 0.0, 0.0]
+                # .y turns the uchar thickness back into scene units (hostsched/stages/thickness.py).
+                mats[i]["sss_scale"] = [s.scale, float(self.settings["sss.max_thickness"]), 0.0, 0.0]
             else:
                 mats[i]["spec_sss"] = [m.specular, 0.0, 0.0, 0.0]
         objmat = np.zeros(max(1, len(sc.objects)), np.uint16)
@@ -195,7 +209,8 @@ class Renderer:
         for i, li in enumerate(sc.lights):
             rel = np.asarray(li.position, np.float64) - self.cam_origin
             lights[i]["pos_radius"] = [*rel, li.radius]
-            lights[i]["color_shadow"] = [*(np.asarray(li.color) * li.intensity), -1.0]
+            plane = float(i) if self.features.has_shadow else -1.0  # every light casts shadows when they are on
+            lights[i]["color_shadow"] = [*(np.asarray(li.color) * li.intensity), plane]
         self._host_tables = (mats, objmat, lights)
         self.tables = {
             "materials": cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=mats),
@@ -252,6 +267,32 @@ class Renderer:
         ibuf = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
         self.scene_args = [*self._atlas_args, ibuf, np.int32(len(recs))]
 
+    def _init_effects(self) -> None:
+        """Shadow, AO, SSS thickness, their upsampling and light culling (hostsched/stages/effects.py)."""
+        sc = self.scene
+        bounds = []
+        for i, o in enumerate(sc.objects):
+            if o.shape is not None:
+                bounds.append(codegen.object_bounds(o))
+            elif i in getattr(self, "fields", {}):
+                flo, fhi = self.fields[i].bounds
+                bounds.append(codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale))
+            else:
+                bounds.append(None)  # unknown: always listed
+        n = len(sc.objects)
+        # Start-offset hook: mesh objects will add their field's cell size (in world units) here; analytic
+        # objects need none beyond the footprint term.
+        bias = np.zeros(max(1, n), np.float32)
+        sss = np.zeros(max(1, n), np.uint8)
+        for i, o in enumerate(sc.objects):
+            sss[i] = sc.materials[sc.material_index(o.material)].sss is not None
+        lights = np.array([np.asarray(li.position, np.float64) - self.cam_origin for li in sc.lights]).reshape(-1, 3)
+        tables = EffectTables(lights=lights, bounds=bounds_table(bounds, self.cam_origin), obj_bias=bias[:max(1, n)],
+                              obj_sss=sss)
+        cfg = effect_config(self.settings, len(sc.lights), bool(self.features.has_sss))
+        self.effects = Effects(self.device.context, self.features, self.generated, cfg, tables,
+                               lambda: (self._cam, self.profiler, self.scene_args))
+
     def _init_motion(self) -> None:
         """Velocity, TAA and motion blur (hostsched/stages/velocity.py ``Temporal``)."""
         from hostsched.stages.motion_blur import MotionBlurParams
@@ -305,7 +346,7 @@ class Renderer:
         ctx = self.device.context
         self.cam_origin = np.asarray(self.scene.camera.position, np.float64)
         gen = codegen.generate(self.scene, self.cam_origin)
-        generated = {"scene.h": gen.header}
+        generated = {"scene.h": gen.header, "scene_cull.h": cull_header(gen.analytic, len(self.scene.objects))}
         if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
             self.generated = generated
             self.trace = Trace(ctx, self.features, self.generated)
@@ -314,6 +355,7 @@ class Renderer:
                         if self.accel_level in accel.CULLED else None)
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
         self.perbox = self._perbox() if self.accel_level == "perbox" else None
+        self._init_effects()
         if getattr(self, "world", None) is not None:
             self.world.sync()
 
@@ -368,10 +410,11 @@ class Renderer:
         tiles += self.world.add_passes(g) if self.world is not None else ()
         g.add_pass("trace", reads=("scene", *tiles), writes=("depth", "normal", "id", "steps"),
                    run=self.perbox.run if self.perbox is not None else self._run_trace)
+        factors = self.effects.add_passes(g, w, h)
         lit = "lit" if self.temporal.active else "color"  # TAA and motion blur write the final colour
         if lit != "color":
             g.resource(lit, "float32", (h, w, 4))
-        g.add_pass("shade", reads=("depth", "normal", "id"), writes=(lit,), run=self._run_shade)
+        g.add_pass("shade", reads=("depth", "normal", "id", *factors), writes=(lit,), run=self._run_shade)
         self.temporal.add_passes(g, w, h, lit)
         return g.compile(outputs)
 
@@ -390,7 +433,8 @@ class Renderer:
     def _run_shade(self, ctx) -> cl.Event:
         return self.shade.enqueue(self.profiler, ctx.queue, self._cam, self.shade_params(),
                                   {k: ctx.buffer(k) for k in ("depth", "normal", "id")}, self.tables,
-                                  self.factors, ctx.buffer(ctx.pass_.writes[0]), wait_for=ctx.wait_for)
+                                  self.effects.shade_factors(ctx), ctx.buffer(ctx.pass_.writes[0]),
+                                  wait_for=ctx.wait_for)
 
     def render(self, aovs: tuple[str, ...] = AOVS, jitter: tuple[float, float] | None = None) -> Frame:
         """Render one frame and read back the requested AOVs (``color`` and any of depth, normal, id, steps)."""
@@ -399,8 +443,10 @@ class Renderer:
             raise UserError(f"unknown AOV '{bad[0]}'; expected one of: {', '.join(AOVS)}")
         if getattr(self, "_moved", False):  # set_transform / set_camera since the last frame
             self._scene_changed()
-        plan = self.graph(tuple(aovs))
-        bufs = self.pool.buffers(plan, external={"scene": self._dummy})
+        missing = [a for a in aovs if a in FACTORS and a not in self.effects.available]
+        plan = self.graph(tuple(a for a in aovs if a not in missing))
+        # A frame of constant AOVs only (effects the scene does not have) runs no pass and needs no scene.
+        bufs = self.pool.buffers(plan, external={"scene": self._dummy} if "scene" in plan.resources else None)
         # None: the TAA's Halton jitter when TAA is on, else none.
         self._cam = self.camera(self.temporal.jitter() if jitter is None else jitter)
         self.temporal.begin(self._cam, self.world_transforms())
@@ -419,13 +465,19 @@ class Renderer:
         out = dict(raw)
         if "normal" in out:
             out["normal"] = oct_decode(raw["normal"])
+        for name in missing:  # effects this scene does not have: what shade assumes without them
+            out[name] = np.full((self.height, self.width), 0.0 if name == "thickness" else 1.0, np.float32)
+        for name in FACTORS:
+            if name in raw:
+                out[name] = self.effects.decode(name, raw[name])
         color = out.pop("color", None)
         return Frame(self.width, self.height, color, out, timings, raw)
 
     def info(self) -> dict:
         """What this scene needs: primitives, stages, build options, buffer sizes."""
         # The velocity AOV is there on request; the scene needs its stage only for TAA or motion blur.
-        plan = self.graph(tuple(a for a in AOVS if a != "velocity" or self.temporal.active))
+        plan = self.graph(tuple(a for a in AOVS if (a not in FACTORS or a in self.effects.available)
+                                and (a != "velocity" or self.temporal.active)))
         return {
             "device": f"{self.device.profile.name} ({self.device.profile.platform})",
             "packet": self.features.pw,

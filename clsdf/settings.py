@@ -22,6 +22,7 @@ class Knob:
     hi: float | None = None
     doc: str = ""
     lossy: bool = True
+    allowed: tuple | None = None  # for numbers that take only some values (resolution divisors)
 
 
 SPEC: dict[str, Knob] = {
@@ -57,6 +58,25 @@ SPEC: dict[str, Knob] = {
                                doc="perbox: one launch over all (object, tile) pairs, or one per object"),
     "tile_cull.max": Knob(int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects",
                           lossy=False),
+    # Deferred effects (issue 4): distances in scene units, offsets in pixel footprints at the hit's distance.
+    "shadow.enabled": Knob(int, 1, 0, 1, "soft shadows (1) or none (0); a scene without lights never has them"),
+    "shadow.k": Knob(float, 8.0, 0.5, 256.0, "penumbra parameter k: larger is harder"),
+    "shadow.divisor": Knob(int, 2, allowed=(1, 2, 4), doc="shadow resolution: 1/divisor of the image"),
+    "shadow.max_steps": Knob(int, 64, 1, 10000, "sphere-tracing steps per shadow ray"),
+    "shadow.offset": Knob(float, 1.0, 0.0, 1e3, "shadow ray start along the normal, in pixel footprints"),
+    "ao.enabled": Knob(int, 1, 0, 1, "ambient occlusion (1) or none (0)"),
+    "ao.divisor": Knob(int, 4, allowed=(1, 2, 4), doc="AO resolution: 1/divisor of the image"),
+    "ao.taps": Knob(int, 4, 1, 64, "AO taps per direction"),
+    "ao.dirs": Knob(int, 5, 1, 32, "AO directions: the normal plus dirs - 1 tilted ones"),
+    "ao.radius": Knob(float, 1.0, 1e-6, 1e9, "farthest AO tap, in scene units"),
+    "ao.strength": Knob(float, 1.0, 0.0, 100.0, "scale of the AO occlusion"),
+    "upsample.method": Knob(("nearest", "bilinear", "gaussian", "bilateral"), "bilateral",
+                            doc="how low-resolution shadow and AO reach full resolution"),
+    "upsample.depth_sigma": Knob(float, 0.1, 1e-9, 1e9, "bilateral: tangent-plane distance scale, scene units"),
+    "upsample.normal_power": Knob(int, 8, 0, 64, "bilateral: exponent of the normal agreement"),
+    "sss.max_thickness": Knob(float, 4.0, 1e-6, 1e9, "SSS thickness saturates here (scene units)"),
+    "sss.max_steps": Knob(int, 32, 1, 10000, "steps of the SSS thickness march"),
+    "light_cull.enabled": Knob(int, 1, 0, 1, "per-cell object lists for shadow and AO (lossless)", lossy=False),
     # Motion (issue 9): temporal anti-aliasing and motion blur, both post-processes over the velocity buffer.
     "taa.enabled": Knob(int, 0, 0, 1, "temporal anti-aliasing: jittered frames resolved against their history"),
     "taa.feedback": Knob(float, 0.1, 0.01, 1.0, "TAA: weight of the current frame once the history is full"),
@@ -71,9 +91,12 @@ SPEC: dict[str, Knob] = {
 
 PRESETS: dict[str, dict[str, object]] = {
     # First-cut values; the trade study (perf/tradeoff) is where they are to be chosen from data.
-    "fast": {"trace.max_steps": 96, "trace.hit_epsilon": 1.0, "trace.normal": "tetra", "trace.relax": 1.2},
+    "fast": {"trace.max_steps": 96, "trace.hit_epsilon": 1.0, "trace.normal": "tetra", "trace.relax": 1.2,
+             "shadow.divisor": 4, "shadow.max_steps": 32, "ao.divisor": 4, "ao.taps": 3, "ao.dirs": 3},
     "balanced": {},
-    "reference": {"trace.max_steps": 2000, "trace.hit_epsilon": 0.05, "trace.fallback_epsilon": 0.0},
+    "reference": {"trace.max_steps": 2000, "trace.hit_epsilon": 0.05, "trace.fallback_epsilon": 0.0,
+                  "shadow.divisor": 1, "shadow.max_steps": 1000, "ao.divisor": 1, "ao.taps": 8, "ao.dirs": 9,
+                  "sss.max_steps": 256},
 }
 
 
@@ -100,6 +123,8 @@ def _coerce(key: str, knob: Knob, value: object, where: str) -> object:
         value = float(value)
         if not math.isfinite(value):
             raise UserError(f"{where}: {key} = {value!r}; expected a finite number")
+    if knob.allowed is not None and value not in knob.allowed:
+        raise UserError(f"{where}: {key} = {value!r}; expected one of: {', '.join(map(str, knob.allowed))}")
     if knob.lo is not None and value < knob.lo or knob.hi is not None and value > knob.hi:
         raise UserError(f"{where}: {key} = {value!r} is out of range; expected {knob.lo} to {knob.hi}")
     return value
