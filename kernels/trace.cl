@@ -7,9 +7,9 @@
  *         the work-group size; out-of-image lanes are masked.
  * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, TILE_CULL
  *         (with TILE_CULL, the distance is the union over the tile's object list: scene_listed.h), N_OBJECTS,
- *         WORLD_FIELD (a marching lane whose world-field sample is at least w_switch steps by that sample, a
- *         lower bound, and never hits there; the scene is evaluated only when some lane needs it, still at
- *         its one call site: world_field.h)
+ *         WORLD_FIELD (when every marching lane's world-field sample is at least w_switch, the packet steps by
+ *         those samples, lower bounds, and cannot hit; otherwise the scene is evaluated, at its one call site,
+ *         and every lane steps by it: world_field.h)
  *
  * A ray hits when d < eps_hit * t: eps_hit is the hit epsilon times the pixel footprint (the angle one pixel
  * subtends), so the tolerance is a fraction of a pixel at every distance. Negative distances count as hits
@@ -98,9 +98,13 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         VI did = VI_(ID_NONE);
         VF d = VF_(MAXFLOAT);
 #if WORLD_FIELD
+        /* The packet steps on the world field only when every live lane can: once the scene is evaluated for
+         * one lane, its exact distance (a larger bound) is the better step for all of them. */
         VF wv = WORLD_SAMPLE(p);
-        const VI wl = marching & (wv >= w_switch); /* world-stepping lanes */
-        if (VANY((marching | sampling) & !wl)) {
+        VI wl = marching & (wv >= w_switch);
+        const int need_exact = VANY((marching | sampling) & !wl);
+        if (need_exact) wl = VI_(0);
+        if (need_exact) {
 #else
         const VI wl = VI_(0);
 #endif
