@@ -127,7 +127,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="render a scene to an image")
     p.add_argument("scene", help="scene file (TOML)")
     p.add_argument("-o", "--output", default="out.png", help="output image: .png .jpg .tif (8-bit) or .exr")
-    p.add_argument("--aov", action="append", help="extra EXR channel: depth, normal, id, steps (repeatable)")
+    p.add_argument(
+        "--aov", action="append", help="extra EXR channel (repeatable): depth, normal, id, steps, shadow, ao, thickness, velocity")
     p.add_argument("--profile", action="store_true", help="print per-stage times from OpenCL events")
     p.add_argument("--frames", metavar="A:B", help="render frames A to B (inclusive) of an animated scene to "
                    "-o out_####.png|exr (# is the frame number; finished frames are skipped) or out.mp4")

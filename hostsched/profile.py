@@ -129,7 +129,11 @@ class Profiler:
         ``end_frame``."""
         if self.enabled and queue.int_ptr not in self._checked:
             self._check_queue(queue)
-        ev = cl.enqueue_copy(queue, dst, src, is_blocking=is_blocking, wait_for=wait_for)
+        device_only = isinstance(dst, cl.MemoryObjectHolder) and isinstance(src, cl.MemoryObjectHolder)
+        if device_only:  # PyOpenCL refuses is_blocking for buffer-to-buffer copies (they never block)
+            ev = cl.enqueue_copy(queue, dst, src, wait_for=wait_for)
+        else:
+            ev = cl.enqueue_copy(queue, dst, src, is_blocking=is_blocking, wait_for=wait_for)
         if not is_blocking:
             for a in (dst, src):
                 if not isinstance(a, cl.MemoryObjectHolder):

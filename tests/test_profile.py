@@ -247,3 +247,23 @@ def test_frame_through_graph_pool_and_profiler(device, kernels):
     np.testing.assert_allclose(out, hist, rtol=1e-4)
     assert pool.nbytes() == plan.total_bytes == 3 * 4 * N  # 'unused' was never allocated
     pool.release()
+
+
+def test_buffer_to_buffer_copy_is_named(device):
+    """Device-to-device copies never block; PyOpenCL refuses is_blocking for them, the profiler must not pass it."""
+    import numpy as np
+    import pyopencl as cl
+
+    from hostsched.profile import Profiler
+
+    ctx, q = device.context, device.queue
+    a = np.arange(64, dtype=np.float32)
+    src = cl.Buffer(ctx, cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR, hostbuf=a)
+    dst = cl.Buffer(ctx, cl.mem_flags.READ_WRITE, a.nbytes)
+    prof = Profiler()
+    prof.copy(q, dst, src, name="dup", stage="copy")
+    out = np.empty_like(a)
+    prof.copy(q, out, dst, name="read", stage="readback", is_blocking=True)
+    assert np.array_equal(out, a)
+    ms = prof.end_frame()
+    assert set(ms) == {"copy", "readback"}
