@@ -542,7 +542,17 @@ def bake(
     if precision == "half":
         ext = float((hi - lo).max())
         shrink = np.float32(_F32_SLACK * ext)
+        exact = values
         values = quantize_half_rtz(np.sign(values) * np.maximum(np.abs(values) - shrink, 0))
+        # Half resolves nothing below 6e-8 (its smallest subnormal): a mesh that small bakes to zeros, a
+        # surface everywhere in its box. Say so rather than render that.
+        kept, nonzero = np.count_nonzero(values), np.count_nonzero(exact)
+        if kept < 0.5 * nonzero:
+            raise UserError(
+                f"{source}: precision 'half' rounds {1 - kept / nonzero:.0%} of the field's distances to 0 "
+                f"(cell {cell_:.3g} mesh units; half resolves 6e-08); expected precision 'float' for a mesh "
+                "this small, or the mesh in larger units"
+            )
     settings = {
         "resolution": resolution,
         "cell": None if cell is None else float(cell),

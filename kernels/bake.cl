@@ -82,8 +82,10 @@ inline VF tri_dist2(V3 p, float3 a, float3 b, float3 c) {
     /* cross(edge, nor) points out of the triangle across that edge when nor = cross(ba, ac) */
     VI in = (dot3s(pa, cross(ba, nor)) >= 0.0f) & (dot3s(pb, cross(cb, nor)) >= 0.0f) &
             (dot3s(pc, cross(ac, nor)) >= 0.0f);
-    VF h = dot3s(pa, nor);
-    VF plane = h * h * (1.0f / nn);
+    /* Against the unit normal: dot(pa, nor) is ~L^3 for edges of length L, and its square underflowed float32
+     * (zero distances) for triangles under ~5e-7 units; this form holds down to L ~ 1e-9. */
+    VF h = dot3s(pa, nor * rsqrt(nn));
+    VF plane = h * h;
     /* plane <= e always holds mathematically; the min guards float rounding at the prism's walls */
     return select(e, vmin(plane, e), in);
 }
