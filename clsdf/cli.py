@@ -160,6 +160,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (UserError, DeviceError) as exc:
         msg = " ".join(str(exc).split("\n"))
+        # A name from the user may hold control characters (str.splitlines breaks at \x1c-\x1e, \x85,
+        # \u2028): escape them so the message stays one line.
+        msg = "".join(c if c.isprintable() else repr(c)[1:-1] for c in msg)
         print(f"clsdf: error: {msg}", file=sys.stderr)
         return 2
     except BuildError as exc:
