@@ -173,14 +173,14 @@ def test_half_precision_limits(half_limits):
     assert r["error"] <= 1.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bake.cl squares h = dot(p - a, cross(ba, ac)) ~ L^3: it underflows for triangles under ~5e-7 "
-    "units, so tiny meshes bake to zero distances (issue 8 report)",
-)
-def test_tiny_mesh_bakes_a_true_field(half_limits):
+def test_tiny_meshes(half_limits):
+    """A mesh 2e-8 across: in float its field is true (no hits where there is no surface); in half, where
+    every distance would round to zero, the bake refuses with a one-line error that names the way out."""
     tiny = half_limits["tiny_float"]
-    assert isinstance(tiny, dict) and tiny["spurious"] <= 0.02 and tiny["zero_nodes"] < 0.2
+    assert isinstance(tiny, dict), tiny
+    assert tiny["holes"] == 0.0 and tiny["spurious"] <= 0.02 and tiny["zero_nodes"] < 0.2
+    msg = half_limits["tiny_half"]
+    assert isinstance(msg, str) and "precision 'half'" in msg and "'float'" in msg and "\n" not in msg
 
 
 def test_image_sizes(device):

@@ -6,7 +6,7 @@ this script writes).
 
 - ``toml/``: empty, truncated, binary-garbage and NUL-byte scene files;
 - ``meshes/``: for PLY, OBJ, STL and OFF: empty, truncated and garbage files, NaN vertices, out-of-range face
-  indices and zero faces (point clouds);
+  indices and zero faces (point clouds); a mesh too small for a half-precision field;
 - ``scenes/``: one scene per bad mesh, naming it (so ``clsdf render`` meets it as ``clsdf bake`` does);
 - ``types/``: a good scene with one value replaced by one of a wrong type (or out of its range), for every
   key of every table: ``<place>__<kind>.toml``.
@@ -287,6 +287,8 @@ def meshes(rng: random.Random) -> dict[str, bytes]:
     out["stl_count_lies.stl"] = stl_binary(TETRA_V, TETRA_F, count=1000)
     out["degenerate.obj"] = obj([(0.0, 0.0, 0.0), (1.0, 0.0, 0.0), (2.0, 0.0, 0.0)], [(0, 1, 2)])
     out["one_point.off"] = off([(1.0, 1.0, 1.0)] * 4, TETRA_F)
+    # 2e-8 across: every distance rounds to zero in half precision (the default), so the bake refuses
+    out["too_small_for_half.obj"] = obj([tuple(2e-8 * x for x in p) for p in TETRA_V], TETRA_F)
     return out
 
 
