@@ -248,7 +248,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
 #else
             VI ok = marching;
 #endif
-            VI hnow = ok & (d < eps_hit * t);
+            VI hnow = ok & ((d < eps_hit * t) | (d <= 0.0f)); /* as trace.cl: d = 0 at t = 0 is a hit */
             VF ratio = ad / vmax(t, VF_(1e-30f));
             VI better = ok & (ratio < best_r);
             best_r = select(best_r, ratio, better);
