@@ -17,7 +17,6 @@ import importlib
 import json
 import sys
 
-
 from .errors import UserError
 
 
@@ -32,8 +31,9 @@ def _settings(args, scene):
         if accel not in levels:
             raise UserError(f"--accel {accel}: unknown level; expected one of: {', '.join(levels)}")
         overrides.append(f"accel.level={accel}")
-    return Settings.build(preset=args.preset, scene_settings=scene.settings, overrides=overrides,
-                          scene_where=where)
+    return Settings.build(
+        preset=args.preset, scene_settings=scene.settings, overrides=overrides, scene_where=where
+    )
 
 
 def _cmd_render(args) -> int:
@@ -50,9 +50,13 @@ def _cmd_render(args) -> int:
     aovs = tuple(args.aov) if args.aov else ()
     for a in aovs:
         if a not in AOVS or a == "color":
-            raise UserError(f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}")
+            raise UserError(
+                f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}"
+            )
     if aovs and out.suffix.lower() != ".exr":
-        raise UserError(f"{out}: AOVs ({', '.join(aovs)}) need an .exr output; 8-bit formats hold colour only")
+        raise UserError(
+            f"{out}: AOVs ({', '.join(aovs)}) need an .exr output; 8-bit formats hold colour only"
+        )
     scene = Scene.load(args.scene)
     settings = _settings(args, scene)
     r = Renderer(scene, device=args.device, settings=settings, width=args.width, height=args.height)
@@ -73,7 +77,9 @@ def _cmd_info(args) -> int:
     from .scene import Scene
 
     scene = Scene.load(args.scene)
-    r = Renderer(scene, device=args.device, settings=_settings(args, scene), width=args.width, height=args.height)
+    r = Renderer(
+        scene, device=args.device, settings=_settings(args, scene), width=args.width, height=args.height
+    )
     info = r.info()
     if args.json:
         print(json.dumps(info, indent=2))
@@ -82,7 +88,10 @@ def _cmd_info(args) -> int:
     print(f"device:     {info['device']} (packet {info['packet']})")
     print(f"objects:    {info['objects']}")
     print(f"primitives: {', '.join(info['primitives']) or '-'}")
-    print(f"stages:     {', '.join(info['stages'])}" + (f" (dropped: {', '.join(info['dropped'])})" if info["dropped"] else ""))
+    print(
+        f"stages:     {', '.join(info['stages'])}"
+        + (f" (dropped: {', '.join(info['dropped'])})" if info["dropped"] else "")
+    )
     print(f"options:    {' '.join(info['build_options'])}")
     print(f"far plane:  {info['far']:.6g}")
     print("buffers:")
@@ -90,8 +99,10 @@ def _cmd_info(args) -> int:
         print(f"  {n:10s} {b / 1024:10.1f} KiB")
     print(f"  {'total':10s} {info['total_bytes'] / 1024:10.1f} KiB (after aliasing)")
     if info["fields"]:
-        print(f"mesh fields ({len(info['fields'])} objects, atlas {info['atlas_bytes'] / 2**20:.2f} MiB, each "
-              "distinct field stored once):")
+        print(
+            f"mesh fields ({len(info['fields'])} objects, atlas {info['atlas_bytes'] / 2**20:.2f} MiB, each "
+            "distinct field stored once):"
+        )
         for fd in info["fields"]:
             d = "x".join(str(v) for v in fd["dims"])
             print(f"  {fd['object']:16s} {d:>12s}  cell {fd['cell']:.4g}  {fd['precision']}")
@@ -112,7 +123,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, help="image width (overrides the scene's camera.resolution)")
     p.add_argument("--height", type=int, help="image height")
     p.add_argument("--preset", help="named settings: fast, balanced, reference")
-    p.add_argument("--accel", help="acceleration level (setting accel.level): naive, deferred, culled")
+    p.add_argument(
+        "--accel",
+        help="acceleration level (setting accel.level): naive, deferred, culled (default), "
+        "undersampled, world, tight, perbox",
+    )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting, e.g. trace.max_steps=128")
 
 
@@ -128,10 +143,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scene", help="scene file (TOML)")
     p.add_argument("-o", "--output", default="out.png", help="output image: .png .jpg .tif (8-bit) or .exr")
     p.add_argument(
-        "--aov", action="append", help="extra EXR channel (repeatable): depth, normal, id, steps, shadow, ao, thickness, velocity")
+        "--aov",
+        action="append",
+        help="extra EXR channel (repeatable): depth, normal, id, steps, shadow, ao, thickness, velocity",
+    )
     p.add_argument("--profile", action="store_true", help="print per-stage times from OpenCL events")
-    p.add_argument("--frames", metavar="A:B", help="render frames A to B (inclusive) of an animated scene to "
-                   "-o out_####.png|exr (# is the frame number; finished frames are skipped) or out.mp4")
+    p.add_argument(
+        "--frames",
+        metavar="A:B",
+        help="render frames A to B (inclusive) of an animated scene to "
+        "-o out_####.png|exr (# is the frame number; finished frames are skipped) or out.mp4",
+    )
     _add_common(p)
     p.set_defaults(func=_cmd_render)
     p = sub.add_parser("info", help="what a scene needs: primitives, stages, build options, buffers")
@@ -175,6 +197,3 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-
-
-

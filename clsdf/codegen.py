@@ -40,7 +40,14 @@ def fnum(x: float) -> str:
 def rotation_matrix(deg_xyz) -> np.ndarray:
     """``world_from_local`` rotation, applied X then Y then Z (``Rz @ Ry @ Rx``), float64."""
     ax, ay, az = (math.radians(float(a)) for a in deg_xyz)
-    cx, sx, cy, sy, cz, sz = math.cos(ax), math.sin(ax), math.cos(ay), math.sin(ay), math.cos(az), math.sin(az)
+    cx, sx, cy, sy, cz, sz = (
+        math.cos(ax),
+        math.sin(ax),
+        math.cos(ay),
+        math.sin(ay),
+        math.cos(az),
+        math.sin(az),
+    )
     rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
     ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
     rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
@@ -190,7 +197,11 @@ def generate(scene: Scene, cam: np.ndarray | None = None) -> GeneratedScene:
         if obj.shape is not None:
             parts.append(object_function(i, obj, cam))
             analytic.append(i)
-    uid = ["inline VF scene_analytic_id(V3 p, VI *id) {", "    VF d = VF_(MAXFLOAT);", "    VI best = VI_(ID_NONE);"]
+    uid = [
+        "inline VF scene_analytic_id(V3 p, VI *id) {",
+        "    VF d = VF_(MAXFLOAT);",
+        "    VI best = VI_(ID_NONE);",
+    ]
     for i in analytic:
         uid += [
             "    {",

@@ -52,7 +52,9 @@ def _aov_channels(name: str, a: np.ndarray) -> tuple[list[str], np.ndarray]:
     return [f"{name}.{c}" for c in names], a.astype(np.float32)
 
 
-def write_image(path: str | os.PathLike, color: np.ndarray, aovs: dict[str, np.ndarray] | None = None) -> Path:
+def write_image(
+    path: str | os.PathLike, color: np.ndarray, aovs: dict[str, np.ndarray] | None = None
+) -> Path:
     """Write ``color`` ((H, W, 3|4) float32, linear) and, for EXR, ``aovs`` as extra channels."""
     import OpenImageIO as oiio
 

@@ -79,8 +79,13 @@ def _use_builtins(dev: Device) -> int:
     # The sqrt builtins exist for 16 lanes (AVX-512) and 8 (AVX) on x86 (pocl-packets.md, perf/README.md);
     # PoCL compiles for the host.
     p = dev.profile
-    return int(p.is_pocl and p.is_cpu and p.packet in (8, 16) and _platform.machine() in ("x86_64", "AMD64")
-               and _host_has_avx512())
+    return int(
+        p.is_pocl
+        and p.is_cpu
+        and p.packet in (8, 16)
+        and _platform.machine() in ("x86_64", "AMD64")
+        and _host_has_avx512()
+    )
 
 
 def _host_has_avx512() -> bool:
@@ -150,8 +155,15 @@ class Renderer:
     profile : record per-enqueue event times (always on for ``Frame.timings``; off only costs less host work)
     """
 
-    def __init__(self, scene: Scene, device: str | Device | None = None, settings: Settings | None = None,
-                 profile: bool = True, width: int | None = None, height: int | None = None):
+    def __init__(
+        self,
+        scene: Scene,
+        device: str | Device | None = None,
+        settings: Settings | None = None,
+        profile: bool = True,
+        width: int | None = None,
+        height: int | None = None,
+    ):
         self.scene = scene
         self.settings = settings if settings is not None else Settings.build(scene_settings=scene.settings)
         packet = int(self.settings["trace.packet"]) or None
@@ -171,15 +183,21 @@ class Renderer:
             self.features = self.features.with_(tile_cull=1, world_field=int(self.accel_level in accel.WORLD))
         self.cam_origin = np.asarray(scene.camera.position, np.float64)
         gen = codegen.generate(scene, self.cam_origin)
-        self.generated = {"scene.h": gen.header, "scene_cull.h": cull_header(gen.analytic, len(scene.objects))}
+        self.generated = {
+            "scene.h": gen.header,
+            "scene_cull.h": cull_header(gen.analytic, len(scene.objects)),
+        }
         ctx = self.device.context
         self.trace = Trace(ctx, self.features, self.generated)
         self.shade = Shade(ctx, self.features)
         self.profiler = Profiler(enabled=profile)
         self.pool = BufferPool(ctx)
         self._upload_tables()
-        self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
-                        if self.accel_level in accel.CULLED else None)
+        self.culling = (
+            accel.Culling(self, int(self.settings["tile_cull.max"]))
+            if self.accel_level in accel.CULLED
+            else None
+        )
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
         self.perbox = self._perbox() if self.accel_level == "perbox" else None
         self._init_effects()
@@ -209,7 +227,9 @@ class Renderer:
         for i, li in enumerate(sc.lights):
             rel = np.asarray(li.position, np.float64) - self.cam_origin
             lights[i]["pos_radius"] = [*rel, li.radius]
-            plane = float(i) if self.features.has_shadow else -1.0  # every light casts shadows when they are on
+            plane = (
+                float(i) if self.features.has_shadow else -1.0
+            )  # every light casts shadows when they are on
             lights[i]["color_shadow"] = [*(np.asarray(li.color) * li.intensity), plane]
         self._host_tables = (mats, objmat, lights)
         self.tables = {
@@ -239,15 +259,25 @@ class Renderer:
             if m is None:
                 continue
             key = (str(m.path), m.resolution, m.cell, m.border, m.precision)
-            f = get_field(m.path, resolution=m.resolution if m.cell is None else None, cell=m.cell,
-                          border=m.border, precision=m.precision, device=self.device)
+            f = get_field(
+                m.path,
+                resolution=m.resolution if m.cell is None else None,
+                cell=m.cell,
+                border=m.border,
+                precision=m.precision,
+                device=self.device,
+            )
             self.fields[i] = f
-            idx = atlas.add(Grid(f.values, f.origin, f.cell, margin=float(f.info.get("margin", 0.0))), key=key)
+            idx = atlas.add(
+                Grid(f.values, f.origin, f.cell, margin=float(f.info.get("margin", 0.0))), key=key
+            )
             rot = codegen.rotation_matrix(o.rotation)
             records.append(instance_record(rot, o.position, o.scale, idx, i, self.cam_origin))
         abuf, dbuf = atlas.upload(self.device.context)
         inst = instance_table(records)
-        ibuf = cl.Buffer(self.device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=inst)
+        ibuf = cl.Buffer(
+            self.device.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR, hostbuf=inst
+        )
         self.atlas = atlas
         self._mesh_host = inst
         self.scene_args = [abuf, dbuf, ibuf, np.int32(len(records))]
@@ -259,8 +289,16 @@ class Renderer:
         recs = []
         for r in self._mesh_host[: self._n_instances]:
             o = self.scene.objects[int(r["id"])]
-            recs.append(instance_record(codegen.rotation_matrix(o.rotation), o.position, o.scale, int(r["field"]),
-                                        int(r["id"]), self.cam_origin))
+            recs.append(
+                instance_record(
+                    codegen.rotation_matrix(o.rotation),
+                    o.position,
+                    o.scale,
+                    int(r["field"]),
+                    int(r["id"]),
+                    self.cam_origin,
+                )
+            )
         inst = instance_table(recs)
         mf = cl.mem_flags
         self._mesh_host = inst
@@ -286,12 +324,24 @@ class Renderer:
         sss = np.zeros(max(1, n), np.uint8)
         for i, o in enumerate(sc.objects):
             sss[i] = sc.materials[sc.material_index(o.material)].sss is not None
-        lights = np.array([np.asarray(li.position, np.float64) - self.cam_origin for li in sc.lights]).reshape(-1, 3)
-        tables = EffectTables(lights=lights, bounds=bounds_table(bounds, self.cam_origin), obj_bias=bias[:max(1, n)],
-                              obj_sss=sss)
+        lights = np.array(
+            [np.asarray(li.position, np.float64) - self.cam_origin for li in sc.lights]
+        ).reshape(-1, 3)
+        tables = EffectTables(
+            lights=lights,
+            bounds=bounds_table(bounds, self.cam_origin),
+            obj_bias=bias[: max(1, n)],
+            obj_sss=sss,
+        )
         cfg = effect_config(self.settings, len(sc.lights), bool(self.features.has_sss))
-        self.effects = Effects(self.device.context, self.features, self.generated, cfg, tables,
-                               lambda: (self._cam, self.profiler, self.scene_args))
+        self.effects = Effects(
+            self.device.context,
+            self.features,
+            self.generated,
+            cfg,
+            tables,
+            lambda: (self._cam, self.profiler, self.scene_args),
+        )
 
     def _init_motion(self) -> None:
         """Velocity, TAA and motion blur (hostsched/stages/velocity.py ``Temporal``)."""
@@ -301,17 +351,30 @@ class Renderer:
         s = self.settings
         taa = blur = None
         if int(s["taa.enabled"]):
-            taa = TaaParams(feedback=float(s["taa.feedback"]), mode=str(s["taa.mode"]), gamma=float(s["taa.gamma"]),
-                            samples=int(s["taa.samples"]))
+            taa = TaaParams(
+                feedback=float(s["taa.feedback"]),
+                mode=str(s["taa.mode"]),
+                gamma=float(s["taa.gamma"]),
+                samples=int(s["taa.samples"]),
+            )
         if int(s["motion_blur.enabled"]):
-            blur = MotionBlurParams(shutter=float(s["motion_blur.shutter"]), samples=int(s["motion_blur.samples"]),
-                                    tile=int(s["motion_blur.tile"]))
-        self.temporal = Temporal(self.device.context, self.features, taa, blur, lambda: (self._cam, self.profiler))
+            blur = MotionBlurParams(
+                shutter=float(s["motion_blur.shutter"]),
+                samples=int(s["motion_blur.samples"]),
+                tile=int(s["motion_blur.tile"]),
+            )
+        self.temporal = Temporal(
+            self.device.context, self.features, taa, blur, lambda: (self._cam, self.profiler)
+        )
 
     def world_transforms(self) -> np.ndarray:
         """(n, 4, 4) float64 world_from_object of every object, as the scene now places them."""
-        return np.array([world_from_object(codegen.rotation_matrix(o.rotation), o.position, o.scale)
-                         for o in self.scene.objects]).reshape(-1, 4, 4)
+        return np.array(
+            [
+                world_from_object(codegen.rotation_matrix(o.rotation), o.position, o.scale)
+                for o in self.scene.objects
+            ]
+        ).reshape(-1, 4, 4)
 
     # -- moving things between frames -------------------------------------------------------------------------
     def set_transform(self, index: int, position=None, rotation=None, scale: float | None = None) -> None:
@@ -346,13 +409,19 @@ class Renderer:
         ctx = self.device.context
         self.cam_origin = np.asarray(self.scene.camera.position, np.float64)
         gen = codegen.generate(self.scene, self.cam_origin)
-        generated = {"scene.h": gen.header, "scene_cull.h": cull_header(gen.analytic, len(self.scene.objects))}
+        generated = {
+            "scene.h": gen.header,
+            "scene_cull.h": cull_header(gen.analytic, len(self.scene.objects)),
+        }
         if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
             self.generated = generated
             self.trace = Trace(ctx, self.features, self.generated)
         self._upload_tables()
-        self.culling = (accel.Culling(self, int(self.settings["tile_cull.max"]))
-                        if self.accel_level in accel.CULLED else None)
+        self.culling = (
+            accel.Culling(self, int(self.settings["tile_cull.max"]))
+            if self.accel_level in accel.CULLED
+            else None
+        )
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
         self.perbox = self._perbox() if self.accel_level == "perbox" else None
         self._init_effects()
@@ -384,15 +453,22 @@ class Renderer:
         if b is None:
             return 1000.0
         lo, hi = b
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        corners = np.array(
+            [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]
+        )
         reach = float(np.max(np.linalg.norm(corners - self.cam_origin, axis=1)))
         return max(2.0 * reach, 1e-3)
 
     def shade_params(self) -> ShadeParams:
         s, sky = self.settings, self.scene.sky
-        return ShadeParams(ambient=float(s["shade.ambient"]), attenuation=float(s["shade.attenuation"]),
-                           exposure=float(s["shade.exposure"]), zenith=sky.zenith, horizon=sky.horizon,
-                           ground=sky.ground)
+        return ShadeParams(
+            ambient=float(s["shade.ambient"]),
+            attenuation=float(s["shade.attenuation"]),
+            exposure=float(s["shade.exposure"]),
+            zenith=sky.zenith,
+            horizon=sky.horizon,
+            ground=sky.ground,
+        )
 
     def graph(self, outputs: tuple[str, ...]):
         if self.naive is not None:  # accel.level = naive: one kernel for the whole frame
@@ -408,8 +484,12 @@ class Renderer:
         g.resource("color", "float32", (h, w, 4))
         tiles = self.culling.add_passes(g, w, h) if self.culling is not None else ()
         tiles += self.world.add_passes(g) if self.world is not None else ()
-        g.add_pass("trace", reads=("scene", *tiles), writes=("depth", "normal", "id", "steps"),
-                   run=self.perbox.run if self.perbox is not None else self._run_trace)
+        g.add_pass(
+            "trace",
+            reads=("scene", *tiles),
+            writes=("depth", "normal", "id", "steps"),
+            run=self.perbox.run if self.perbox is not None else self._run_trace,
+        )
         factors = self.effects.add_passes(g, w, h)
         lit = "lit" if self.temporal.active else "color"  # TAA and motion blur write the final colour
         if lit != "color":
@@ -424,17 +504,30 @@ class Renderer:
         return PerBoxLevel(self, str(self.settings["trace_box.dispatch"]))
 
     def _run_trace(self, ctx) -> cl.Event:
-        return self.trace.enqueue(self.profiler, ctx.queue, self._cam, self._tp,
-                                  {k: ctx.buffer(k) for k in ("depth", "normal", "id", "steps")},
-                                  self.scene_args + (self.culling.trace_args(ctx) if self.culling else [])
-                                  + (self.world.trace_args() if self.world else []),
-                                  wait_for=ctx.wait_for)
+        return self.trace.enqueue(
+            self.profiler,
+            ctx.queue,
+            self._cam,
+            self._tp,
+            {k: ctx.buffer(k) for k in ("depth", "normal", "id", "steps")},
+            self.scene_args
+            + (self.culling.trace_args(ctx) if self.culling else [])
+            + (self.world.trace_args() if self.world else []),
+            wait_for=ctx.wait_for,
+        )
 
     def _run_shade(self, ctx) -> cl.Event:
-        return self.shade.enqueue(self.profiler, ctx.queue, self._cam, self.shade_params(),
-                                  {k: ctx.buffer(k) for k in ("depth", "normal", "id")}, self.tables,
-                                  self.effects.shade_factors(ctx), ctx.buffer(ctx.pass_.writes[0]),
-                                  wait_for=ctx.wait_for)
+        return self.shade.enqueue(
+            self.profiler,
+            ctx.queue,
+            self._cam,
+            self.shade_params(),
+            {k: ctx.buffer(k) for k in ("depth", "normal", "id")},
+            self.tables,
+            self.effects.shade_factors(ctx),
+            ctx.buffer(ctx.pass_.writes[0]),
+            wait_for=ctx.wait_for,
+        )
 
     def render(self, aovs: tuple[str, ...] = AOVS, jitter: tuple[float, float] | None = None) -> Frame:
         """Render one frame and read back the requested AOVs (``color`` and any of depth, normal, id, steps)."""
@@ -476,8 +569,14 @@ class Renderer:
     def info(self) -> dict:
         """What this scene needs: primitives, stages, build options, buffer sizes."""
         # The velocity AOV is there on request; the scene needs its stage only for TAA or motion blur.
-        plan = self.graph(tuple(a for a in AOVS if (a not in FACTORS or a in self.effects.available)
-                                and (a != "velocity" or self.temporal.active)))
+        plan = self.graph(
+            tuple(
+                a
+                for a in AOVS
+                if (a not in FACTORS or a in self.effects.available)
+                and (a != "velocity" or self.temporal.active)
+            )
+        )
         return {
             "device": f"{self.device.profile.name} ({self.device.profile.platform})",
             "packet": self.features.pw,
@@ -490,10 +589,14 @@ class Renderer:
             "total_bytes": plan.total_bytes,
             "far": self.trace_params().far,
             "fields": [
-                {"object": self.scene.objects[i].name, "dims": list(f.dims), "cell": float(f.cell),
-                 "precision": f.precision, "bytes": int(f.nbytes)}
+                {
+                    "object": self.scene.objects[i].name,
+                    "dims": list(f.dims),
+                    "cell": float(f.cell),
+                    "precision": f.precision,
+                    "bytes": int(f.nbytes),
+                }
                 for i, f in getattr(self, "fields", {}).items()
             ],
             "atlas_bytes": int(self.atlas.nbytes) if hasattr(self, "atlas") else 0,
         }
-

@@ -57,9 +57,15 @@ def mesh_object(kind: str, base, yaw: float = 0.0, resolution: int = 64, name: s
     scale = height / extent_y
     rotation = (rot[0], rot[1] + yaw, rot[2])
     pos = place_mesh(lo, hi, rotation, scale, base)
-    return {"name": name or kind, "mesh": str(ASSETS / fname), "field": {"resolution": int(resolution)},
-            "position": [float(v) for v in pos], "rotation": list(rotation), "scale": float(scale),
-            "material": material}
+    return {
+        "name": name or kind,
+        "mesh": str(ASSETS / fname),
+        "field": {"resolution": int(resolution)},
+        "position": [float(v) for v in pos],
+        "rotation": list(rotation),
+        "scale": float(scale),
+        "material": material,
+    }
 
 
 def family(n: int, unique: bool = False, width: int = 640, height: int = 360, analytic: bool = True) -> Scene:
@@ -68,7 +74,9 @@ def family(n: int, unique: bool = False, width: int = 640, height: int = 360, an
         data = tomllib.load(f)
     data["camera"]["resolution"] = [width, height]
     # Keep the hall, floor and pillars; the room's small analytic props make way for the meshes.
-    data["objects"] = [o for o in data["objects"] if o["name"] in ("hall", "floor", "pillars")] if analytic else []
+    data["objects"] = (
+        [o for o in data["objects"] if o["name"] in ("hall", "floor", "pillars")] if analytic else []
+    )
     kinds = list(MESHES)
     cols = max(1, math.ceil(math.sqrt(n * 1.5)))
     rows = max(1, math.ceil(n / cols))
@@ -77,6 +85,13 @@ def family(n: int, unique: bool = False, width: int = 640, height: int = 360, an
         x = -16.0 + 32.0 * (c + 0.5) / cols
         z = -22.0 + 40.0 * (r + 0.5) / rows
         res = 48 + (i // len(kinds)) if unique else 48
-        data["objects"].append(mesh_object(kinds[i % len(kinds)], (x, 0.0, z), yaw=(37.0 * i) % 360,
-                                           resolution=res, name=f"{kinds[i % len(kinds)]}{i}"))
+        data["objects"].append(
+            mesh_object(
+                kinds[i % len(kinds)],
+                (x, 0.0, z),
+                yaw=(37.0 * i) % 360,
+                resolution=res,
+                name=f"{kinds[i % len(kinds)]}{i}",
+            )
+        )
     return Scene.from_dict(data, path=ROOM)

@@ -29,37 +29,60 @@ SPEC: dict[str, Knob] = {
     "trace.max_steps": Knob(int, 250, 1, 100000, "sphere-tracing steps per primary ray"),
     "trace.hit_epsilon": Knob(float, 0.5, 1e-4, 64.0, "hit when d < hit_epsilon x pixel footprint x t"),
     "trace.fallback_epsilon": Knob(
-        float, 8.0, 0.0, 1e3, "on running out of steps, keep the best candidate if |d|/t is below this x footprint"
+        float,
+        8.0,
+        0.0,
+        1e3,
+        "on running out of steps, keep the best candidate if |d|/t is below this x footprint",
     ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
-    "trace.normal": Knob(("central", "tetra"), "central", doc="normal estimator: central (6 samples) or tetra (4)"),
-    "trace.normal_epsilon": Knob(float, 0.5, 1e-3, 16.0, "normal difference step in pixel footprints at the hit"),
-    "trace.packet": Knob(int, 0, 0, 16, "rays per work-item: 0 = from the device profile, else 1, 4, 8 or 16",
-                         lossy=False),
+    "trace.normal": Knob(
+        ("central", "tetra"), "central", doc="normal estimator: central (6 samples) or tetra (4)"
+    ),
+    "trace.normal_epsilon": Knob(
+        float, 0.5, 1e-3, 16.0, "normal difference step in pixel footprints at the hit"
+    ),
+    "trace.packet": Knob(
+        int, 0, 0, 16, "rays per work-item: 0 = from the device profile, else 1, 4, 8 or 16", lossy=False
+    ),
     "shade.ambient": Knob(float, 0.2, 0.0, 10.0, "ambient term (sky light) strength"),
     "shade.attenuation": Knob(float, 0.0005, 0.0, 1e6, "light falloff: 1 / (1 + attenuation x distance^2)"),
     "shade.exposure": Knob(float, 1.0, 1e-6, 1e6, "linear scale before sRGB encoding"),
     # Accelerations (issue 5): the talk's ladder, cumulative; the lossless ones never change the image.
     "accel.level": Knob(
-        ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox"), "deferred", lossy=False,
+        ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox"),
+        "culled",
+        lossy=False,
         doc="naive: one kernel per frame; deferred: the stages over all objects; culled: + per-8x8-tile "
         "object lists; undersampled: culled; world, tight: + the world field (clsdf/accel.py); perbox: each "
-        "object traced in its own box"),
-    "world.resolution": Knob(int, 64, 2, 1024, "world field: cells along the scene bounds' longest side",
-                             lossy=False),
-    "world.band": Knob(float, 8.0, 1.0, 1e4, "world field: values clamp here, moves dirty this far (cells)",
-                       lossy=False),
-    "world.switch_cells": Knob(float, 2.0, 0.0, 1e4, "world field: step on it alone above this, in cells",
-                               lossy=False),
-    "world.budget": Knob(int, 1 << 18, 1, 1 << 30, "world field: cells recomputed per frame after the first",
-                         lossy=False),
-    "trace_box.dispatch": Knob(("list", "object"), "list", lossy=False,
-                               doc="perbox: one launch over all (object, tile) pairs, or one per object"),
-    "tile_cull.max": Knob(int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects",
-                          lossy=False),
+        "object traced in its own box",
+    ),
+    "world.resolution": Knob(
+        int, 64, 2, 1024, "world field: cells along the scene bounds' longest side", lossy=False
+    ),
+    "world.band": Knob(
+        float, 8.0, 1.0, 1e4, "world field: values clamp here, moves dirty this far (cells)", lossy=False
+    ),
+    "world.switch_cells": Knob(
+        float, 2.0, 0.0, 1e4, "world field: step on it alone above this, in cells", lossy=False
+    ),
+    "world.budget": Knob(
+        int, 1 << 18, 1, 1 << 30, "world field: cells recomputed per frame after the first", lossy=False
+    ),
+    "trace_box.dispatch": Knob(
+        ("list", "object"),
+        "list",
+        lossy=False,
+        doc="perbox: one launch over all (object, tile) pairs, or one per object",
+    ),
+    "tile_cull.max": Knob(
+        int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects", lossy=False
+    ),
     # Deferred effects (issue 4): distances in scene units, offsets in pixel footprints at the hit's distance.
-    "shadow.enabled": Knob(int, 1, 0, 1, "soft shadows (1) or none (0); a scene without lights never has them"),
+    "shadow.enabled": Knob(
+        int, 1, 0, 1, "soft shadows (1) or none (0); a scene without lights never has them"
+    ),
     "shadow.k": Knob(float, 8.0, 0.5, 256.0, "penumbra parameter k: larger is harder"),
     "shadow.divisor": Knob(int, 2, allowed=(1, 2, 4), doc="shadow resolution: 1/divisor of the image"),
     "shadow.max_steps": Knob(int, 64, 1, 10000, "sphere-tracing steps per shadow ray"),
@@ -70,33 +93,65 @@ SPEC: dict[str, Knob] = {
     "ao.dirs": Knob(int, 5, 1, 32, "AO directions: the normal plus dirs - 1 tilted ones"),
     "ao.radius": Knob(float, 1.0, 1e-6, 1e9, "farthest AO tap, in scene units"),
     "ao.strength": Knob(float, 1.0, 0.0, 100.0, "scale of the AO occlusion"),
-    "upsample.method": Knob(("nearest", "bilinear", "gaussian", "bilateral"), "bilateral",
-                            doc="how low-resolution shadow and AO reach full resolution"),
-    "upsample.depth_sigma": Knob(float, 0.1, 1e-9, 1e9, "bilateral: tangent-plane distance scale, scene units"),
+    "upsample.method": Knob(
+        ("nearest", "bilinear", "gaussian", "bilateral"),
+        "bilateral",
+        doc="how low-resolution shadow and AO reach full resolution",
+    ),
+    "upsample.depth_sigma": Knob(
+        float, 0.1, 1e-9, 1e9, "bilateral: tangent-plane distance scale, scene units"
+    ),
     "upsample.normal_power": Knob(int, 8, 0, 64, "bilateral: exponent of the normal agreement"),
     "sss.max_thickness": Knob(float, 4.0, 1e-6, 1e9, "SSS thickness saturates here (scene units)"),
     "sss.max_steps": Knob(int, 32, 1, 10000, "steps of the SSS thickness march"),
-    "light_cull.enabled": Knob(int, 1, 0, 1, "per-cell object lists for shadow and AO (lossless)", lossy=False),
+    "light_cull.enabled": Knob(
+        int, 1, 0, 1, "per-cell object lists for shadow and AO (lossless)", lossy=False
+    ),
     # Motion (issue 9): temporal anti-aliasing and motion blur, both post-processes over the velocity buffer.
-    "taa.enabled": Knob(int, 0, 0, 1, "temporal anti-aliasing: jittered frames resolved against their history"),
+    "taa.enabled": Knob(
+        int, 0, 0, 1, "temporal anti-aliasing: jittered frames resolved against their history"
+    ),
     "taa.feedback": Knob(float, 0.1, 0.01, 1.0, "TAA: weight of the current frame once the history is full"),
-    "taa.mode": Knob(("clamp", "clip"), "clip", doc="TAA history limit in YCoCg: min/max clamp or variance clip"),
+    "taa.mode": Knob(
+        ("clamp", "clip"), "clip", doc="TAA history limit in YCoCg: min/max clamp or variance clip"
+    ),
     "taa.gamma": Knob(float, 1.0, 0.1, 8.0, "TAA clip: box half-size in standard deviations of the 3x3"),
     "taa.samples": Knob(int, 16, 1, 1024, "TAA: length of the Halton (2, 3) jitter cycle"),
-    "motion_blur.enabled": Knob(int, 0, 0, 1, "motion blur from the velocity buffer (object and camera motion)"),
+    "motion_blur.enabled": Knob(
+        int, 0, 0, 1, "motion blur from the velocity buffer (object and camera motion)"
+    ),
     "motion_blur.shutter": Knob(float, 0.5, 0.0, 4.0, "motion blur: exposure in frames (0.5: 180 degrees)"),
     "motion_blur.samples": Knob(int, 16, 1, 256, "motion blur: time samples per pixel"),
-    "motion_blur.tile": Knob(int, 16, 1, 256, "motion blur: velocity tile in pixels; blurs stop at twice this"),
+    "motion_blur.tile": Knob(
+        int, 16, 1, 256, "motion blur: velocity tile in pixels; blurs stop at twice this"
+    ),
 }
 
 PRESETS: dict[str, dict[str, object]] = {
     # First-cut values; the trade study (perf/tradeoff) is where they are to be chosen from data.
-    "fast": {"trace.max_steps": 96, "trace.hit_epsilon": 1.0, "trace.normal": "tetra", "trace.relax": 1.2,
-             "shadow.divisor": 4, "shadow.max_steps": 32, "ao.divisor": 4, "ao.taps": 3, "ao.dirs": 3},
+    "fast": {
+        "trace.max_steps": 96,
+        "trace.hit_epsilon": 1.0,
+        "trace.normal": "tetra",
+        "trace.relax": 1.2,
+        "shadow.divisor": 4,
+        "shadow.max_steps": 32,
+        "ao.divisor": 4,
+        "ao.taps": 3,
+        "ao.dirs": 3,
+    },
     "balanced": {},
-    "reference": {"trace.max_steps": 2000, "trace.hit_epsilon": 0.05, "trace.fallback_epsilon": 0.0,
-                  "shadow.divisor": 1, "shadow.max_steps": 1000, "ao.divisor": 1, "ao.taps": 8, "ao.dirs": 9,
-                  "sss.max_steps": 256},
+    "reference": {
+        "trace.max_steps": 2000,
+        "trace.hit_epsilon": 0.05,
+        "trace.fallback_epsilon": 0.0,
+        "shadow.divisor": 1,
+        "shadow.max_steps": 1000,
+        "ao.divisor": 1,
+        "ao.taps": 8,
+        "ao.dirs": 9,
+        "sss.max_steps": 256,
+    },
 }
 
 
@@ -111,7 +166,9 @@ def _coerce(key: str, knob: Knob, value: object, where: str) -> object:
         try:
             value = float(value) if knob.kind is float else int(value, 0)
         except ValueError:
-            raise UserError(f"{where}: {key} = {value!r} is not {'a number' if knob.kind is float else 'an integer'}") from None
+            raise UserError(
+                f"{where}: {key} = {value!r} is not {'a number' if knob.kind is float else 'an integer'}"
+            ) from None
     if knob.kind is int:
         if isinstance(value, float) and value.is_integer():
             value = int(value)
@@ -173,7 +230,9 @@ class Settings(Mapping):
     def _check(key: str, value: object, where: str) -> object:
         knob = SPEC.get(key)
         if knob is None:
-            raise UserError(f"{where}: unknown setting '{key}'{nearest(key, SPEC)}; expected one of: {choices(SPEC)}")
+            raise UserError(
+                f"{where}: unknown setting '{key}'{nearest(key, SPEC)}; expected one of: {choices(SPEC)}"
+            )
         return _coerce(key, knob, value, where)
 
     def __getitem__(self, key: str) -> object:

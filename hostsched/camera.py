@@ -38,8 +38,9 @@ class CameraFrame:
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
 
-def camera_frame(position, target, up, fov_deg: float, width: int, height: int,
-                 jitter: tuple[float, float] = (0.0, 0.0)) -> CameraFrame:
+def camera_frame(
+    position, target, up, fov_deg: float, width: int, height: int, jitter: tuple[float, float] = (0.0, 0.0)
+) -> CameraFrame:
     """Orthonormal camera basis (Y up, right-handed, looking along ``target - position``)."""
     pos = np.asarray(position, np.float64)
     f = np.asarray(target, np.float64) - pos
@@ -59,5 +60,13 @@ def camera_frame(position, target, up, fov_deg: float, width: int, height: int,
     def f4(v):
         return np.array([v[0], v[1], v[2], 0.0], np.float32)
 
-    return CameraFrame(width, height, pos, f4(r * th * aspect), f4(u * th), f4(f), 2.0 * th / height,
-                       (float(jitter[0]), float(jitter[1])))
+    return CameraFrame(
+        width,
+        height,
+        pos,
+        f4(r * th * aspect),
+        f4(u * th),
+        f4(f),
+        2.0 * th / height,
+        (float(jitter[0]), float(jitter[1])),
+    )

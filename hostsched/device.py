@@ -168,9 +168,7 @@ class Device:
         self.device = select_device(spec)
         self.profile = profile_of(self.device, packet)
         self.context = cl.Context([self.device])
-        self.queue = cl.CommandQueue(
-            self.context, properties=cl.command_queue_properties.PROFILING_ENABLE
-        )
+        self.queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
 
     def __repr__(self) -> str:
         return f"Device({self.profile.name!r} on {self.profile.platform!r}, packet={self.profile.packet})"
@@ -181,8 +179,13 @@ _shared: dict[tuple, Device] = {}
 
 def shared_device(spec: str | None = None, packet: int | None = None) -> Device:
     """One :class:`Device` per (spec, environment, packet) for the process, so programs are built once."""
-    key = (spec, os.environ.get("CLSDF_DEVICE"), os.environ.get("PYOPENCL_CTX"), packet,
-           os.environ.get("CLSDF_PACKET"))
+    key = (
+        spec,
+        os.environ.get("CLSDF_DEVICE"),
+        os.environ.get("PYOPENCL_CTX"),
+        packet,
+        os.environ.get("CLSDF_PACKET"),
+    )
     dev = _shared.get(key)
     if dev is None:
         dev = _shared[key] = Device(spec, packet)

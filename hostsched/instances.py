@@ -19,8 +19,9 @@ INSTANCE_DTYPE = np.dtype(
 )
 
 
-def instance_record(rotation: np.ndarray, translation: np.ndarray, scale: float, field: int, obj_id: int,
-                    origin: np.ndarray) -> np.ndarray:
+def instance_record(
+    rotation: np.ndarray, translation: np.ndarray, scale: float, field: int, obj_id: int, origin: np.ndarray
+) -> np.ndarray:
     """One ``Instance`` for ``world = R (scale * local) + translation``, relative to ``origin`` (the camera).
 
     rotation : (3, 3) float64 ``world_from_local`` rotation

@@ -94,7 +94,9 @@ class ProgramCache:
 CACHE = ProgramCache()
 
 
-def build(ctx: cl.Context, stage: str, options: list[str], generated: dict[str, str] | None = None) -> cl.Program:
+def build(
+    ctx: cl.Context, stage: str, options: list[str], generated: dict[str, str] | None = None
+) -> cl.Program:
     """Build ``kernels/<stage>.cl`` with its includes expanded, through the process-wide cache."""
     src = expand_includes(kernel_text(f"{stage}.cl"), generated)
     return CACHE.program(ctx, src, options)

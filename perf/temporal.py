@@ -46,14 +46,21 @@ def _small_scene(n: int, mesh: bool = False, res=(160, 90)) -> Scene:
         else:
             o["shape"] = {"box": {"size": [1.0, 1.0, 1.0]}} if i % 2 else {"sphere": {"radius": 0.8}}
         objs.append(o)
-    objs.append({"material": "m", "shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}},
-                 "position": [0.0, -0.5, 0.0]})
-    return Scene.from_dict({
-        "camera": {"position": [0.0, 3.0, 7.0], "target": [0.0, 0.0, 0.0], "resolution": list(res)},
-        "lights": [{"position": [3.0, 6.0, 4.0]}],
-        "materials": {"m": {"color": [0.8, 0.7, 0.6]}},
-        "objects": objs,
-    })
+    objs.append(
+        {
+            "material": "m",
+            "shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}},
+            "position": [0.0, -0.5, 0.0],
+        }
+    )
+    return Scene.from_dict(
+        {
+            "camera": {"position": [0.0, 3.0, 7.0], "target": [0.0, 0.0, 0.0], "resolution": list(res)},
+            "lights": [{"position": [3.0, 6.0, 4.0]}],
+            "materials": {"m": {"color": [0.8, 0.7, 0.6]}},
+            "objects": objs,
+        }
+    )
 
 
 def cost(scene: Scene, width: int, height: int, frames: int) -> dict:
@@ -67,9 +74,16 @@ def cost(scene: Scene, width: int, height: int, frames: int) -> dict:
     med = {k: statistics.median(v) for k, v in per.items()}
     frame = sum(v for k, v in med.items() if k != "readback")
     post = {k: med.get(k, 0.0) for k in ("velocity", "taa", "motion_blur")}
-    return {"width": width, "height": height, "frames": frames, "stage_ms": med, "frame_ms": frame,
-            "post_ms": post, "post_fraction": sum(post.values()) / frame if frame else 0.0,
-            "device": r.device.profile.name}
+    return {
+        "width": width,
+        "height": height,
+        "frames": frames,
+        "stage_ms": med,
+        "frame_ms": frame,
+        "post_ms": post,
+        "post_fraction": sum(post.values()) / frame if frame else 0.0,
+        "device": r.device.profile.name,
+    }
 
 
 def flicker(scene: Scene, width: int, height: int, frames: int) -> dict:
@@ -82,11 +96,15 @@ def flicker(scene: Scene, width: int, height: int, frames: int) -> dict:
             j = jitter(k) if jittered else (0.0, 0.0)
             out.append(r.render(("color",), jitter=j).color[..., :3])
         d = [float(np.mean(np.abs(b - a))) for a, b in zip(out, out[1:], strict=False)]
-        return float(np.mean(d[len(d) // 2:]))
+        return float(np.mean(d[len(d) // 2 :]))
 
     base = Settings.build(scene_settings=scene.settings)
-    return {"frames": frames, "no_taa_jittered": run(base, True), "no_taa_still": run(base, False),
-            "taa": run(base.replace(**{"taa.enabled": 1}), True)}
+    return {
+        "frames": frames,
+        "no_taa_jittered": run(base, True),
+        "no_taa_still": run(base, False),
+        "taa": run(base.replace(**{"taa.enabled": 1}), True),
+    }
 
 
 def move(counts: tuple[int, ...], frames: int) -> dict:
@@ -102,7 +120,9 @@ def move(counts: tuple[int, ...], frames: int) -> dict:
                 t0 = time.perf_counter()
                 for i in range(k):
                     o = sc.objects[i]
-                    r.set_transform(i, position=[o.position[0] + 0.01 * (f + 1), o.position[1], o.position[2]])
+                    r.set_transform(
+                        i, position=[o.position[0] + 0.01 * (f + 1), o.position[1], o.position[2]]
+                    )
                 r._scene_changed()  # the update itself, timed apart from the frame
                 host.append((time.perf_counter() - t0) * 1e3)
                 dev.append(sum(r.render(("color",)).timings.values()))
@@ -148,17 +168,30 @@ def main(argv=None) -> int:
     if a.quick:
         scene, (w, h), nf, counts, nm = _small_scene(5), (160, 90), 8, (1, 5), 2
     else:
-        scene, (w, h), nf, counts, nm = Scene.load(REPO / "scenes" / "room.toml"), (320, 180), 16, (1, 5, 20), 3
-    data = {"cost": cost(scene, w, h, nf), "flicker": flicker(_small_scene(5), 160, 90, 2 * nf),
-            "move": move(counts, nm)}
+        scene, (w, h), nf, counts, nm = (
+            Scene.load(REPO / "scenes" / "room.toml"),
+            (320, 180),
+            16,
+            (1, 5, 20),
+            3,
+        )
+    data = {
+        "cost": cost(scene, w, h, nf),
+        "flicker": flicker(_small_scene(5), 160, 90, 2 * nf),
+        "move": move(counts, nm),
+    }
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(data, indent=2))
     c = data["cost"]
-    print(f"{c['device']}, {c['width']}x{c['height']}: frame {c['frame_ms']:.2f} ms; velocity "
-          f"{c['post_ms']['velocity']:.3f}, taa {c['post_ms']['taa']:.3f}, motion blur "
-          f"{c['post_ms']['motion_blur']:.3f} ms ({100 * c['post_fraction']:.1f}% of the frame)")
+    print(
+        f"{c['device']}, {c['width']}x{c['height']}: frame {c['frame_ms']:.2f} ms; velocity "
+        f"{c['post_ms']['velocity']:.3f}, taa {c['post_ms']['taa']:.3f}, motion blur "
+        f"{c['post_ms']['motion_blur']:.3f} ms ({100 * c['post_fraction']:.1f}% of the frame)"
+    )
     fl = data["flicker"]
-    print(f"flicker: jittered {fl['no_taa_jittered']:.4f}, TAA {fl['taa']:.4f}, still {fl['no_taa_still']:.4f}")
+    print(
+        f"flicker: jittered {fl['no_taa_jittered']:.4f}, TAA {fl['taa']:.4f}, still {fl['no_taa_still']:.4f}"
+    )
     for kind, rows in data["move"].items():
         print(f"move {kind}: " + ", ".join(f"{k}: {v['update_ms']:.1f} ms" for k, v in rows.items()))
     png = a.json.with_suffix(".png")

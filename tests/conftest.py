@@ -55,5 +55,7 @@ def oclgrind_device(packet: int = 1):
 
 def assert_oclgrind_clean(err: str) -> None:
     """Fail on any diagnostic that Oclgrind printed (invalid access, uninitialized value, data race)."""
-    bad = [ln for ln in err.splitlines() if any(w in ln for w in ("Invalid", "Uninitialized", "race", "error"))]
+    bad = [
+        ln for ln in err.splitlines() if any(w in ln for w in ("Invalid", "Uninitialized", "race", "error"))
+    ]
     assert not bad, "\n".join(bad[:20])

@@ -29,16 +29,27 @@ def _exact_depth(cam, mesh, rotation_deg, position, scale):
     return t.reshape(cam.height, cam.width)
 
 
-@pytest.mark.parametrize("name,rotation", [("knot.ply", (20.0, 30.0, 0.0)), ("teapot.ply", (-90.0, 25.0, 0.0))])
+@pytest.mark.parametrize(
+    "name,rotation", [("knot.ply", (20.0, 30.0, 0.0)), ("teapot.ply", (-90.0, 25.0, 0.0))]
+)
 def test_mesh_depth_against_ray_mesh(device, name, rotation):
     mesh = trimesh.load(str(ASSETS / name), process=False)
     scale = 2.0 / float(mesh.extents.max())
     center = mesh.bounds.mean(0)
     position = -(rotation_matrix(rotation) @ center) * scale  # mesh centred on the origin
     res = 48
-    sc = scene([{"mesh": str(ASSETS / name), "field": {"resolution": res}, "position": list(position),
-                 "rotation": list(rotation), "scale": scale}],
-               camera={"resolution": [48, 36], "position": [0.0, 0.5, 4.0], "fov": 40.0})
+    sc = scene(
+        [
+            {
+                "mesh": str(ASSETS / name),
+                "field": {"resolution": res},
+                "position": list(position),
+                "rotation": list(rotation),
+                "scale": scale,
+            }
+        ],
+        camera={"resolution": [48, 36], "position": [0.0, 0.5, 4.0], "fov": 40.0},
+    )
     # At 48x36 the default half-pixel hit epsilon is itself about one field cell at this distance; a small one
     # isolates the field's error from the hit test's.
     r = Renderer(sc, device=device, settings=Settings.build(overrides={"trace.hit_epsilon": 0.05}))
@@ -60,8 +71,10 @@ def test_mesh_depth_against_ray_mesh(device, name, rotation):
 
 def test_instances_share_one_field(device):
     path = str(ASSETS / "knot.ply")
-    objs = [{"mesh": path, "field": {"resolution": 24}, "position": [x, 0.0, 0.0], "scale": 0.8}
-            for x in (-1.2, 0.0, 1.2)]
+    objs = [
+        {"mesh": path, "field": {"resolution": 24}, "position": [x, 0.0, 0.0], "scale": 0.8}
+        for x in (-1.2, 0.0, 1.2)
+    ]
     objs.append({"shape": {"sphere": {"radius": 0.3}}, "position": [0.0, 1.0, 0.0]})
     sc = scene(objs, camera={"resolution": [40, 20], "position": [0.0, 0.5, 5.0]})
     r = Renderer(sc, device=device)

@@ -37,9 +37,12 @@ import sys
 sys.path.insert(0, {repo!r})
 from clsdf.render import Renderer
 from clsdf.scene import Scene
+from clsdf.settings import Settings
 from hostsched.device import shared_device
 dev = shared_device("oclgrind", packet={packet})
-r = Renderer(Scene.load({scene!r}), device=dev, width=5, height=3)
+# deferred: the uninitialized-value plugin also segfaults on tile_cull.cl (the culled level's list kernel)
+r = Renderer(Scene.load({scene!r}), device=dev, width=5, height=3,
+             settings=Settings.build(overrides={{"accel.level": "deferred"}}))
 r.render(("depth", "normal", "id", "steps"))
 dev.queue.finish()
 print("done")

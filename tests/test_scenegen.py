@@ -15,7 +15,9 @@ def test_place_mesh_puts_bottom_centre_on_point():
     from clsdf.codegen import transform_box
 
     wlo, whi = transform_box(lo, hi, pos, (-90.0, 0.0, 0.0), 0.5)
-    np.testing.assert_allclose([(wlo[0] + whi[0]) / 2, wlo[1], (wlo[2] + whi[2]) / 2], [1.0, 0.0, 2.0], atol=1e-12)
+    np.testing.assert_allclose(
+        [(wlo[0] + whi[0]) / 2, wlo[1], (wlo[2] + whi[2]) / 2], [1.0, 0.0, 2.0], atol=1e-12
+    )
 
 
 @pytest.mark.parametrize("unique", [False, True])

@@ -5,11 +5,22 @@ from __future__ import annotations
 from clsdf.scene import Scene
 
 
-def scene(objects: list[dict], camera: dict | None = None, lights: list[dict] | None = None,
-          materials: dict | None = None, settings: dict | None = None, sky: dict | None = None) -> Scene:
+def scene(
+    objects: list[dict],
+    camera: dict | None = None,
+    lights: list[dict] | None = None,
+    materials: dict | None = None,
+    settings: dict | None = None,
+    sky: dict | None = None,
+) -> Scene:
     """A scene from plain dicts, with a default camera, one grey material ``m`` and no lights."""
-    cam = {"position": [0.0, 0.0, 5.0], "target": [0.0, 0.0, 0.0], "up": [0.0, 1.0, 0.0], "fov": 40.0,
-           "resolution": [32, 24]}
+    cam = {
+        "position": [0.0, 0.0, 5.0],
+        "target": [0.0, 0.0, 0.0],
+        "up": [0.0, 1.0, 0.0],
+        "fov": 40.0,
+        "resolution": [32, 24],
+    }
     cam.update(camera or {})
     data = {"camera": cam, "materials": materials or {"m": {"color": [0.8, 0.8, 0.8]}}}
     objs = []

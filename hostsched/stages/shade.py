@@ -7,16 +7,23 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from ..camera import CameraFrame
-from ..features import FeatureSet
-from ..program import CACHE, build
+from hostsched.camera import CameraFrame
+from hostsched.features import FeatureSet
+from hostsched.program import CACHE, build
+
 from .common import f4, grid2d
 
 READS = ("depth", "normal", "id")
 WRITES = ("color",)
 
-MATERIAL_DTYPE = np.dtype([("albedo_ks", np.float32, 4), ("spec_sss", np.float32, 4),
-                           ("sss_color_power", np.float32, 4), ("sss_scale", np.float32, 4)])
+MATERIAL_DTYPE = np.dtype(
+    [
+        ("albedo_ks", np.float32, 4),
+        ("spec_sss", np.float32, 4),
+        ("sss_color_power", np.float32, 4),
+        ("sss_scale", np.float32, 4),
+    ]
+)
 LIGHT_DTYPE = np.dtype([("pos_radius", np.float32, 4), ("color_shadow", np.float32, 4)])
 
 
@@ -40,14 +47,42 @@ class Shade:
         self.kernel = CACHE.kernel(self.program, "shade")
         self.local = (8, 8)
 
-    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: ShadeParams, gb: dict, tables: dict,
-                factors: dict, out: cl.Buffer, wait_for=None) -> cl.Event:
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        p: ShadeParams,
+        gb: dict,
+        tables: dict,
+        factors: dict,
+        out: cl.Buffer,
+        wait_for=None,
+    ) -> cl.Event:
         self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), cam.right, cam.up, cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]), f4([p.ambient, p.attenuation, p.exposure, 0.0]),
-            f4(p.zenith), f4(p.horizon), f4(p.ground),
-            gb["depth"], gb["normal"], gb["id"], tables["obj_material"], tables["materials"], tables["lights"],
-            np.int32(tables["n_lights"]), factors["shadow"], factors["ao"], factors["thickness"], out,
+            np.int32(cam.width),
+            np.int32(cam.height),
+            cam.right,
+            cam.up,
+            cam.fwd,
+            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            f4([p.ambient, p.attenuation, p.exposure, 0.0]),
+            f4(p.zenith),
+            f4(p.horizon),
+            f4(p.ground),
+            gb["depth"],
+            gb["normal"],
+            gb["id"],
+            tables["obj_material"],
+            tables["materials"],
+            tables["lights"],
+            np.int32(tables["n_lights"]),
+            factors["shadow"],
+            factors["ao"],
+            factors["thickness"],
+            out,
         )
         gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name="shade", stage="shade", wait_for=wait_for)
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name="shade", stage="shade", wait_for=wait_for
+        )

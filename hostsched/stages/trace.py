@@ -7,9 +7,10 @@ from dataclasses import dataclass
 import numpy as np
 import pyopencl as cl
 
-from ..camera import CameraFrame
-from ..features import FeatureSet
-from ..program import CACHE, build
+from hostsched.camera import CameraFrame
+from hostsched.features import FeatureSet
+from hostsched.program import CACHE, build
+
 from .common import f4, grid2d, tile_of
 
 READS = ("scene",)
@@ -51,15 +52,34 @@ class Trace:
         self.tile = tile_of(features.pw)
         self.local = (4, 4) if features.pw > 1 else (8, 8)
 
-    def enqueue(self, prof, queue: cl.CommandQueue, cam: CameraFrame, p: TraceParams, out: dict,
-                scene_args: list, wait_for=None) -> cl.Event:
+    def enqueue(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        cam: CameraFrame,
+        p: TraceParams,
+        out: dict,
+        scene_args: list,
+        wait_for=None,
+    ) -> cl.Event:
         fp = cam.footprint
         self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), cam.right, cam.up, cam.fwd,
+            np.int32(cam.width),
+            np.int32(cam.height),
+            cam.right,
+            cam.up,
+            cam.fwd,
             f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
             f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax]),
             f4([p.normal_epsilon * fp, p.normal_min, 0.0, 0.0]),
-            np.int32(p.max_steps), out["depth"], out["normal"], out["id"], out["steps"], *scene_args,
+            np.int32(p.max_steps),
+            out["depth"],
+            out["normal"],
+            out["id"],
+            out["steps"],
+            *scene_args,
         )
         gsize = grid2d(cam.width, cam.height, self.tile, self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name="trace", stage="trace", wait_for=wait_for)
+        return prof.kernel(
+            queue, self.kernel, gsize, self.local, name="trace", stage="trace", wait_for=wait_for
+        )

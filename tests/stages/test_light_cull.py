@@ -186,4 +186,5 @@ def test_no_lights_no_ao_no_light_cull(device):
         scene(_spread(4), camera=CAM), device=device, settings=Settings.build(overrides={"ao.enabled": 0})
     )
     assert r.effects.light_cull is None
-    assert [s for s in r.info()["stages"]] == ["trace", "shade"]
+    # Only the primary path is left (with its tile lists at the default accel level): no effect stage at all.
+    assert [s for s in r.info()["stages"] if s != "tile_cull"] == ["trace", "shade"]

@@ -38,8 +38,10 @@ def dev(request, device, scalar_device):
 @pytest.mark.parametrize("size", [(1, 1), (7, 5), (33, 17), (40, 24)])
 def test_sphere_depth_normal(dev, size):
     w, h = size
-    sc = scene([{"shape": {"sphere": {"radius": 1.0}}, "position": [0.2, -0.1, 0.0]}],
-               camera={"resolution": [w, h], "fov": 35.0})
+    sc = scene(
+        [{"shape": {"sphere": {"radius": 1.0}}, "position": [0.2, -0.1, 0.0]}],
+        camera={"resolution": [w, h], "fov": 35.0},
+    )
     r, f = _render(sc, dev)
     cam = r.camera()
     rays = cam.rays()
@@ -72,8 +74,10 @@ def test_sphere_depth_normal(dev, size):
 def test_box_and_plane(dev):
     # A box resting on a plane, seen from above at an angle; every pixel sees one of them.
     sc = scene(
-        [{"shape": {"box": {"size": [2.0, 1.0, 2.0]}}, "position": [0.0, 0.5, 0.0]},
-         {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}}],
+        [
+            {"shape": {"box": {"size": [2.0, 1.0, 2.0]}}, "position": [0.0, 0.5, 0.0]},
+            {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}},
+        ],
         camera={"position": [3.0, 4.0, 5.0], "target": [0.0, 0.3, 0.0], "resolution": [40, 30]},
         settings={"trace.far": 200.0},
     )
@@ -113,9 +117,13 @@ def test_box_and_plane(dev):
 
 def test_packet_equals_scalar(device, scalar_device):
     """The 4x4 float16 packets and the one-ray form trace the same rays to the same result."""
-    sc = scene([{"shape": {"torus": {"major": 1.0, "minor": 0.3}}, "rotation": [60.0, 0.0, 0.0]},
-                {"shape": {"box": {"size": [0.5, 0.5, 0.5]}}, "position": [1.2, 0.5, 0.0]}],
-               camera={"resolution": [37, 21]})
+    sc = scene(
+        [
+            {"shape": {"torus": {"major": 1.0, "minor": 0.3}}, "rotation": [60.0, 0.0, 0.0]},
+            {"shape": {"box": {"size": [0.5, 0.5, 0.5]}}, "position": [1.2, 0.5, 0.0]},
+        ],
+        camera={"resolution": [37, 21]},
+    )
     _, a = _render(sc, device)
     _, b = _render(sc, scalar_device)
     assert np.array_equal(a.aovs["depth"] >= 0, b.aovs["depth"] >= 0)
@@ -157,11 +165,16 @@ def test_normal_estimators(device, normal):
 
 
 def test_relaxation_same_surface(device):
-    sc = scene([{"shape": {"sphere": {"radius": 1.0}}}, {"shape": {"box": {"size": [4, 0.2, 4]}},
-                "position": [0, -1.2, 0]}], camera={"resolution": [32, 24], "position": [0, 1, 5]})
+    sc = scene(
+        [
+            {"shape": {"sphere": {"radius": 1.0}}},
+            {"shape": {"box": {"size": [4, 0.2, 4]}}, "position": [0, -1.2, 0]},
+        ],
+        camera={"resolution": [32, 24], "position": [0, 1, 5]},
+    )
     _, plain = _render(sc, device)
     _, relaxed = _render(sc, device, **{"trace.relax": 1.6})
     a, b = plain.aovs["depth"], relaxed.aovs["depth"]
     both = (a >= 0) & (b >= 0)
-    assert (both.sum() >= 0.98 * (a >= 0).sum())
+    assert both.sum() >= 0.98 * (a >= 0).sum()
     assert np.median(np.abs(a[both] - b[both]) / a[both]) < 1e-3
