@@ -26,41 +26,9 @@
 
 #define NAIVE_MAX_LIGHTS 8
 
-#if NORMAL_TETRA
-#define N_NORMAL 4
-inline V3 normal_dir(VI k) {
-    VF sx = select(VF_(-1.0f), VF_(1.0f), (k == 0) | (k == 3));
-    VF sy = select(VF_(-1.0f), VF_(1.0f), k >= 2);
-    VF sz = select(VF_(-1.0f), VF_(1.0f), (k == 1) | (k == 3));
-    return v3(sx, sy, sz);
-}
-#else
-#define N_NORMAL 6
-inline V3 normal_dir(VI k) {
-    VF sgn = select(VF_(-1.0f), VF_(1.0f), (k & 1) == 0);
-    VI axis = k >> 1;
-    return v3(select(VF_(0.0f), sgn, axis == 0), select(VF_(0.0f), sgn, axis == 1),
-              select(VF_(0.0f), sgn, axis == 2));
-}
-#endif
+#include "normals.h"
 
-typedef struct {
-    float4 albedo_ks;
-    float4 spec_sss;
-    float4 sss_color_power;
-    float4 sss_scale;
-} Material;
-
-typedef struct {
-    float4 pos_radius;
-    float4 color_shadow;
-} Light;
-
-inline float3 sky_color(float3 d, float4 zen, float4 hor, float4 gnd) {
-    float y = d.y;
-    if (y >= 0.0f) return mix(hor.xyz, zen.xyz, sqrt(y));
-    return mix(hor.xyz, gnd.xyz, sqrt(-y));
-}
+#include "shading.h"
 
 #define PH_TRACE 0
 #define PH_SSS 1
