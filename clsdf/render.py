@@ -153,6 +153,8 @@ class Renderer:
         the default choice (``--device``, ``CLSDF_DEVICE``, ``PYOPENCL_CTX``, a GPU, PoCL)
     settings : validated settings, or None for the defaults plus the scene's ``[settings]``
     profile : record per-enqueue event times (always on for ``Frame.timings``; off only costs less host work)
+    fields : pre-baked fields (:class:`clsdf.bake.Field`) by object index, for mesh objects whose field comes
+        from elsewhere (a simulation, another tool's grid): used as given, never baked or cached
     """
 
     def __init__(
@@ -163,8 +165,13 @@ class Renderer:
         profile: bool = True,
         width: int | None = None,
         height: int | None = None,
+        fields: dict | None = None,
     ):
         self.scene = scene
+        self._given_fields = dict(fields or {})
+        for i in self._given_fields:
+            if not (0 <= int(i) < len(scene.objects) and scene.objects[int(i)].mesh is not None):
+                raise UserError(f"Renderer(fields=...): object {i} is not a mesh object of this scene")
         self.settings = settings if settings is not None else Settings.build(scene_settings=scene.settings)
         packet = int(self.settings["trace.packet"]) or None
         if packet is not None and packet not in (1, 4, 8, 16):
@@ -258,15 +265,19 @@ class Renderer:
             m = o.mesh
             if m is None:
                 continue
-            key = (str(m.path), m.resolution, m.cell, m.border, m.precision)
-            f = get_field(
-                m.path,
-                resolution=m.resolution if m.cell is None else None,
-                cell=m.cell,
-                border=m.border,
-                precision=m.precision,
-                device=self.device,
-            )
+            if i in self._given_fields:
+                f = self._given_fields[i]
+                key = ("given", id(f))
+            else:
+                key = (str(m.path), m.resolution, m.cell, m.border, m.precision)
+                f = get_field(
+                    m.path,
+                    resolution=m.resolution if m.cell is None else None,
+                    cell=m.cell,
+                    border=m.border,
+                    precision=m.precision,
+                    device=self.device,
+                )
             self.fields[i] = f
             idx = atlas.add(
                 Grid(f.values, f.origin, f.cell, margin=float(f.info.get("margin", 0.0))), key=key
