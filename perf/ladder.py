@@ -18,13 +18,17 @@ times the mesh objects evaluated: all of them, or the tile's list when culled); 
 counted yet. With the world field a step in empty space is one world-field read, but the steps AOV does not
 say which steps those were, so the world levels' count is an upper bound (``samples_upper_bound``).
 JSON (default ``perf/ladder.json``): the device name and rows ``{level, objects, ms, samples_per_pixel,
-samples_upper_bound, stages}``; a PNG beside it where matplotlib is installed.
+samples_upper_bound, stages}``. Where matplotlib is installed, two PNGs beside it: ms against N per level
+(``<stem>.png``) and, at one N (``--stages-n``, default 20 or else the largest N run), one bar per level
+stacked by stage (``<stem>_stages.png``, readback left out as in ``ms``); the same per-stage figures are
+printed as a Markdown table. ``--plot-only`` redraws both and reprints the table from an existing JSON.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -156,7 +160,100 @@ def _plot(result: dict, path: Path) -> None:
     ax.set_title(f"{result['device']}, {result['width']}x{result['height']}")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    _save(fig, path)
+    plt.close(fig)
+
+
+STAGE_ORDER = (  # frame order (DESIGN.md section 2), so that the stacks read bottom-up as the frame runs
+    "naive",
+    "world_update",
+    "tile_cull",
+    "trace",
+    "trace_box",
+    "light_cull",
+    "shadow",
+    "ao",
+    "thickness",
+    "upsample",
+    "shade",
+    "velocity",
+    "taa",
+    "motion_blur",
+)
+
+
+def stage_table(result: dict, n: int) -> tuple[list[str], list[str], list[list[float]]]:
+    """Per-stage median ms at N = n: (levels, stages, ms) with ``ms[i][j]`` level i, stage j (0 where the
+    level has no such stage); stages in frame order, readback left out, as in the rows' ``ms``."""
+    rows = [r for r in result["rows"] if r["objects"] == n]
+    levels = [r["level"] for r in rows]
+    seen = {k for r in rows for k in r["stages"] if k != "readback"}
+    stages = [s for s in STAGE_ORDER if s in seen] + sorted(seen - set(STAGE_ORDER))
+    return levels, stages, [[float(r["stages"].get(s, 0.0)) for s in stages] for r in rows]
+
+
+def stages_n(result: dict, wanted: int | None) -> int:
+    """The N of the stacked plot: ``wanted`` if run, else 20 if run, else the largest N run."""
+    ns = sorted({r["objects"] for r in result["rows"]})
+    if wanted is not None:
+        if wanted not in ns:
+            raise ValueError(
+                f"--stages-n {wanted}: not in the JSON's N; expected one of: {', '.join(map(str, ns))}"
+            )
+        return wanted
+    return 20 if 20 in ns else ns[-1]
+
+
+def markdown_stages(result: dict, n: int) -> str:
+    """The stage table at N = n as Markdown: one row per level, one column per stage, then the sum of the
+    stage medians (the bar's height) and the row's ``ms`` (the median of the frames' sums)."""
+    levels, stages, ms = stage_table(result, n)
+    frame = {r["level"]: r["ms"] for r in result["rows"] if r["objects"] == n}
+    head = "| level | " + " | ".join(stages) + " | sum | frame ms |"
+    lines = [head, "| --- " * (len(stages) + 3) + "|"]
+    for lvl, vals in zip(levels, ms, strict=True):
+        cells = " | ".join(f"{v:.1f}" if v else "–" for v in vals)
+        lines.append(f"| {lvl} | {cells} | {sum(vals):.1f} | {frame[lvl]:.1f} |")
+    return "\n".join(lines)
+
+
+def _plot_stages(result: dict, n: int, path: Path) -> bool:
+    """One bar per level at N = n, stacked by stage; False where matplotlib is missing."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    levels, stages, ms = stage_table(result, n)
+    fig, ax = plt.subplots(figsize=(7.5, 4.5))
+    x = np.arange(len(levels))
+    bottom = np.zeros(len(levels))
+    cmap = plt.get_cmap("tab20")
+    for j, st in enumerate(stages):
+        v = np.array([row[j] for row in ms])
+        ax.bar(x, v, bottom=bottom, label=st, color=cmap(j % 20), width=0.7)
+        bottom += v
+    for i, tot in enumerate(bottom):
+        ax.text(i, tot, f"{tot:.0f}", ha="center", va="bottom", fontsize=8)
+    ax.set_xticks(x, levels)
+    ax.set_ylim(0, 1.08 * max(float(bottom.max()), 1e-9))  # room for the totals above the bars
+    ax.set_ylabel("ms per frame (median per stage)")
+    ax.set_title(
+        f"N = {n}, {result['width']}x{result['height']}, {result['frames']} rounds\n{result['device']}"
+    )
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    _save(fig, path)
+    plt.close(fig)
+    return True
+
+
+def _save(fig, path: Path) -> None:
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    os.replace(tmp, path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -166,7 +263,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, help="timed rounds (default 3 quick, 7 otherwise)")
     ap.add_argument("--objects", help="comma-separated N (default: the sweep's)")
     ap.add_argument("--levels", help=f"comma-separated subset of {', '.join(LEVELS)} (default: all)")
+    ap.add_argument("--stages-n", type=int, help="N of the per-stage bars (default 20, else the largest N)")
+    ap.add_argument("--plot-only", action="store_true", help="redraw the plots of an existing --json, no run")
     a = ap.parse_args(argv)
+    out = Path(a.json)
+    if a.plot_only:
+        try:
+            result = json.loads(out.read_text())
+        except (OSError, ValueError) as e:
+            ap.error(f"--plot-only: cannot read {out}: {e}")
+        _report(ap, result, out, a.stages_n)
+        return 0
     if a.quick:
         ns, w, h, frames = (5, 20), 160, 90, 2
     else:
@@ -177,15 +284,30 @@ def main(argv: list[str] | None = None) -> int:
     bad = [v for v in levels if v not in LEVELS]
     if bad:
         ap.error(f"--levels {bad[0]}: unknown level; expected one of: {', '.join(LEVELS)}")
+    if a.stages_n is not None and a.stages_n not in ns:
+        ap.error(f"--stages-n {a.stages_n}: not among the N run; expected one of: {', '.join(map(str, ns))}")
     result = run(ns, w, h, a.frames or frames, levels)
-    out = Path(a.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(out)
-    _plot(result, out.with_suffix(".png"))
     print(f"wrote {out}")
+    _report(ap, result, out, a.stages_n)
     return 0
+
+
+def _report(ap: argparse.ArgumentParser, result: dict, out: Path, wanted: int | None) -> None:
+    """Both plots beside ``out`` and the stage table on stdout."""
+    try:
+        n = stages_n(result, wanted)
+    except ValueError as e:
+        ap.error(str(e))
+    print(f"per-stage ms at N = {n}, {result['width']}x{result['height']}, {result['device']}:")
+    print(markdown_stages(result, n))
+    _plot(result, out.with_suffix(".png"))
+    png = out.with_name(out.stem + "_stages.png")
+    if _plot_stages(result, n, png):
+        print(f"wrote {out.with_suffix('.png')} and {png}")
 
 
 if __name__ == "__main__":
