@@ -1,6 +1,7 @@
 """The optimization ladder (issue 5): ms per frame at each acceleration level against the number of objects.
 
     python -m perf.ladder [--quick] [--json PATH] [--frames N] [--objects 5,20] [--levels naive,tight]
+                          [--size WxH] [--stages-n N] [--plot-only]
 
 Renders ``clsdf.scenegen.family(n)`` (the room with n mesh objects) at each level of ``accel.level`` on the
 talk's chart (naive, deferred, culled, undersampled, world, tight), full frame with every effect the scene
@@ -11,7 +12,7 @@ factors and IDs are the only storage the renderer has, at every level), so tight
 half-field measurement. Reports the median over the rounds of the frame's device time (sum of the OpenCL
 event times of its stages, readback excluded), after a warm-up frame per renderer, and the per-stage medians.
 ``--quick``: N = 5, 20 at 160x90, 2 rounds (about a minute); otherwise N = 5, 10, 15, 20, 40, 60, 100 at
-640x360 (``--objects`` and ``--levels`` take subsets).
+640x360 (``--objects`` and ``--levels`` take subsets, ``--size`` another image size).
 
 ``samples_per_pixel`` counts the primary trace's field samples only (marching steps plus normal samples,
 times the mesh objects evaluated: all of them, or the tile's list when culled); the effects' samples are not
@@ -212,7 +213,7 @@ def markdown_stages(result: dict, n: int) -> str:
     head = "| level | " + " | ".join(stages) + " | sum | frame ms |"
     lines = [head, "| --- " * (len(stages) + 3) + "|"]
     for lvl, vals in zip(levels, ms, strict=True):
-        cells = " | ".join(f"{v:.1f}" if v else "–" for v in vals)
+        cells = " | ".join(("–" if not v else f"{v:.2f}" if v < 1 else f"{v:.1f}") for v in vals)
         lines.append(f"| {lvl} | {cells} | {sum(vals):.1f} | {frame[lvl]:.1f} |")
     return "\n".join(lines)
 
@@ -263,6 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, help="timed rounds (default 3 quick, 7 otherwise)")
     ap.add_argument("--objects", help="comma-separated N (default: the sweep's)")
     ap.add_argument("--levels", help=f"comma-separated subset of {', '.join(LEVELS)} (default: all)")
+    ap.add_argument("--size", help="WxH (default 160x90 quick, 640x360 otherwise)")
     ap.add_argument("--stages-n", type=int, help="N of the per-stage bars (default 20, else the largest N)")
     ap.add_argument("--plot-only", action="store_true", help="redraw the plots of an existing --json, no run")
     a = ap.parse_args(argv)
@@ -280,6 +282,13 @@ def main(argv: list[str] | None = None) -> int:
         ns, w, h, frames = (5, 10, 15, 20, 40, 60, 100), 640, 360, 7
     if a.objects:
         ns = tuple(int(v) for v in a.objects.split(","))
+    if a.size:
+        try:
+            w, h = (int(v) for v in a.size.lower().split("x"))
+        except ValueError:
+            ap.error(f"--size {a.size}: expected WxH, e.g. 320x180")
+        if not (1 <= w <= 16384 and 1 <= h <= 16384):
+            ap.error(f"--size {a.size}: expected 1 to 16384 pixels on each side")
     levels = tuple(a.levels.split(",")) if a.levels else LEVELS
     bad = [v for v in levels if v not in LEVELS]
     if bad:
