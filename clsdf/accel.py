@@ -235,7 +235,7 @@ class WorldLevel:
         """Queue what moved since the last sync (the renderer calls this after set_transform / set_camera)."""
         r = self.r
         lo, hi, poses = _world_state(r.scene, getattr(r, "fields", None))
-        self.world.sync(lo, hi, poses, r.cam_origin, r.generated)
+        self.world.sync(lo, hi, poses, r.anchor, r.generated)
 
     def add_passes(self, g) -> tuple[str, ...]:
         """The world_update pass; its output ``world`` is a token ordering it before trace (the field's
@@ -249,4 +249,4 @@ class WorldLevel:
         return self.world.frame(r.profiler, ctx.queue, r.scene_args, wait_for=ctx.wait_for)
 
     def trace_args(self) -> list:
-        return self.world.trace_args()
+        return self.world.trace_args(self.r.cam_origin)

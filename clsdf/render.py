@@ -188,8 +188,13 @@ class Renderer:
         self.accel_level = str(self.settings["accel.level"])
         if self.accel_level in accel.CULLED:
             self.features = self.features.with_(tile_cull=1, world_field=int(self.accel_level in accel.WORLD))
+        # Two origins (kernels/include/scene_eval.h): the camera's position, which every camera-relative host
+        # table is relative to, and the anchor, the origin of the generated literals and the mesh instances
+        # (scene space). The anchor moves only when the camera has gone too far from it (_reanchor), so a
+        # camera move is a new kernel argument, not a rebuild.
         self.cam_origin = np.asarray(scene.camera.position, np.float64)
-        gen = codegen.generate(scene, self.cam_origin)
+        self.anchor = self.cam_origin.copy()
+        gen = codegen.generate(scene, self.anchor)
         self.generated = {
             "scene.h": gen.header,
             "scene_cull.h": cull_header(gen.analytic, len(scene.objects)),
@@ -249,6 +254,10 @@ class Renderer:
         self.scene_args = [self._dummy, self._dummy, self._dummy, np.int32(0)]
         if self.features.has_mesh:  # fields are baked and uploaded once; moves only rewrite the instances
             self._upload_instances() if hasattr(self, "atlas") else self._upload_meshes()
+        # scene_eye (scene_eval.h): the camera in scene space, the last of SCENE_ARGS.
+        eye = np.zeros(4, np.float32)
+        eye[:3] = self.cam_origin - self.anchor
+        self.scene_args.append(eye)
         self.factors = {"shadow": self._dummy, "ao": self._dummy, "thickness": self._dummy}
 
     def _upload_meshes(self) -> None:
@@ -283,7 +292,7 @@ class Renderer:
                 Grid(f.values, f.origin, f.cell, margin=float(f.info.get("margin", 0.0))), key=key
             )
             rot = codegen.rotation_matrix(o.rotation)
-            records.append(instance_record(rot, o.position, o.scale, idx, i, self.cam_origin))
+            records.append(instance_record(rot, o.position, o.scale, idx, i, self.anchor))
         abuf, dbuf = atlas.upload(self.device.context)
         inst = instance_table(records)
         ibuf = cl.Buffer(
@@ -307,7 +316,7 @@ class Renderer:
                     o.scale,
                     int(r["field"]),
                     int(r["id"]),
-                    self.cam_origin,
+                    self.anchor,
                 )
             )
         inst = instance_table(recs)
@@ -402,8 +411,8 @@ class Renderer:
         self._moved = True
 
     def set_camera(self, position=None, target=None, up=None, fov: float | None = None) -> None:
-        """Move the camera (None keeps a part). Kernels work relative to the camera, so this regenerates the
-        scene code like :meth:`set_transform` of an analytic object."""
+        """Move the camera (None keeps a part). Kernels take the camera's offset from the anchor of the scene
+        code as an argument: a move rebuilds nothing unless the camera leaves :meth:`reanchor_limit`."""
         from .animation import moved_camera
 
         self.scene = replace(self.scene, camera=moved_camera(self.scene.camera, position, target, up, fov))
@@ -419,7 +428,9 @@ class Renderer:
             self._atlas_args, self._n_instances = self.scene_args[:2], int(self.scene_args[3])
         ctx = self.device.context
         self.cam_origin = np.asarray(self.scene.camera.position, np.float64)
-        gen = codegen.generate(self.scene, self.cam_origin)
+        if float(np.linalg.norm(self.cam_origin - self.anchor)) > self.reanchor_limit():
+            self.anchor = self.cam_origin.copy()
+        gen = codegen.generate(self.scene, self.anchor)
         generated = {
             "scene.h": gen.header,
             "scene_cull.h": cull_header(gen.analytic, len(self.scene.objects)),
@@ -438,6 +449,22 @@ class Renderer:
         self._init_effects()
         if getattr(self, "world", None) is not None:
             self.world.sync()
+
+    def reanchor_limit(self) -> float:
+        """How far the camera may go from the anchor before a move regenerates the scene code around it.
+
+        Kernels add the camera's offset from the anchor to every camera-space point in float32; keeping the
+        offset within the scene's extent and the camera's distance to it keeps that rounding within the
+        rounding the points themselves already carry. ``trace.reanchor`` > 0 sets the distance instead.
+        """
+        limit = float(self.settings["trace.reanchor"])
+        if limit > 0.0:
+            return limit
+        b = scene_bounds(self.scene, getattr(self, "fields", None))
+        if b is None:  # only unbounded objects (planes): their code is small, regenerate freely
+            return 1.0
+        lo, hi = b
+        return max(float(np.linalg.norm(hi - lo)), float(np.linalg.norm(0.5 * (lo + hi) - self.cam_origin)))
 
     # -- per frame ----------------------------------------------------------------------------------------
     def camera(self, jitter: tuple[float, float] = (0.0, 0.0)) -> CameraFrame:

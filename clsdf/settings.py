@@ -37,6 +37,15 @@ SPEC: dict[str, Knob] = {
     ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
+    "trace.reanchor": Knob(
+        float,
+        0.0,
+        0.0,
+        1e12,
+        "camera distance from the scene code's origin beyond which a camera move regenerates the code "
+        "(0: the scene's extent or the camera's distance to it, whichever is larger)",
+        lossy=False,
+    ),
     "trace.normal": Knob(
         ("central", "tetra"), "central", doc="normal estimator: central (6 samples) or tetra (4)"
     ),

@@ -1,7 +1,8 @@
 """Mesh instances: a field of the atlas plus a transform (kernels/include/mesh_objects.h ``Instance``).
 
 Transforms are composed in float64 on the host and handed to kernels as ``local_from_world`` in
-camera-relative world space, so precision does not depend on the distance from the world origin.
+anchor-relative world space (scene space: kernels/include/scene_eval.h), so precision does not depend on the
+distance from the world origin and a camera move does not change them.
 """
 
 from __future__ import annotations

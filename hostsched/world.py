@@ -11,11 +11,12 @@ Data, owned here and kept across frames (not in the frame graph's pool):
   the band (kernels/world_update.cl says how);
 - ``wid`` : (nz, ny, nx) uint8, the one object within the band of a cell (0-253), 254 none, 255 ambiguous.
 
-Exactness: a cell's value depends only on the current poses (and the camera origin: kernels work
-camera-relative), and it can change only within band of an object's old or new bounds, so recomputing the
-queued boxes reproduces a full rebuild bit for bit. Safety: a queued box is invalidated (distance 0, below any
-switch distance) in the frame it is queued, so until recomputed the tracer evaluates the scene there.
-The camera moving re-queues the whole grid.
+Exactness: a cell's value depends only on the current poses (and the anchor: world_update works in scene
+space, relative to the renderer's anchor, not to the camera), and it can change only within band of an
+object's old or new bounds, so recomputing the queued boxes reproduces a full rebuild bit for bit. Safety: a
+queued box is invalidated (distance 0, below any switch distance) in the frame it is queued, so until
+recomputed the tracer evaluates the scene there. A camera move changes nothing here but the grid corner the
+tracer is given (:meth:`World.trace_args`); a new anchor re-queues the whole grid.
 """
 
 from __future__ import annotations
@@ -177,7 +178,7 @@ class World:
         self.ctx, self.features, self.grid = context, features, grid
         self.band = float(band_cells) * grid.cell
         self.switch = float(switch_cells) * grid.cell
-        # Float noise of the kernel's camera-relative centres and of the tracer's cell lookup.
+        # Float noise of the kernel's anchor-relative centres and of the tracer's camera-relative cell lookup.
         self.offset = 1e-3 * grid.cell
         self.budget = int(budget)
         self.stage = WorldUpdate(context, features, generated)
@@ -201,14 +202,15 @@ class World:
         lo: np.ndarray,
         hi: np.ndarray,
         poses: np.ndarray,
-        cam: np.ndarray,
+        anchor: np.ndarray,
         generated: dict[str, str] | None = None,
     ) -> None:
         """The scene as it is now: world AABBs ``lo, hi`` (n, 3) float64, ``poses`` (n, k) float64 (anything
-        that changes when an object moves: position, rotation, scale), the camera origin (3,) float64.
+        that changes when an object moves: position, rotation, scale), the anchor (3,) float64 (the origin of the
+        generated literals and of the instances: scene space).
         Queues what changed; a new ``generated`` rebuilds the program (analytic poses are literals in it)."""
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-        poses, cam = np.asarray(poses, np.float64), np.asarray(cam, np.float64)
+        poses, cam = np.asarray(poses, np.float64), np.asarray(anchor, np.float64)
         if generated is not None and generated != self.generated:
             self.generated = generated
             self.stage = WorldUpdate(self.ctx, self.features, generated)
@@ -238,9 +240,9 @@ class World:
             self._fresh.append(box)
 
     # -- per frame -------------------------------------------------------------------------------------------
-    def grid_rel(self) -> np.ndarray:
-        """(4,) float32: camera-relative corner of cell (0, 0, 0) and the cell size."""
-        o = np.asarray(self.grid.origin, np.float64) - self._cam
+    def grid_rel(self, origin: np.ndarray | None = None) -> np.ndarray:
+        """(4,) float32: corner of cell (0, 0, 0) relative to ``origin`` (default the anchor) and the cell size."""
+        o = np.asarray(self.grid.origin, np.float64) - (self._cam if origin is None else origin)
         return np.array([*o, self.grid.cell], np.float32)
 
     def frame(self, prof, queue: cl.CommandQueue, scene_args: list, wait_for=None, budget: int | None = -1):
@@ -276,11 +278,12 @@ class World:
             waits = [ev]
         return ev
 
-    def trace_args(self) -> list:
-        """WORLD_PARAMS of trace.cl (world_field.h)."""
+    def trace_args(self, camera: np.ndarray | None = None) -> list:
+        """WORLD_PARAMS of trace.cl (world_field.h); ``camera`` (3,) float64 is where the tracer's rays start
+        (default the anchor): the tracer works in camera space."""
         d = np.zeros(4, np.int32)
         d[:3] = self.grid.dims
-        return [self.wdist, self.grid_rel(), d, np.float32(self.switch)]
+        return [self.wdist, self.grid_rel(camera), d, np.float32(self.switch)]
 
     def read(self, queue: cl.CommandQueue) -> tuple[np.ndarray, np.ndarray]:
         """(nz, ny, nx) float32 distances and uint8 IDs, read back (blocking)."""

@@ -46,6 +46,7 @@ typedef struct {
 /* One object's distance: the generated switch (analytic) or its instance's field (mesh). Call it from one
  * place per kernel: each call site inlines every analytic object. */
 inline VF box_obj_dist(V3 p, int oid, __global const int *obj_inst, SCENE_PARAMS) {
+    p = SCENE_AT(p); /* camera space -> scene space (scene_eval.h) */
     VF d = VF_(MAXFLOAT);
 #if HAS_ANALYTIC
     d = scene_analytic_obj(p, oid);

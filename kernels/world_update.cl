@@ -1,7 +1,7 @@
 /* world_update.cl: recompute one box of world-field cells (hostsched/world.py queues the boxes).
  *
  * Reads:  the scene (generated analytic code, mesh atlas and instances), obox (per object: AABB and bounding
- *         sphere, camera-relative), obj_inst (instance record of each mesh object, -1 for analytic ones)
+ *         sphere, anchor-relative), obj_inst (instance record of each mesh object, -1 for analytic ones)
  * Writes: wdist (half, conservative distance per cell), wid (uchar: the one object within the band of the
  *         cell, WORLD_ID_NONE when none is, WORLD_ID_AMBIGUOUS when several are or its index is above 253)
  * Grid:   1-D, PW consecutive cells of the box (x fastest) per work-item, padded to the work-group size;
@@ -27,7 +27,9 @@
 #define WORLD_ID_NONE 254
 #define WORLD_ID_AMBIGUOUS 255
 
-/* grid: xyz camera-relative corner of cell (0,0,0), w cell size. dims: nx, ny, nz. r0: box start, rn: box
+/* Works in scene space (scene_eval.h), not camera space: the grid and obox are anchor-relative and the cells'
+ * values do not depend on where the camera is; scene_eye is unused here.
+ * grid: xyz anchor-relative corner of cell (0,0,0), w cell size. dims: nx, ny, nz. r0: box start, rn: box
  * size (cells). band, offset: scene units. obox: 3 float4 per object (lo.xyz + sphere radius in w, hi.xyz,
  * sphere centre.xyz). */
 __kernel void world_update(float4 grid, int4 dims, int4 r0, int4 rn, float band, float offset,

@@ -151,8 +151,13 @@ def test_set_transform_and_camera_equal_a_fresh_renderer(device):
         objects=(dataclasses.replace(o, position=(0.4, -0.2, 0.3), rotation=(10.0, 20.0, 30.0), scale=0.7),),
     )
     fresh = Renderer(fresh_scene, device=device).render(("color", "depth", "id")).aovs
-    for k in ("depth", "id"):
-        assert np.array_equal(moved[k], fresh[k])
+    # The moved renderer keeps its scene code's anchor (the first camera position) and adds the camera's
+    # offset in float32; the fresh one is anchored at the camera: depths agree to float rounding.
+    assert not np.array_equal(r.anchor, r.cam_origin)
+    assert np.array_equal(moved["id"], fresh["id"])
+    assert np.array_equal(np.isfinite(moved["depth"]), np.isfinite(fresh["depth"]))
+    hit = np.isfinite(fresh["depth"])
+    np.testing.assert_allclose(moved["depth"][hit], fresh["depth"][hit], rtol=2e-6)
 
 
 def test_mesh_instances_move_without_rebuilding(device, tmp_path, monkeypatch):

@@ -99,6 +99,7 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
         "    }",
         "}",
         "inline VF scene_dist_culled(V3 p, const uint *m, SCENE_PARAMS) {",
+        "    p = SCENE_AT(p); /* camera space -> scene space (scene_eval.h) */",
         "    VF d = VF_(MAXFLOAT);",
         "#if HAS_ANALYTIC",
     ]

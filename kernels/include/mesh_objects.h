@@ -1,7 +1,7 @@
 /* mesh_objects.h: mesh objects, each an instance of a baked field in the atlas (field.h).
  *
  * Instance (matched by hostsched/instances.py INSTANCE_DTYPE):
- *   r0, r1, r2  rows of local_from_world (camera-relative world; rotation and 1/scale), translation in .w
+ *   r0, r1, r2  rows of local_from_world (scene space, scene_eval.h; rotation and 1/scale), translation in .w
  *   scale       world distance = field distance * scale
  *   field       index of the field descriptor
  *   id          object ID

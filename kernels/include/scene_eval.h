@@ -4,6 +4,12 @@
  * instances); they are present in every build so kernel signatures do not depend on the scene.
  * Analytic objects come from the generated scene.h (clsdf/codegen.py).
  *
+ * Two spaces: the tracing stages work in camera space (rays leave the origin); the generated literals and
+ * the mesh instances are in scene space, relative to the renderer's anchor (a recent camera position, in
+ * float64 on the host). scene_eye, the camera's position in scene space, turns one into the other at every
+ * entry to the scene (SCENE_AT), so a camera move is a new kernel argument, not new code. The host keeps
+ * |scene_eye| below the scene's size (trace.reanchor), which bounds the rounding of that addition.
+ *
  * Needs: HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS.
  */
 #ifndef CLSDF_SCENE_EVAL_H
@@ -14,10 +20,15 @@
 #include "scene.h"
 #include "mesh_objects.h"
 
-#define SCENE_PARAMS MESH_PARAMS
-#define SCENE_ARGS MESH_ARGS
+#define SCENE_PARAMS MESH_PARAMS, float4 scene_eye
+#define SCENE_ARGS MESH_ARGS, scene_eye
 
+/* Camera space -> scene space. */
+#define SCENE_AT(p) v3_addf((p), scene_eye.x, scene_eye.y, scene_eye.z)
+
+/* p in camera space. */
 inline VF scene_dist_id(V3 p, VI *id, SCENE_PARAMS) {
+    p = SCENE_AT(p);
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
 #if HAS_ANALYTIC

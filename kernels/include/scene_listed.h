@@ -37,6 +37,7 @@
 
 inline VF scene_dist_id_listed(V3 p, VI *id, __global const obj_id_t *list, int n, int all,
                                __global const int *obj_inst, SCENE_PARAMS) {
+    p = SCENE_AT(p); /* camera space -> scene space (scene_eval.h) */
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     for (int k = 0; k < n; ++k) {

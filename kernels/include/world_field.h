@@ -6,7 +6,7 @@
  * the tracer falls back to exact evaluation there. Outside the grid the sample is -1 (exact evaluation too).
  *
  * WORLD_PARAMS are the extra kernel parameters of a WORLD_FIELD build (nothing otherwise):
- *   wdist    (nz, ny, nx) half, camera-relative grid
+ *   wdist    (nz, ny, nx) half, in scene space (hostsched/world.py: camera moves do not change it)
  *   w_origin xyz: camera-relative corner of cell (0, 0, 0); w: cell size (scene units)
  *   w_dims   xyz: nx, ny, nz; w unused
  *   w_switch a lane steps on the world field alone while its sample is at least this (scene units)

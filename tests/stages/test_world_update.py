@@ -158,7 +158,7 @@ def _full_rebuild(r: Renderer):
         band_cells=w.band / w.grid.cell,
         switch_cells=w.switch / w.grid.cell,
     )
-    fresh.sync(*_world_state(r.scene, getattr(r, "fields", None)), r.cam_origin, r.generated)
+    fresh.sync(*_world_state(r.scene, getattr(r, "fields", None)), r.anchor, r.generated)
     fresh.frame(Profiler(enabled=False), r.device.queue, r.scene_args, budget=None)
     return fresh.read(r.device.queue)
 
@@ -241,14 +241,24 @@ def test_stale_cells_make_the_tracer_fall_back(device):
 
 @pytest.mark.parametrize("budget", [1 << 30, 900])
 def test_incremental_equals_full_rebuild(device, budget):
-    r = _renderer(_mixed_scene(6), device, **{"world.resolution": 24, "world.budget": budget})
+    r = _renderer(
+        _mixed_scene(6), device, **{"world.resolution": 24, "world.budget": budget, "trace.reanchor": 3.0}
+    )
     r.render(("depth",))
     rng = np.random.default_rng(7)
     for k in range(6):
         _random_moves(r, rng, 4, mesh_only=k != 3)  # frame 3 moves analytic objects too
         r.render(("depth",))
     _drain(r)
-    r.set_camera(position=[0.5, 1.2, 6.5])  # kernels are camera-relative: everything is queued
+    anchor = r.anchor.copy()
+    r.set_camera(position=[0.5, 1.2, 6.5])
+    r.render(("depth",))
+    # The world field is in scene space (anchor-relative): a camera move within the anchor's reach queues
+    # nothing, and the tracer gets the grid's camera-relative corner.
+    assert np.array_equal(r.anchor, anchor) and len(r.world.world.queue) == 0
+    r.set_camera(position=[0.5, 1.2, 16.5])  # beyond trace.reanchor: a new anchor re-queues it all
+    r.render(("depth",))
+    assert np.array_equal(r.anchor, r.cam_origin)
     _drain(r)
     got = r.world.world.read(device.queue)
     want = _full_rebuild(r)
