@@ -222,6 +222,7 @@ def _cmd_profile(args) -> int:
     buffers = dict(info["buffers"])
     if info["atlas_bytes"]:
         buffers["field atlas"] = info["atlas_bytes"]
+    buffers.update(info["stage_bytes"])
     result = {
         "device": info["device"],
         "packet": info["packet"],
@@ -252,7 +253,8 @@ def _cmd_profile(args) -> int:
     print("memory:")
     for k, b in buffers.items():
         print(f"  {k:12s} {b / 1024:10.1f} KiB")
-    print(f"  {'total':12s} {(info['total_bytes'] + info['atlas_bytes']) / 1024:10.1f} KiB (after aliasing)")
+    total = info["total_bytes"] + info["atlas_bytes"] + sum(info["stage_bytes"].values())
+    print(f"  {'total':12s} {total / 1024:10.1f} KiB (after aliasing)")
     if trace is not None:
         print(f"wrote {trace} (open in https://ui.perfetto.dev or chrome://tracing)")
     return 0

@@ -637,4 +637,12 @@ class Renderer:
                 for i, f in getattr(self, "fields", {}).items()
             ],
             "atlas_bytes": int(self.atlas.nbytes) if hasattr(self, "atlas") else 0,
+            # Owned by stages across frames, outside the frame graph's pool.
+            "stage_bytes": {
+                k: v
+                for k, v in {
+                    "upsample samples": self.effects.upsample.scratch_bytes() if self.effects.upsample else 0,
+                }.items()
+                if v
+            },
         }

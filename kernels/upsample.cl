@@ -3,9 +3,10 @@
  * Reads:  planes x (lh, lw) uchar factors; full-resolution depth and normal (also at the low-resolution
  *         samples' pixels: sample (i, j) stands for full-resolution pixel (i * div + div / 2, j * div + div / 2),
  *         clamped, as in shadow.cl and ao.cl)
- * Writes: planes x (height, width) uchar factors; 255 where the full-resolution ray missed
- * Grid:   2-D, one work-item per full-resolution pixel, padded to the work-group size; padding work-items
- *         return at once (no barrier in this kernel).
+ * Writes: planes x (height, width) uchar factors; 255 where the full-resolution ray missed; and, from
+ *         upsample_samples (bilateral only), each low-resolution sample's point and decoded normal
+ * Grid:   2-D, one work-item per full-resolution pixel (upsample_samples: per low-resolution sample), padded
+ *         to the work-group size; padding work-items return at once (no barrier in this kernel).
  * Needs:  ID_BITS (through features.h), nothing else: the method is a run-time argument.
  *
  * Methods (run-time, so switching never rebuilds): 0 nearest sample; 1 bilinear over the 2x2 around the
@@ -17,9 +18,44 @@
  * pixel's tangent plane, in scene units: it is 0 across a flat surface however slanted, and large across a
  * depth discontinuity. Samples that missed get no bilateral weight; if no sample has weight (a thin feature
  * between samples), the one nearest the tangent plane is used.
+ *
+ * Bilateral cost: each sample's ray and normal decode are shared by the div^2 pixels around it, so
+ * upsample_samples computes them once per sample (room, 640x360, divisor 2 and 4: perf/README.md), and the
+ * 2x2 is straight-line code over scalars (private arrays indexed at run time live in memory on PoCL), without
+ * built-in calls, its spatial weights from a table by pixel residue (the host's float64 exp).
  */
 #include "features.h"
 #include "gbuffer.h"
+
+/* The bilateral path's arithmetic without OpenCL built-ins: on the PoCL 3.0 wheel dot, normalize, fabs and
+ * fmax are out-of-line calls (kernels/include/platform.h); the portable sqrt where there are no builtins. */
+#if CLSDF_BUILTINS
+#define up_sqrt(x) __builtin_sqrtf(x)
+#else
+#define up_sqrt(x) sqrt(x)
+#endif
+inline float up_abs(float x) { return as_float(as_uint(x) & 0x7fffffffu); }
+inline float up_dot(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+inline float3 up_norm(float3 a) { return a * (1.0f / up_sqrt(up_dot(a, a))); }
+
+/* gbuffer.h oct_decode with the arithmetic above. */
+inline float3 up_oct_decode(uint v) {
+    const float ex = (float)(short)(v & 0xffffu) / 32767.0f;
+    const float ey = (float)(short)(v >> 16) / 32767.0f;
+    float3 n = (float3)(ex, ey, 1.0f - up_abs(ex) - up_abs(ey));
+    if (n.z < 0.0f) {
+        n.x = (1.0f - up_abs(ey)) * (ex >= 0.0f ? 1.0f : -1.0f);
+        n.y = (1.0f - up_abs(ex)) * (ey >= 0.0f ? 1.0f : -1.0f);
+    }
+    return up_norm(n);
+}
+
+inline float3 up_ray(int x, int y, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
+    const float sx = ((float)x + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
+    const float sy = 1.0f - ((float)y + 0.5f + jit.y) * (2.0f / (float)height);
+    return up_norm((float3)(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                            fwd.z + sx * right.z + sy * up.z));
+}
 
 inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
     float sx = ((float)x + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
@@ -28,10 +64,54 @@ inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float
                               fwd.z + sx * right.z + sy * up.z));
 }
 
+/* Low-resolution sample (i, j): its pixel's camera-relative point (xyz) and depth (w; < 0 missed), and its
+ * decoded normal, for the bilateral weights. */
+__kernel void upsample_samples(int width, int height, int lw, int lh, int div, float4 right, float4 up,
+                               float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,
+                               __global float4 *spos, __global float4 *snrm) {
+    const int i = (int)get_global_id(0), j = (int)get_global_id(1);
+    if (i >= lw || j >= lh) return;
+    const int sx = min(i * div + div / 2, width - 1), sy = min(j * div + div / 2, height - 1);
+    const int so = sy * width + sx;
+    const float ts = depth[so];
+    const float3 ps = up_ray(sx, sy, width, height, right, up, fwd, jit) * ts;
+    spos[j * lw + i] = (float4)(ps, ts);
+    snrm[j * lw + i] = (float4)(up_oct_decode(normal[so]), 0.0f);
+}
+
+/* One tap of the bilateral 2x2: sample (ii, jj) with spatial weight ws. A tap outside the low-resolution
+ * image or on a missed sample is left out (weight 0, index 0, not counted). */
+inline void bilateral_tap(int ii, int jj, float ws, int lw, int lh, float3 p, float3 nrm, float inv_ds, int npow,
+                          __global const float4 *spos, __global const float4 *snrm, float *w, int *idx,
+                          float *wsum, float *best, int *best_i, int *cnt) {
+    *w = 0.0f;
+    *idx = 0;
+    if (ii < 0 || jj < 0 || ii >= lw || jj >= lh) return;
+    const int k = jj * lw + ii;
+    const float4 s = spos[k];
+    if (!(s.w >= 0.0f)) return;
+    const float plane = up_abs(up_dot(nrm, s.xyz - p));
+    const float nd = up_dot(nrm, snrm[k].xyz);
+    const float ndot = nd > 0.0f ? nd : 0.0f;
+    const float g = plane * inv_ds;
+    /* exp(-g^2) in shape, without the call: 1 / (1 + g^2 + g^4 / 2). */
+    float nw = 1.0f;
+    for (int e = 0; e < npow; ++e) nw *= ndot;
+    *w = ws * (nw / (1.0f + g * g * (1.0f + 0.5f * g * g)));
+    if (plane < *best) {
+        *best = plane;
+        *best_i = k;
+    }
+    *idx = k;
+    *wsum += *w;
+    *cnt += 1;
+}
+
 /* up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma (low-resolution pixels). */
 __kernel void upsample_factors(int width, int height, int lw, int lh, int div, int method, float4 up_p, float4 right,
                        float4 up, float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,
-                       __global const uchar *lo, int planes, __global uchar *out) {
+                       __global const uchar *lo, int planes, __global const float4 *spos,
+                       __global const float4 *snrm, __global const float *wtab, __global uchar *out) {
     const int x = (int)get_global_id(0), y = (int)get_global_id(1);
     if (x >= width || y >= height) return;
     const int o = y * width + x;
@@ -46,6 +126,49 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
     const float v = ((float)y - (float)(div / 2)) / (float)div;
     const int i0 = (int)floor(u), j0 = (int)floor(v);
     const float fu = u - (float)i0, fv = v - (float)j0;
+
+    if (method == 3) {
+        /* The bilateral 2x2: taps (i0, j0), (i0 + 1, j0), (i0, j0 + 1), (i0 + 1, j0 + 1), in the order of the
+         * generic gather below (which it replaced), so sums round the same way. */
+        /* The spatial Gaussian depends only on x, y mod div (divisors are powers of two, so the fractions are
+         * exact): wtab[m] = exp(-f^2 / 2 sigma^2), wtab[div + m] = exp(-(1 - f)^2 / 2 sigma^2) for residue m. */
+        const int mx = x % div, my = y % div;
+        const float wx0 = wtab[mx], wx1 = wtab[div + mx];
+        const float wy0 = wtab[my], wy1 = wtab[div + my];
+        const float3 p = up_ray(x, y, width, height, right, up, fwd, jit) * t;
+        const float3 nrm = up_oct_decode(normal[o]);
+        const float inv_ds = 1.0f / up_p.x;
+        const int npow = (int)up_p.y;
+        float best = MAXFLOAT, wsum = 0.0f, w0, w1, w2, w3;
+        int best_i = -1, cnt = 0, k0, k1, k2, k3;
+        bilateral_tap(i0, j0, wx0 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w0, &k0, &wsum, &best, &best_i,
+                      &cnt);
+        bilateral_tap(i0 + 1, j0, wx1 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w1, &k1, &wsum, &best,
+                      &best_i, &cnt);
+        bilateral_tap(i0, j0 + 1, wx0 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w2, &k2, &wsum, &best,
+                      &best_i, &cnt);
+        bilateral_tap(i0 + 1, j0 + 1, wx1 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w3, &k3, &wsum, &best,
+                      &best_i, &cnt);
+        if (!(wsum > 1e-12f)) { /* no tap has weight: the one nearest the tangent plane alone, if any */
+            cnt = best_i >= 0;
+            w0 = 1.0f;
+            k0 = best_i >= 0 ? best_i : 0;
+            w1 = w2 = w3 = 0.0f;
+            k1 = k2 = k3 = 0;
+            wsum = 1.0f;
+        }
+        const float inv = 1.0f / wsum;
+        for (int c = 0; c < planes; ++c) {
+            __global const uchar *src = lo + c * low;
+            float acc = 0.0f;
+            acc += w0 * (float)src[k0];
+            acc += w1 * (float)src[k1];
+            acc += w2 * (float)src[k2];
+            acc += w3 * (float)src[k3];
+            out[c * full + o] = cnt > 0 ? (uchar)clamp(acc * inv + 0.5f, 0.0f, 255.0f) : (uchar)255;
+        }
+        return;
+    }
 
     int idx[16];
     float wt[16];

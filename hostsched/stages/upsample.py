@@ -35,10 +35,34 @@ class Upsample:
 
     def __init__(self, context: cl.Context, features: FeatureSet):
         # One pixel per work-item: a fixed 4x4 gather, nothing for packets to help.
-        self.features = features.with_(pw=1, clsdf_builtins=0)
+        self.features = features.with_(pw=1)
         self.program = build(context, "upsample", self.features.options())
         self.kernel = CACHE.kernel(self.program, "upsample_factors")  # upsample() is an OpenCL built-in
+        self.samples_kernel = CACHE.kernel(self.program, "upsample_samples")
         self.local = (8, 8)
+        self.context = context
+        # Bilateral only: each low-resolution sample's point and normal (2 x float4), per low-resolution size,
+        # owned here (a scratch the two upsample passes of a frame reuse in queue order).
+        self._samples: dict[tuple[int, int], tuple[cl.Buffer, cl.Buffer]] = {}
+        self._wtabs: dict[tuple[int, float], cl.Buffer] = {}
+        self._dummy = cl.Buffer(context, cl.mem_flags.READ_WRITE, 16)
+
+    def _weights(self, divisor: int, sigma: float) -> cl.Buffer:
+        """The bilateral spatial weights by pixel residue (upsample.cl): (2 * divisor,) float32, cached."""
+        key = (divisor, float(sigma))
+        if key not in self._wtabs:
+            m = np.arange(divisor, dtype=np.float64)
+            u = (m - divisor // 2) / divisor
+            f = u - np.floor(u)
+            k = 1.0 / (2.0 * sigma * sigma)
+            tab = np.concatenate([np.exp(-f * f * k), np.exp(-((1.0 - f) ** 2) * k)]).astype(np.float32)
+            mf = cl.mem_flags
+            self._wtabs[key] = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tab)
+        return self._wtabs[key]
+
+    def scratch_bytes(self) -> int:
+        """Bytes of the bilateral sample buffers allocated so far."""
+        return sum(a.size + b.size for a, b in self._samples.values())
 
     def enqueue(
         self,
@@ -58,6 +82,41 @@ class Upsample:
         if p.method not in METHODS:
             raise ValueError(f"upsample method {p.method!r}; expected one of {', '.join(METHODS)}")
         lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
+        spos = snrm = wtab = self._dummy
+        if p.method == "bilateral":
+            wtab = self._weights(divisor, p.sigma)
+            if (lw, lh) not in self._samples:
+                mf = cl.mem_flags.READ_WRITE
+                self._samples[(lw, lh)] = (
+                    cl.Buffer(self.context, mf, 16 * lw * lh),
+                    cl.Buffer(self.context, mf, 16 * lw * lh),
+                )
+            spos, snrm = self._samples[(lw, lh)]
+            self.samples_kernel.set_args(
+                np.int32(cam.width),
+                np.int32(cam.height),
+                np.int32(lw),
+                np.int32(lh),
+                np.int32(divisor),
+                cam.right,
+                cam.up,
+                cam.fwd,
+                f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+                gb["depth"],
+                gb["normal"],
+                spos,
+                snrm,
+            )
+            ev = prof.kernel(
+                queue,
+                self.samples_kernel,
+                grid2d(lw, lh, (1, 1), self.local),
+                self.local,
+                name=f"{name} samples",
+                stage="upsample",
+                wait_for=wait_for,
+            )
+            wait_for = [ev]
         self.kernel.set_args(
             np.int32(cam.width),
             np.int32(cam.height),
@@ -74,6 +133,9 @@ class Upsample:
             gb["normal"],
             lo,
             np.int32(planes),
+            spos,
+            snrm,
+            wtab,
             out,
         )
         gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
