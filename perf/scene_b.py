@@ -43,7 +43,8 @@ trace, plus tile_cull / world_update / trace_box where the level runs them; read
 medians kept); Mitsuba 3 and Dr.Jit: the wall time of the peers' ``Tool.frame()`` (one batched
 ``ray_intersect`` with normals, or the Dr.Jit tracer), each run in the peers' virtual environment in a
 subprocess that this process drives one frame at a time. ``ratio_to_mitsuba`` is the median over rounds of
-(row time / Mitsuba time in the same round). ``best`` is the fastest clsdf row that passed its check.
+(row time / Mitsuba time in the same round). ``best`` is the fastest clsdf row that passed its check;
+``target_met``: best faster than Mitsuba at every N; ``target_met_by_world_level``: the world row itself.
 ``world_build_ms``: the world field's first (full) build, paid once; later frames update nothing (no object
 moves), so their world_update is 0.
 
@@ -606,6 +607,10 @@ def run(
     bests = [b.get("best", {}) for b in res["by_n"]]
     if all("faster_than_mitsuba" in b for b in bests):
         res["target_met"] = all(b["faster_than_mitsuba"] for b in bests)
+    # The issue's wording: "with culling and the world field": the world row itself, at every N.
+    worlds = [b["rows"].get("world", {}) for b in res["by_n"]]
+    if all("ratio_to_mitsuba" in w and w["check_passed"] for w in worlds):
+        res["target_met_by_world_level"] = all(w["ratio_to_mitsuba"] < 1.0 for w in worlds)
     return res
 
 
@@ -641,6 +646,9 @@ def table(res: dict) -> str:
             r = f"{bb['ratio_to_mitsuba']:.2f}" if "ratio_to_mitsuba" in bb else "-"
             lines.append(f"| {b['objects']} | **best: {bb['row']}** | {bb['ms']:.1f} | {r} |" + " |" * 6)
     lines.append("* upper bound (world-field steps counted as object samples)")
+    if "target_met_by_world_level" in res:
+        met = "met" if res["target_met_by_world_level"] else "NOT met"
+        lines.append(f"target at the world level alone (culling + world field) at every N: {met}")
     if "target_met" in res:
         lines.append(
             f"target (best clsdf row faster than Mitsuba 3 at every N): {'met' if res['target_met'] else 'NOT met'}"
