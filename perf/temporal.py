@@ -20,7 +20,7 @@ cost of moving 1, 5 and 20 objects per frame, in one run.
     queueing the dirty boxes), device ms of the ``world_update`` stage (its ``world_invalidate`` and
     ``world_update`` enqueues, from ``Frame.timings`` and the profiler's records), the whole frame's device
     ms, cells queued before the frame (backlog included), cells recomputed in it, and the backlog left
-    after the last timed frame. Dirty boxes are not merged: overlapping objects recompute shared cells once
+    after the last timed frame (each k starts from an empty queue). Dirty boxes are not merged: overlapping objects recompute shared cells once
     per box, so a frame can recompute more cells than the grid has.
 
   Each move adds a random 1e-4..1e-3 scene units to its step so that no cache serves an analytic move's
@@ -201,7 +201,9 @@ def move_world(
             r.render(("color",))  # warm-up and the first (unbudgeted) build
             rows = {}
             for k in counts:
-                for _ in range(64):  # drain the previous k's backlog, untimed (a binding budget leaves one)
+                # Drain the previous k's backlog, untimed, so that each row starts from an empty queue (a
+                # binding budget leaves one: 1.3 M cells after k = 20 at 3000, about 430 frames of 64x36).
+                for _ in range(w.queue.cells() // max(1, budget) + 2):
                     if not len(w.queue):
                         break
                     r.render(("color",))
