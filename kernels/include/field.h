@@ -1,7 +1,7 @@
 /* field.h: sampling baked distance fields from the atlas (hostsched/atlas.py packs them).
  *
  * The atlas is one buffer holding every field's nodes, x fastest then y then z, each field starting at its
- * descriptor's offset (in elements). Elements are half (FIELD_HALF 1: read with vload_half, so no cl_khr_fp16
+ * descriptor's offset (in elements). Elements are half (FIELD_HALF 1: read as bits, so no cl_khr_fp16
  * is needed; the host rounded them toward zero, so a stored distance is never larger than the baked one) or
  * float (FIELD_HALF 0).
  *
@@ -34,6 +34,8 @@
 
 #if FIELD_HALF
 #define FIELD_T half
+/* The one-ray form (GPUs) reads halves with vload_half, a native conversion there; packets convert bits as
+ * packets (field_trilinear below). */
 #define FIELD_LOAD(a, i) vload_half((i), (a))
 #else
 #define FIELD_T float
@@ -52,7 +54,12 @@ typedef struct {
 /* Trilinear sample of one lane at grid coordinates g (already clamped to the box). */
 inline float field_trilinear1(__global const FIELD_T *a, uint base, int nx, int ny, int nz, float gx, float gy,
                               float gz) {
-    int i = clamp((int)gx, 0, nx - 2), j = clamp((int)gy, 0, ny - 2), k = clamp((int)gz, 0, nz - 2);
+    /* Ternaries, not clamp(): the built-in is an out-of-line call on the PoCL 3.0 wheel, three per sample
+     * (scene B at 60 objects: the culled trace in 0.55x the time without them). */
+    int i = (int)gx, j = (int)gy, k = (int)gz;
+    i = i < 0 ? 0 : (i > nx - 2 ? nx - 2 : i);
+    j = j < 0 ? 0 : (j > ny - 2 ? ny - 2 : j);
+    k = k < 0 ? 0 : (k > nz - 2 ? nz - 2 : k);
     float tx = gx - (float)i, ty = gy - (float)j, tz = gz - (float)k;
     uint sx = 1, sy = (uint)nx, sz = (uint)nx * (uint)ny;
     uint o = base + (uint)k * sz + (uint)j * sy + (uint)i;
@@ -65,6 +72,63 @@ inline float field_trilinear1(__global const FIELD_T *a, uint base, int nx, int 
     float c0 = c00 + (c10 - c00) * ty, c1 = c01 + (c11 - c01) * ty;
     return c0 + (c1 - c0) * tz;
 }
+
+#if PW > 1
+/* Packet form of field_trilinear1, the same arithmetic in the same order (so the same values): indices,
+ * fractions and the seven lerps as packet operations, only the 8 x PW corner loads lane by lane. Half
+ * corners are gathered as bits and converted as packets (vload_half is an out-of-line call per corner on the
+ * PoCL 3.0 wheel): the bits shifted into a float's place read as the value times 2^-112 (subnormals
+ * included), so the product by 2^112 is exact; infinities and NaNs keep their class. */
+#if FIELD_HALF
+inline VF field_half_bits(VI b) {
+    const VF m = AS_VF((b & 0x7fff) << 13) * 0x1p112f;
+    const VI special = VI_(0x7f800000) | ((b & 0x03ff) << 13);
+    const VI r = select(AS_VI(m), special, (b & 0x7c00) == 0x7c00);
+    return AS_VF(r | select(VI_(0), VI_(INT_MIN), (b & 0x8000) != 0));
+}
+#define FIELD_CORNER_T VI
+#define FIELD_CORNER(v, l) LANEI(v, l)
+#define FIELD_CORNER_LOAD(a, i) ((int)((__global const ushort *)(a))[(i)])
+#define FIELD_CORNER_VALUE(v) field_half_bits(v)
+#else
+#define FIELD_CORNER_T VF
+#define FIELD_CORNER(v, l) LANE(v, l)
+#define FIELD_CORNER_LOAD(a, i) ((a)[(i)])
+#define FIELD_CORNER_VALUE(v) (v)
+#endif
+
+inline VF field_trilinear(__global const FIELD_T *a, uint base, int nx, int ny, int nz, V3 g) {
+    VI i = VF_TO_VI(g.x), j = VF_TO_VI(g.y), k = VF_TO_VI(g.z);
+    i = select(i, VI_(0), i < 0);
+    i = select(i, VI_(nx - 2), i > nx - 2);
+    j = select(j, VI_(0), j < 0);
+    j = select(j, VI_(ny - 2), j > ny - 2);
+    k = select(k, VI_(0), k < 0);
+    k = select(k, VI_(nz - 2), k > nz - 2);
+    const VF tx = g.x - VI_TO_VF(i), ty = g.y - VI_TO_VF(j), tz = g.z - VI_TO_VF(k);
+    const uint sx = 1, sy = (uint)nx, sz = (uint)nx * (uint)ny;
+    FIELD_CORNER_T h000, h100, h010, h110, h001, h101, h011, h111;
+    for (int l = 0; l < PW; ++l) {
+        const uint o = base + (uint)LANEI(k, l) * sz + (uint)LANEI(j, l) * sy + (uint)LANEI(i, l);
+        FIELD_CORNER(h000, l) = FIELD_CORNER_LOAD(a, o);
+        FIELD_CORNER(h100, l) = FIELD_CORNER_LOAD(a, o + sx);
+        FIELD_CORNER(h010, l) = FIELD_CORNER_LOAD(a, o + sy);
+        FIELD_CORNER(h110, l) = FIELD_CORNER_LOAD(a, o + sy + sx);
+        FIELD_CORNER(h001, l) = FIELD_CORNER_LOAD(a, o + sz);
+        FIELD_CORNER(h101, l) = FIELD_CORNER_LOAD(a, o + sz + sx);
+        FIELD_CORNER(h011, l) = FIELD_CORNER_LOAD(a, o + sz + sy);
+        FIELD_CORNER(h111, l) = FIELD_CORNER_LOAD(a, o + sz + sy + sx);
+    }
+    const VF c000 = FIELD_CORNER_VALUE(h000), c100 = FIELD_CORNER_VALUE(h100);
+    const VF c010 = FIELD_CORNER_VALUE(h010), c110 = FIELD_CORNER_VALUE(h110);
+    const VF c001 = FIELD_CORNER_VALUE(h001), c101 = FIELD_CORNER_VALUE(h101);
+    const VF c011 = FIELD_CORNER_VALUE(h011), c111 = FIELD_CORNER_VALUE(h111);
+    const VF c00 = c000 + (c100 - c000) * tx, c10 = c010 + (c110 - c010) * tx;
+    const VF c01 = c001 + (c101 - c001) * tx, c11 = c011 + (c111 - c011) * tx;
+    const VF c0 = c00 + (c10 - c00) * ty, c1 = c01 + (c11 - c01) * ty;
+    return c0 + (c1 - c0) * tz;
+}
+#endif
 
 inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p) {
     __global const FieldDesc *fd = desc + field;
@@ -79,8 +143,7 @@ inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *de
 #if PW == 1
     s = field_trilinear1(atlas, base, nx, ny, nz, g.x, g.y, g.z);
 #else
-    for (int l = 0; l < PW; ++l)
-        LANE(s, l) = field_trilinear1(atlas, base, nx, ny, nz, LANE(g.x, l), LANE(g.y, l), LANE(g.z, l));
+    s = field_trilinear(atlas, base, nx, ny, nz, g);
 #endif
     VF outside = vmax(e + fd->margin, s - fd->slack - e);
     return select(s, outside, e > 0.0f);

@@ -140,6 +140,17 @@ inline VF vexp(VF x) { return exp(x); }
 inline VF vcos(VF x) { return cos(x); }
 inline VF vsin(VF x) { return sin(x); }
 
+/* Half bits to float, inline (vload_half is an out-of-line call on the PoCL 3.0 wheel). Exact for every half:
+ * the bits shifted into a float's place read as the value times 2^-112 (subnormals included), so the product
+ * by 2^112 is exact; infinities and NaNs keep their class. */
+inline float half_to_float(ushort h) {
+    const uint bits = (uint)h;
+    const float m = as_float((bits & 0x7fffu) << 13) * 0x1p112f;
+    const uint sign = (bits & 0x8000u) << 16;
+    const uint special = 0x7f800000u | ((bits & 0x03ffu) << 13);
+    return as_float(((bits & 0x7c00u) == 0x7c00u ? special : as_uint(m)) | sign);
+}
+
 /* A 3-vector of packets. float3 would occupy 16 bytes and has no packet form; this struct has both. */
 typedef struct {
     VF x, y, z;

@@ -29,8 +29,10 @@ inline float world_sample1(float px, float py, float pz, __global const half *wd
     /* The float comparison first: a far point's grid coordinate may not fit an int. */
     if (!(gx >= 0.0f && gy >= 0.0f && gz >= 0.0f && gx < (float)n.x && gy < (float)n.y && gz < (float)n.z))
         return -1.0f;
-    const int i = min((int)gx, n.x - 1), j = min((int)gy, n.y - 1), k = min((int)gz, n.z - 1);
-    return vload_half(((size_t)k * (size_t)n.y + (size_t)j) * (size_t)n.x + (size_t)i, wd);
+    /* Ternaries: min() is an out-of-line call on the PoCL 3.0 wheel. */
+    const int ix = (int)gx, iy = (int)gy, iz = (int)gz;
+    const int i = ix < n.x - 1 ? ix : n.x - 1, j = iy < n.y - 1 ? iy : n.y - 1, k = iz < n.z - 1 ? iz : n.z - 1;
+    return half_to_float(((__global const ushort *)wd)[((size_t)k * (size_t)n.y + (size_t)j) * (size_t)n.x + (size_t)i]);
 }
 
 inline VF world_sample(V3 p, __global const half *wd, float4 o, int4 n) {
