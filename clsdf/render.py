@@ -362,6 +362,8 @@ class Renderer:
             tables,
             lambda: (self._cam, self.profiler, self.scene_args),
         )
+        # The world field's arguments (WORLD_FIELD builds; built after the effects, hence late-bound).
+        self.effects.world_args = lambda: self.world.trace_args() if getattr(self, "world", None) else []
 
     def _init_motion(self) -> None:
         """Velocity, TAA and motion blur (hostsched/stages/velocity.py ``Temporal``)."""

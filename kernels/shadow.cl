@@ -6,7 +6,8 @@
  *         (lh, lw) = ceil((height, width) / divisor)
  * Grid:   2-D, one work-item per TILE_W x TILE_H tile of low-resolution pixels (platform.h), padded to the
  *         work-group size; out-of-image lanes are masked.
- * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, N_OBJECTS, CULL_CELL, LIST_STRIDE
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, N_OBJECTS, CULL_CELL, LIST_STRIDE,
+ *         WORLD_FIELD
  *
  * Low-resolution pixel (x, y) stands for the full-resolution pixel (x * div + div / 2, y * div + div / 2)
  * (clamped to the image), whose G-buffer it reads; upsample.cl uses the same correspondence.
@@ -24,19 +25,25 @@
  * Every step is clamped to margin * |light - start|: this makes light culling lossless (an object farther than
  * that from the path never changes any sample) and, with margin = 2 / k, it never darkens a lit point
  * (k * margin * distance / t >= 2 along the whole path).
+ *
+ * World field (WORLD_FIELD builds, world_field.h): where its sample, a lower bound of the distance to every
+ * object, already reaches the clamp, the clamped distance is the clamp whatever the scene's exact distance,
+ * so a packet whose running lanes all see that skips evaluating the scene: the factors are unchanged bit for
+ * bit, and open air toward the light costs one grid read per lane and step.
  */
 #include "platform.h"
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
 #include "scene_cull.h"
+#include "world_field.h"
 
 /* sp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the light. */
 __kernel void shadow(int width, int height, int lw, int lh, int div, float4 right, float4 up, float4 fwd,
                      float4 jit, float4 sp, int max_steps, float4 light, int plane,
                      __global const float *depth, __global const uint *normal, __global const obj_id_t *ids,
                      __global const float *obj_bias, __global const uchar *lists, int cells_w, int cells_h, int use_lists,
-                     __global uchar *out, SCENE_PARAMS) {
+                     __global uchar *out, SCENE_PARAMS WORLD_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
@@ -84,7 +91,12 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
     for (int i = 0; i < max_steps; ++i) {
         if (!VANY(run)) break;
         V3 q = v3_add(start, v3_scale(l, s));
+#if WORLD_FIELD
+        VF h = clamp_h;
+        if (VANY(run & !(WORLD_SAMPLE(q) >= clamp_h))) h = vmin(scene_dist_culled(q, mask, SCENE_ARGS), clamp_h);
+#else
         VF h = vmin(scene_dist_culled(q, mask, SCENE_ARGS), clamp_h);
+#endif
         VF y = h * h / (2.0f * ph);
         VI circle = y < h;
         VF d = select(h, vsqrt(vmax(h * h - y * y, VF_(0.0f))), circle);

@@ -116,6 +116,8 @@ class Effects:
         self.context = context
         self.features = features
         self.frame = frame
+        # WORLD_FIELD builds: the world field's kernel arguments of this frame (shadow.cl steps on it).
+        self.world_args: Callable[[], list] | None = None
         n_lights = len(tables.lights)
         n_obj = len(tables.obj_bias)
         self.n_lights = n_lights if features.has_shadow else 0
@@ -254,6 +256,7 @@ class Effects:
 
     def _run_shadow(self, ctx) -> list:
         cam, prof, scene_args = self.frame()
+        world_args = self.world_args() if self.world_args is not None else ()
         p = self.cfg.shadow
         out = ctx.buffer("shadow_lo" if p.divisor > 1 else "shadow")
         lists = ctx.buffer("shadow_lists") if self.cfg.cull else None
@@ -274,6 +277,7 @@ class Effects:
                     out,
                     scene_args,
                     wait_for=ctx.wait_for,
+                    world_args=world_args,
                 )
             )
         return evs

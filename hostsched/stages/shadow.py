@@ -68,11 +68,13 @@ class Shadow:
         out: cl.Buffer,
         scene_args: list,
         wait_for=None,
+        world_args: list | tuple = (),
     ) -> cl.Event:
         """Enqueue light ``plane`` (camera-relative position ``light_pos``, (3,) floats) into ``out``.
 
         ``gb`` holds depth, normal, id; ``lists`` every light's cull lists (this one's plane is used), or None
-        to use every object.
+        to use every object; ``world_args`` the world field's WORLD_PARAMS (hostsched/world.py
+        ``World.trace_args``) in a WORLD_FIELD build, nothing otherwise.
         """
         if p.divisor not in DIVISORS:
             raise ValueError(f"shadow divisor {p.divisor}; expected one of 1, 2, 4")
@@ -102,6 +104,7 @@ class Shadow:
             np.int32(lists is not None),
             out,
             *scene_args,
+            *world_args,
         )
         gsize = grid2d(lw, lh, self.tile, self.local)
         return prof.kernel(
