@@ -4,11 +4,12 @@ cost of moving 1, 5 and 20 objects per frame, in one run.
     python -m perf.temporal [--quick] [--json PATH]
 
 - ``cost``: scenes/room.toml (``--quick``: a small analytic scene) at 320x180 (``--quick``: 160x90), TAA and
-  motion blur on; per-stage medians over frames from OpenCL event timestamps (``Frame.timings``): ``velocity``,
-  ``taa`` (resolve and history copy), ``motion_blur`` (tile maxima and gather) and the whole frame. The talk:
-  0.18 ms of about 9 ms on a GTX 980 at 1920x1080.
+  motion blur on; per-stage medians over frames from OpenCL event timestamps (``Frame.timings``):
+  ``velocity``, ``taa`` (resolve and history copy), ``motion_blur`` (tile maxima and gather) and the whole
+  frame. The talk: 0.18 ms of about 9 ms on a GTX 980 at 1920x1080.
 - ``flicker``: mean absolute frame-to-frame change of the colour (linear, 0..1) on a still camera, over the
-  last half of the frames: jittered frames without TAA, the same with TAA, and no jitter (zero by construction).
+  last half of the frames: jittered frames without TAA, the same with TAA, and no jitter (zero by
+  construction).
 - ``move``: one scene of n objects (n = the largest k) in which k of them (k = 1, 5, 20; ``--quick``: 1, 5)
   move every frame, 64x36. Rows per kind of object: analytic objects (their transforms are literals in the
   generated code: a move regenerates scene.h and rebuilds the programs that include it) and mesh instances
@@ -16,12 +17,13 @@ cost of moving 1, 5 and 20 objects per frame, in one run.
 
   - ``move[kind]``: the default accel level (no world field): host ms of the move, whole-frame device ms.
   - ``move_world[kind][budget]``: ``accel.level = world`` with ``world.budget`` at its default, unlimited
-    (the largest value the setting takes) and 3000 cells (one that binds on this small grid). Per frame (medians): host ms of the move (it includes
-    queueing the dirty boxes), device ms of the ``world_update`` stage (its ``world_invalidate`` and
-    ``world_update`` enqueues, from ``Frame.timings`` and the profiler's records), the whole frame's device
-    ms, cells queued before the frame (backlog included), cells recomputed in it, and the backlog left
-    after the last timed frame (each k starts from an empty queue). Dirty boxes are not merged: overlapping objects recompute shared cells once
-    per box, so a frame can recompute more cells than the grid has.
+    (the largest value the setting takes) and 3000 cells (one that binds on this small grid). Per frame
+    (medians): host ms of the move (it includes queueing the dirty boxes), device ms of the
+    ``world_update`` stage (its ``world_invalidate`` and ``world_update`` enqueues, from ``Frame.timings``
+    and the profiler's records), the whole frame's device ms, cells queued before the frame (backlog
+    included), cells recomputed in it, and the backlog left after the last timed frame (each k starts from
+    an empty queue). Dirty boxes are not merged: overlapping objects recompute shared cells once per box, so
+    a frame can recompute more cells than the grid has.
 
   Each move adds a random 1e-4..1e-3 scene units to its step so that no cache serves an analytic move's
   programs (an animation's poses are new every frame): their host ms include compile times.
@@ -332,7 +334,8 @@ def main(argv=None) -> int:
         for label, rows in mw.get(kind, {}).items():
             for k, v in rows.items():
                 print(
-                    f"  {kind:9s} {label:9s} {k:>3s} {v['host_ms']:8.1f} {v['world_ms']:9.2f} {v['frame_ms']:9.2f}"
+                    f"  {kind:9s} {label:9s} {k:>3s} {v['host_ms']:8.1f} {v['world_ms']:9.2f}"
+                    f" {v['frame_ms']:9.2f}"
                     f" {v['cells_queued']:7.0f} {v['cells_recomputed']:11.0f} {v['backlog_cells']:8d}"
                 )
     png = a.json.with_suffix(".png")
