@@ -137,17 +137,19 @@ SPEC: dict[str, Knob] = {
 }
 
 PRESETS: dict[str, dict[str, object]] = {
-    # First-cut values; the trade study (perf/tradeoff) is where they are to be chosen from data.
+    # Chosen on the Pareto front of perf/tradeoff (perf/README.md, "Presets"). fast keeps the defaults' hit
+    # test (silhouettes and thin parts as balanced) and takes the cheap end of every effect and estimator that
+    # costs little error: 0.6-0.7x balanced's frame time. balanced is the defaults (see PRESET_BOUNDS).
     "fast": {
         "trace.max_steps": 96,
-        "trace.hit_epsilon": 1.0,
         "trace.normal": "tetra",
         "trace.relax": 1.2,
         "shadow.divisor": 4,
         "shadow.max_steps": 32,
-        "ao.divisor": 4,
-        "ao.taps": 3,
+        "ao.taps": 2,
         "ao.dirs": 3,
+        "sss.max_steps": 16,
+        "upsample.method": "bilinear",
     },
     "balanced": {},
     "reference": {
@@ -160,6 +162,40 @@ PRESETS: dict[str, dict[str, object]] = {
         "ao.taps": 8,
         "ao.dirs": 9,
         "sss.max_steps": 256,
+    },
+}
+
+
+# Each preset's measured error, with margin: the documented bound (tests/test_presets.py checks it on a scene
+# the presets were not chosen on). Measured by `python -m perf.tradeoff --only preset` (and `--size 160x90`)
+# on scenes/room.toml and clsdf.scenegen.family(10) at 320x180 and 160x90, PoCL 16-lane on the 2-core CPU,
+# 2026-12-13: the worst of those four, x1.5 (PSNR: minus 3 dB). No silhouette bound: in the closed hall every
+# ray hits, so the study cannot measure it (the test scene's is 1.7 % at 96x54 for all three). Metric names as
+# clsdf.metrics.METRICS (psnr a lower bound, the rest upper) against the exact G-buffer and the reference
+# preset's image (float fields at 2x); id_mismatch is the tie-aware count (perf.tradeoff.id_wrong), since the
+# study scenes' coplanar floor and hall make ~17 % of either ID right. Frame time, same run, as a ratio to
+# balanced: fast 0.67-0.71, reference 2.1-2.8 (320x180 room: 135, 193, 423 ms).
+PRESET_BOUNDS: dict[str, dict[str, float]] = {
+    "fast": {
+        "depth_px_p99": 94.0,
+        "normal_deg_p99": 79.0,
+        "id_mismatch": 0.079,
+        "psnr": 16.6,
+        "flip": 0.22,
+    },
+    "balanced": {
+        "depth_px_p99": 94.0,
+        "normal_deg_p99": 65.0,
+        "id_mismatch": 0.079,
+        "psnr": 17.1,
+        "flip": 0.18,
+    },
+    "reference": {
+        "depth_px_p99": 0.58,
+        "normal_deg_p99": 57.0,
+        "id_mismatch": 0.0075,
+        "psnr": 32.9,
+        "flip": 0.015,
     },
 }
 
