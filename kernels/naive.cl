@@ -293,28 +293,13 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
         __global const Material *m = materials + obj_material[LANEI(id, q)];
         const float3 albedo = m->albedo_ks.xyz;
         float3 c = albedo * sky_color(nq, zen, hor, gnd) * ambient * LANE(ao_f, q);
-        for (int i = 0; i < n_lights; ++i) {
-            __global const Light *L = lights + i;
-            float3 tl = L->pos_radius.xyz - pp;
-            float dist2 = dot(tl, tl);
-            float3 ld = tl * rsqrt(fmax(dist2, 1e-30f));
-            float3 radiance = L->color_shadow.xyz / (1.0f + atten * dist2);
-            float vs = i < NAIVE_MAX_LIGHTS ? LANE(vis[i], q) : 1.0f;
-            float ndl = dot(nq, ld);
-            if (ndl > 0.0f) {
-                float3 hv = normalize(ld - v);
-                float spec = m->albedo_ks.w * pow(fmax(dot(nq, hv), 0.0f), m->spec_sss.x);
-                c += (albedo * ndl + spec) * radiance * vs;
-            }
+        float th = 0.0f;
 #if HAS_SSS
-            if (m->spec_sss.y > 0.0f) {
-                float th = LANE(thick, q);
-                float3 lt = ld + nq * m->spec_sss.w;
-                float vdl = clamp(dot(-v, -lt), 0.0f, 1.0f);
-                float tr = pow(vdl, m->sss_color_power.w) * m->sss_scale.x * exp(-m->spec_sss.z * th);
-                c += albedo * m->sss_color_power.xyz * tr * radiance;
-            }
+        th = LANE(thick, q);
 #endif
+        for (int i = 0; i < n_lights; ++i) {
+            const float vs = i < NAIVE_MAX_LIGHTS ? LANE(vis[i], q) : 1.0f;
+            c += light_contribution(lights + i, m, albedo, pp, nq, v, atten, vs, th);
         }
         color[o] = (float4)(c * exposure, 1.0f);
     }

@@ -5,7 +5,7 @@
  *         SSS thickness (uchar, HAS_SSS) at full resolution (already upsampled)
  * Writes: colour (float4, linear, exposure applied; alpha 1 on hits, 0 on sky)
  * Grid:   2-D, one work-item per pixel, padded to the work-group size.
- * Needs:  HAS_SHADOW, HAS_AO, HAS_SSS, ID_BITS
+ * Needs:  HAS_SHADOW, HAS_AO, HAS_SSS, ID_BITS, CLSDF_BUILTINS (scalar_math.h: no out-of-line built-ins)
  *
  * Light model: Blinn-Phong, diffuse albedo * max(n.l, 0) plus specular_strength * (n.h)^specular, each light
  * scaled by colour * intensity / (1 + attenuation * distance^2) and by its shadow factor; ambient is the sky
@@ -47,32 +47,18 @@ __kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, 
     float3 sky_n = sky_color(n, zen, hor, gnd);
     float3 c = albedo * sky_n * ambient * occl;
     const size_t plane = (size_t)width * (size_t)height;
+    float th = 0.0f;
+#if HAS_SSS
+    th = (float)thickness[o] * (1.0f / 255.0f) * m->sss_scale.y;
+#endif
     for (int i = 0; i < n_lights; ++i) {
         __global const Light *L = lights + i;
-        float3 tl = L->pos_radius.xyz - p;
-        float dist2 = dot(tl, tl);
-        float3 l = tl * rsqrt(fmax(dist2, 1e-30f));
-        float3 radiance = L->color_shadow.xyz / (1.0f + atten * dist2);
         float vis = 1.0f;
 #if HAS_SHADOW
-        int sidx = (int)L->color_shadow.w;
+        const int sidx = (int)L->color_shadow.w;
         if (sidx >= 0) vis = (float)shadow[(size_t)sidx * plane + o] * (1.0f / 255.0f);
 #endif
-        float ndl = dot(n, l);
-        if (ndl > 0.0f) {
-            float3 h = normalize(l - v);
-            float spec = m->albedo_ks.w * pow(fmax(dot(n, h), 0.0f), m->spec_sss.x);
-            c += (albedo * ndl + spec) * radiance * vis;
-        }
-#if HAS_SSS
-        if (m->spec_sss.y > 0.0f) {
-            float th = (float)thickness[o] * (1.0f / 255.0f) * m->sss_scale.y;
-            float3 lt = l + n * m->spec_sss.w;
-            float vdl = clamp(dot(-v, -lt), 0.0f, 1.0f);
-            float tr = pow(vdl, m->sss_color_power.w) * m->sss_scale.x * exp(-m->spec_sss.z * th);
-            c += albedo * m->sss_color_power.xyz * tr * radiance;
-        }
-#endif
+        c += light_contribution(L, m, albedo, p, n, v, atten, vis, th);
     }
     color[o] = (float4)(c * exposure, 1.0f);
 }

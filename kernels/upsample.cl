@@ -27,33 +27,10 @@
 #include "features.h"
 #include "gbuffer.h"
 
-/* The bilateral path's arithmetic without OpenCL built-ins: on the PoCL 3.0 wheel dot, normalize, fabs and
- * fmax are out-of-line calls (kernels/include/platform.h); the portable sqrt where there are no builtins. */
-#if CLSDF_BUILTINS
-#define up_sqrt(x) __builtin_sqrtf(x)
-#else
-#define up_sqrt(x) sqrt(x)
-#endif
-inline float up_abs(float x) { return as_float(as_uint(x) & 0x7fffffffu); }
-inline float up_dot(float3 a, float3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
-inline float3 up_norm(float3 a) { return a * (1.0f / up_sqrt(up_dot(a, a))); }
-
-/* gbuffer.h oct_decode with the arithmetic above. */
-inline float3 up_oct_decode(uint v) {
-    const float ex = (float)(short)(v & 0xffffu) / 32767.0f;
-    const float ey = (float)(short)(v >> 16) / 32767.0f;
-    float3 n = (float3)(ex, ey, 1.0f - up_abs(ex) - up_abs(ey));
-    if (n.z < 0.0f) {
-        n.x = (1.0f - up_abs(ey)) * (ex >= 0.0f ? 1.0f : -1.0f);
-        n.y = (1.0f - up_abs(ex)) * (ey >= 0.0f ? 1.0f : -1.0f);
-    }
-    return up_norm(n);
-}
-
 inline float3 up_ray(int x, int y, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
     const float sx = ((float)x + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
     const float sy = 1.0f - ((float)y + 0.5f + jit.y) * (2.0f / (float)height);
-    return up_norm((float3)(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+    return s_norm((float3)(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
                             fwd.z + sx * right.z + sy * up.z));
 }
 
@@ -76,7 +53,7 @@ __kernel void upsample_samples(int width, int height, int lw, int lh, int div, f
     const float ts = depth[so];
     const float3 ps = up_ray(sx, sy, width, height, right, up, fwd, jit) * ts;
     spos[j * lw + i] = (float4)(ps, ts);
-    snrm[j * lw + i] = (float4)(up_oct_decode(normal[so]), 0.0f);
+    snrm[j * lw + i] = (float4)(oct_decode(normal[so]), 0.0f);
 }
 
 /* One tap of the bilateral 2x2: sample (ii, jj) with spatial weight ws. A tap outside the low-resolution
@@ -90,8 +67,8 @@ inline void bilateral_tap(int ii, int jj, float ws, int lw, int lh, float3 p, fl
     const int k = jj * lw + ii;
     const float4 s = spos[k];
     if (!(s.w >= 0.0f)) return;
-    const float plane = up_abs(up_dot(nrm, s.xyz - p));
-    const float nd = up_dot(nrm, snrm[k].xyz);
+    const float plane = s_abs(s_dot(nrm, s.xyz - p));
+    const float nd = s_dot(nrm, snrm[k].xyz);
     const float ndot = nd > 0.0f ? nd : 0.0f;
     const float g = plane * inv_ds;
     /* exp(-g^2) in shape, without the call: 1 / (1 + g^2 + g^4 / 2). */
@@ -136,7 +113,7 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
         const float wx0 = wtab[mx], wx1 = wtab[div + mx];
         const float wy0 = wtab[my], wy1 = wtab[div + my];
         const float3 p = up_ray(x, y, width, height, right, up, fwd, jit) * t;
-        const float3 nrm = up_oct_decode(normal[o]);
+        const float3 nrm = oct_decode(normal[o]);
         const float inv_ds = 1.0f / up_p.x;
         const int npow = (int)up_p.y;
         float best = MAXFLOAT, wsum = 0.0f, w0, w1, w2, w3;

@@ -42,7 +42,7 @@ class Shade:
 
     def __init__(self, context: cl.Context, features: FeatureSet):
         # Shading is one pixel per work-item everywhere: it has no loop for packets to help.
-        self.features = features.with_(pw=1, clsdf_builtins=0)
+        self.features = features.with_(pw=1)
         self.program = build(context, "shade", self.features.options())
         self.kernel = CACHE.kernel(self.program, "shade")
         self.local = (8, 8)

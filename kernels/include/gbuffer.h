@@ -8,6 +8,8 @@
 #ifndef CLSDF_GBUFFER_H
 #define CLSDF_GBUFFER_H
 
+#include "scalar_math.h"
+
 inline float oct_sign_(float v) { return v >= 0.0f ? 1.0f : -1.0f; }
 
 inline uint oct_encode(float3 n) {
@@ -27,14 +29,14 @@ inline uint oct_encode(float3 n) {
 inline float3 oct_decode(uint v) {
     float ex = (float)(short)(v & 0xffffu) / 32767.0f;
     float ey = (float)(short)(v >> 16) / 32767.0f;
-    float3 n = (float3)(ex, ey, 1.0f - fabs(ex) - fabs(ey));
+    float3 n = (float3)(ex, ey, 1.0f - s_abs(ex) - s_abs(ey));
     if (n.z < 0.0f) {
-        float ox = (1.0f - fabs(ey)) * oct_sign_(ex);
-        float oy = (1.0f - fabs(ex)) * oct_sign_(ey);
+        float ox = (1.0f - s_abs(ey)) * oct_sign_(ex);
+        float oy = (1.0f - s_abs(ex)) * oct_sign_(ey);
         n.x = ox;
         n.y = oy;
     }
-    return normalize(n);
+    return s_norm(n);
 }
 
 /* A primary ray through pixel (px, py) + jitter: camera-relative, so the origin is 0.
@@ -42,6 +44,6 @@ inline float3 oct_decode(uint v) {
 inline float3 camera_ray(float px, float py, int width, int height, float4 right, float4 up, float4 fwd) {
     float sx = (px / (float)width) * 2.0f - 1.0f;
     float sy = 1.0f - (py / (float)height) * 2.0f;
-    return normalize(fwd.xyz + sx * right.xyz + sy * up.xyz);
+    return s_norm(fwd.xyz + sx * right.xyz + sy * up.xyz);
 }
 #endif
