@@ -21,7 +21,6 @@ tracer is given (:meth:`World.trace_args`); a new anchor re-queues the whole gri
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,50 +105,83 @@ def object_table(lo: np.ndarray, hi: np.ndarray, cam: np.ndarray) -> np.ndarray:
 
 
 class DirtyQueue:
-    """Boxes of cells waiting to be recomputed, drained front first within a per-frame cell budget."""
+    """Cells waiting to be recomputed, as a mask over the grid, drained in z order within a per-frame budget.
 
-    def __init__(self) -> None:
-        self.boxes: deque[Box] = deque()
+    A mask, not a list of boxes: overlapping moves (20 objects moving at once dirty boxes that overlap) would
+    otherwise recompute the same cells once per box (perf/temporal: 4.7x the grid per frame at 20 moving
+    objects), and under a binding budget the backlog could grow without bound; here a frame recomputes each
+    dirty cell once and the backlog never exceeds the grid. Cells are handed out as boxes: per z slice, the
+    rectangle bounding its dirty cells (recomputing a clean cell inside it is harmless: it gets the value it
+    has), consecutive slices with the same rectangle merged into one box.
+    """
+
+    def __init__(self, dims: tuple[int, int, int]) -> None:
+        nx, ny, nz = (int(v) for v in dims)
+        self.dims = (nx, ny, nz)
+        self.mask = np.zeros((nz, ny, nx), bool)
+        self._rects: dict[int, tuple[int, int, int, int]] = {}  # z -> (x0, y0, x1, y1), inclusive
 
     def __len__(self) -> int:
-        return len(self.boxes)
+        """Dirty cells (0 when drained)."""
+        return int(np.count_nonzero(self.mask))
 
     def push(self, box: Box | None) -> None:
-        if box is not None:
-            self.boxes.append(box)
+        if box is None:
+            return
+        (x, y, z), (nx, ny, nz) = box
+        self.mask[z : z + nz, y : y + ny, x : x + nx] = True
+        for zz in range(z, z + nz):
+            r = self._rects.get(zz)
+            x1, y1 = x + nx - 1, y + ny - 1
+            self._rects[zz] = (
+                (x, y, x1, y1) if r is None else (min(r[0], x), min(r[1], y), max(r[2], x1), max(r[3], y1))
+            )
 
     def cells(self) -> int:
-        return int(sum(np.prod(b[1]) for b in self.boxes))
+        return len(self)
 
     def take(self, budget: int | None) -> list[Box]:
-        """Boxes with at most ``budget`` cells in all (None: everything); a box too big is split into z
-        slabs, then y rows. At least one row is taken per call, even above the budget, so the queue always
-        drains."""
+        """Boxes with at most ``budget`` cells in all (None: everything), z slice by z slice; a slice's
+        rectangle too big for what is left is taken row by row. At least one row is taken per call, even
+        above the budget, so the queue always drains."""
         out: list[Box] = []
         left = budget
-        while self.boxes and (left is None or left > 0):
-            (x, y, z), (nx, ny, nz) = self.boxes.popleft()
-            v = nx * ny * nz
-            if left is None or v <= left:
-                out.append(((x, y, z), (nx, ny, nz)))
-                left = None if left is None else left - v
-                continue
-            slabs = left // (nx * ny)
-            if slabs < 1 and left < nx and out:  # not even a row fits: the rest waits for the next frame
-                self.boxes.appendleft(((x, y, z), (nx, ny, nz)))
+        for z in sorted(self._rects):
+            if left is not None and left <= 0:
                 break
-            if slabs >= 1:
-                out.append(((x, y, z), (nx, ny, slabs)))
-                self.boxes.appendleft(((x, y, z + slabs), (nx, ny, nz - slabs)))
+            x0, y0, x1, y1 = self._rects[z]
+            w, h = x1 - x0 + 1, y1 - y0 + 1
+            if left is None or w * h <= left:
+                rows = h
             else:
-                rows = max(1, left // nx)
-                out.append(((x, y, z), (nx, rows, 1)))
-                if nz > 1:
-                    self.boxes.appendleft(((x, y, z + 1), (nx, ny, nz - 1)))
-                if ny > rows:
-                    self.boxes.appendleft(((x, y + rows, z), (nx, ny - rows, 1)))
-            break
-        return out
+                rows = left // w
+                if rows < 1:
+                    if out:
+                        break
+                    rows = 1
+            out.append(((x0, y0, z), (w, rows, 1)))
+            self.mask[z, y0 : y0 + rows, x0 : x1 + 1] = False
+            if rows == h:
+                del self._rects[z]
+            else:
+                self._rects[z] = (x0, y0 + rows, x1, y1)
+            if left is not None:
+                left -= w * rows
+        return _merge_slices(out)
+
+
+def _merge_slices(boxes: list[Box]) -> list[Box]:
+    """Consecutive one-slice boxes with the same rectangle as one box (fewer launches)."""
+    out: list[Box] = []
+    for b in boxes:
+        if out:
+            (x, y, z), (nx, ny, nz) = out[-1]
+            (bx, by, bz), (bnx, bny, bnz) = b
+            if (bx, by, bnx, bny) == (x, y, nx, ny) and bz == z + nz:
+                out[-1] = ((x, y, z), (nx, ny, nz + bnz))
+                continue
+        out.append(b)
+    return out
 
 
 class World:
@@ -190,7 +222,7 @@ class World:
         self.obj_inst = cl.Buffer(
             context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst if inst.size else np.full(1, -1, np.int32)
         )
-        self.queue = DirtyQueue()
+        self.queue = DirtyQueue(grid.dims)
         self._fresh: list[Box] = []  # queued since the last frame: invalidated at its start
         self._lo = self._hi = self._poses = self._cam = None
         self._first = True

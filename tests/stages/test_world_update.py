@@ -173,19 +173,36 @@ def _inst(r):
 
 # -- tests ------------------------------------------------------------------------------------------------
 def test_dirty_queue_budget():
-    q = DirtyQueue()
+    """Overlapping boxes are recomputed once per cell, within the budget (at least a row per call)."""
+    q = DirtyQueue((6, 6, 5))
     q.push(((0, 0, 0), (5, 4, 3)))
     q.push(((1, 1, 1), (2, 2, 2)))
+    q.push(((3, 3, 3), (2, 2, 2)))  # beyond the first box: slices 3-4 get their own rectangle
+    dirty = q.mask.copy()
     seen = np.zeros((5, 6, 6), int)
     while len(q):
         boxes = q.take(7)
         assert sum(int(np.prod(b[1])) for b in boxes) <= max(7, 5)  # at least one 5-cell row per call
         for (x, y, z), (nx, ny, nz) in boxes:
             seen[z : z + nz, y : y + ny, x : x + nx] += 1
-    expect = np.zeros_like(seen)
-    expect[0:3, 0:4, 0:5] += 1
-    expect[1:3, 1:3, 1:3] += 1
-    assert np.array_equal(seen, expect)
+    assert np.all(seen[dirty] == 1) and seen.max() == 1 and not np.any(seen[~dirty])
+
+
+def test_dirty_queue_many_overlapping_moves():
+    """Twenty moves over one region (perf/temporal: 4.7x the grid per frame before the mask): the cells
+    handed out are the dirty cells' per-slice rectangles, each once, never more than the grid."""
+    rng = np.random.default_rng(3)
+    dims = (26, 12, 20)
+    q = DirtyQueue(dims)
+    for _ in range(20):
+        a = rng.integers(0, 8, 3)
+        q.push((tuple(int(v) for v in a), tuple(int(v) for v in rng.integers(10, 13, 3))))
+    dirty = q.mask.copy()
+    seen = np.zeros(dirty.shape, int)
+    for (x, y, z), (nx, ny, nz) in q.take(None):
+        seen[z : z + nz, y : y + ny, x : x + nx] += 1
+    assert len(q) == 0 and seen.max() == 1 and np.all(seen[dirty] == 1)
+    assert seen.sum() <= int(np.prod(dims))
 
 
 def test_box_of_covers_dilated_bounds():
