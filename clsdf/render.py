@@ -194,7 +194,10 @@ class Renderer:
         # camera move is a new kernel argument, not a rebuild.
         self.cam_origin = np.asarray(scene.camera.position, np.float64)
         self.anchor = self.cam_origin.copy()
-        gen = codegen.generate(scene, self.anchor)
+        # Analytic objects that move (animated, or moved by set_transform) read their pose from a table at
+        # run time (codegen.dynamic_table); the others have it compiled in.
+        self.dynamic = tuple(i for i, o in enumerate(scene.objects) if o.shape is not None and o.animation)
+        gen = codegen.generate(scene, self.anchor, self.dynamic)
         self.generated = {
             "scene.h": gen.header,
             "scene_cull.h": cull_header(gen.analytic, len(scene.objects)),
@@ -254,6 +257,9 @@ class Renderer:
         self.scene_args = [self._dummy, self._dummy, self._dummy, np.int32(0)]
         if self.features.has_mesh:  # fields are baked and uploaded once; moves only rewrite the instances
             self._upload_instances() if hasattr(self, "atlas") else self._upload_meshes()
+        # obj_xf (scene_eval.h): the moving analytic objects' poses.
+        xf = codegen.dynamic_table(sc, self.anchor, self.dynamic)
+        self.scene_args.append(cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=xf))
         # scene_eye (scene_eval.h): the camera in scene space, the last of SCENE_ARGS.
         eye = np.zeros(4, np.float32)
         eye[:3] = self.cam_origin - self.anchor
@@ -400,15 +406,18 @@ class Renderer:
 
     # -- moving things between frames -------------------------------------------------------------------------
     def set_transform(self, index: int, position=None, rotation=None, scale: float | None = None) -> None:
-        """Move object ``index`` (None keeps a part). Analytic objects are literals in the generated code: this
-        regenerates scene.h and rebuilds the programs that include it; mesh objects rewrite the instance table.
-        Moves take effect at the next :meth:`render`, all of them at once."""
+        """Move object ``index`` (None keeps a part). Mesh objects rewrite the instance table. An analytic
+        object's pose is compiled in until it first moves: that move regenerates scene.h with the object's
+        pose read from a table (one rebuild), later moves rewrite the table. Animated objects use the table
+        from the start. Moves take effect at the next :meth:`render`, all of them at once."""
         from .animation import moved_object
 
         objs = list(self.scene.objects)
         if not 0 <= index < len(objs):
             raise UserError(f"set_transform: object {index}; expected 0 to {len(objs) - 1}")
         objs[index] = moved_object(objs[index], position, rotation, scale)
+        if objs[index].shape is not None and index not in self.dynamic:
+            self.dynamic = (*self.dynamic, index)
         self.scene = replace(self.scene, objects=tuple(objs))
         self._moved = True
 
@@ -432,7 +441,7 @@ class Renderer:
         self.cam_origin = np.asarray(self.scene.camera.position, np.float64)
         if float(np.linalg.norm(self.cam_origin - self.anchor)) > self.reanchor_limit():
             self.anchor = self.cam_origin.copy()
-        gen = codegen.generate(self.scene, self.anchor)
+        gen = codegen.generate(self.scene, self.anchor, self.dynamic)
         generated = {
             "scene.h": gen.header,
             "scene_cull.h": cull_header(gen.analytic, len(self.scene.objects)),

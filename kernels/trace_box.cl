@@ -49,7 +49,7 @@ inline VF box_obj_dist(V3 p, int oid, __global const int *obj_inst, SCENE_PARAMS
     p = SCENE_AT(p); /* camera space -> scene space (scene_eval.h) */
     VF d = VF_(MAXFLOAT);
 #if HAS_ANALYTIC
-    d = scene_analytic_obj(p, oid);
+    d = scene_analytic_obj(p, oid, obj_xf);
 #endif
 #if HAS_MESH
     const int ii = obj_inst[oid];

@@ -57,7 +57,7 @@ __kernel void world_update(float4 grid, int4 dims, int4 r0, int4 rn, float band,
         if (VALL(far | !active)) continue;
         VF d = VF_(MAXFLOAT);
 #if HAS_ANALYTIC
-        d = scene_analytic_obj(c, k) - hd;
+        d = scene_analytic_obj(c, k, obj_xf) - hd;
 #endif
 #if HAS_MESH
         /* Trilinear interpolation of 1-Lipschitz nodes is sqrt(3)-Lipschitz (each partial at most 1). */

@@ -1,4 +1,5 @@
-"""Camera moves are kernel arguments, not new code (kernels/include/scene_eval.h, Renderer.reanchor_limit).
+"""Moves are kernel arguments, not new code: the camera (kernels/include/scene_eval.h, Renderer.reanchor_limit)
+and analytic objects after their first move (their pose in the table of codegen.dynamic_table).
 
 The generated literals and the mesh instances are relative to an anchor; the kernels add the camera's offset
 from it (``scene_eye``) in float32. A renderer whose camera has moved must give the frame a renderer built at
@@ -121,3 +122,45 @@ def test_automatic_limit_covers_the_scene(device):
     r = Renderer(_scene(), device=device)
     lim = r.reanchor_limit()
     assert 2.0 < lim < 10.0  # the objects span about 2.5 units, the camera is about 5 from them
+
+
+# -- analytic objects: the first move puts the pose in a table, later moves rewrite the table --------------
+@pytest.mark.parametrize("level", ["culled", "world", "perbox"])
+def test_analytic_moves_rebuild_once_and_match_a_fresh_renderer(device, level):
+    settings = Settings.build(overrides={"accel.level": level, "world.resolution": 16})
+    sc = _scene()
+    r = Renderer(sc, device=device, settings=settings)
+    r.render(("color",))
+    assert r.dynamic == ()
+    r.set_transform(1, position=[0.7, 0.2, -0.2], rotation=[0, 40, 10])
+    r.render(("color",))
+    assert r.dynamic == (1,)  # one rebuild, with object 1's pose read from the table
+    generated, trace = r.generated, r.trace
+    for pos, rot, s in (([0.5, 0.3, -0.1], [5, 60, 0], 0.9), ([0.9, 0.0, -0.4], [0, 10, 20], 1.1)):
+        r.set_transform(1, position=pos, rotation=rot, scale=s)
+        moved = r.render(("color", "depth", "id"))
+        assert r.generated is generated and r.trace is trace
+        objs = list(sc.objects)
+        objs[1] = dataclasses.replace(objs[1], position=tuple(pos), rotation=tuple(map(float, rot)), scale=s)
+        fresh = _fresh(dataclasses.replace(sc, objects=tuple(objs)), device, settings)  # literals
+        _equal(moved, fresh.render(("color", "depth", "id")))
+
+
+def test_animated_objects_read_their_pose_from_the_table(device):
+    sc = _scene()
+    o = sc.objects[0]
+    from clsdf.animation import Key
+
+    keys = (
+        Key(0.0, (("position", o.position),)),
+        Key(10.0, (("position", (o.position[0] + 1.0, 0.0, 0.0)),)),
+    )
+    sc = dataclasses.replace(sc, objects=(dataclasses.replace(o, animation=keys), *sc.objects[1:]))
+    r = Renderer(sc, device=device)
+    assert r.dynamic == (0,) and "xf[0]" in r.generated["scene.h"]
+    r.render(("depth",))
+    trace = r.trace
+    for x in (0.2, 0.4):
+        r.set_transform(0, position=[o.position[0] + x, 0.0, 0.0])
+        r.render(("depth",))
+        assert r.trace is trace

@@ -243,7 +243,7 @@ def _kernel_source(header: str, n_obj: int) -> str:
         "/* Reads: pts (n x 3 float, camera-relative). Writes: dist ((n_obj + 1) x n float), ids (n int).",
         " * Grid: ceil(n / PW) padded to WG. */",
         "__kernel void eval_scene(__global const float *pts, __global float *dist, __global int *ids,",
-        "                         const int n) {",
+        "                         const int n, __global const float4 *obj_xf) {",
         "    const int base = (int)get_global_id(0) * PW;",
         "    VF x = VF_(0.0f), y = VF_(0.0f), z = VF_(0.0f);",
         "    for (int l = 0; l < PW; ++l) {",
@@ -252,14 +252,14 @@ def _kernel_source(header: str, n_obj: int) -> str:
         "    }",
         "    V3 p = v3(x, y, z);",
         "    VI id;",
-        "    VF d = scene_analytic_id(p, &id);",
+        "    VF d = scene_analytic_id(p, &id, obj_xf);",
         "    for (int l = 0; l < PW; ++l) if (base + l < n) {",
         f"        dist[{n_obj} * n + base + l] = LANE(d, l); ids[base + l] = LANEI(id, l);",
         "    }",
     ]
     for i in range(n_obj):
         lines += [
-            f"    d = obj_{i}(p);",
+            f"    d = obj_{i}(p, obj_xf);",
             f"    for (int l = 0; l < PW; ++l) if (base + l < n) dist[{i} * n + base + l] = LANE(d, l);",
         ]
     lines.append("}")
@@ -283,7 +283,8 @@ def run_scene(dev, sc, rel_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     d_dist = cl.Buffer(dev.context, mf.WRITE_ONLY, dist.nbytes)
     d_ids = cl.Buffer(dev.context, mf.WRITE_ONLY, ids.nbytes)
     items = -(-n // dev.profile.packet)
-    knl(dev.queue, (-(-items // WG) * WG,), (WG,), d_pts, d_dist, d_ids, np.int32(n))
+    d_xf = cl.Buffer(dev.context, mf.READ_ONLY, 64)  # no moving objects: the table is never read
+    knl(dev.queue, (-(-items // WG) * WG,), (WG,), d_pts, d_dist, d_ids, np.int32(n), d_xf)
     cl.enqueue_copy(dev.queue, dist, d_dist)
     cl.enqueue_copy(dev.queue, ids, d_ids)
     return dist[:n_obj].astype(np.float64), dist[n_obj].astype(np.float64), ids
@@ -404,6 +405,13 @@ _ALLOWED = {
     "closer",
     "scene_analytic_id",
     "scene_analytic_obj",
+    "xf",
+    "xa",
+    "xb",
+    "xc",
+    "float4",
+    "__global",
+    "const",
     "oid",
     # C keywords and types the generator may use around its own names
     "int",

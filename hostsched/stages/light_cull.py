@@ -107,7 +107,7 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
         i = int(i)
         lines += [
             f"    if (m[{i >> 5}] & {1 << (i & 31)}u) {{",
-            f"        VF di = obj_{i}(p);",
+            f"        VF di = obj_{i}(p, obj_xf);",
             "        d = select(d, di, di < d);",
             "    }",
         ]

@@ -1,7 +1,8 @@
 /* scene_eval.h: the scene's distance, the union over all objects, for every tracing stage.
  *
  * SCENE_PARAMS / SCENE_ARGS are the kernel parameters that the distance needs (mesh fields and their
- * instances); they are present in every build so kernel signatures do not depend on the scene.
+ * instances, the moving analytic objects' transform table obj_xf, the camera's offset scene_eye); they are
+ * present in every build so kernel signatures do not depend on the scene.
  * Analytic objects come from the generated scene.h (clsdf/codegen.py).
  *
  * Two spaces: the tracing stages work in camera space (rays leave the origin); the generated literals and
@@ -20,8 +21,8 @@
 #include "scene.h"
 #include "mesh_objects.h"
 
-#define SCENE_PARAMS MESH_PARAMS, float4 scene_eye
-#define SCENE_ARGS MESH_ARGS, scene_eye
+#define SCENE_PARAMS MESH_PARAMS, __global const float4 *obj_xf, float4 scene_eye
+#define SCENE_ARGS MESH_ARGS, obj_xf, scene_eye
 
 /* Camera space -> scene space. */
 #define SCENE_AT(p) v3_addf((p), scene_eye.x, scene_eye.y, scene_eye.z)
@@ -32,7 +33,7 @@ inline VF scene_dist_id(V3 p, VI *id, SCENE_PARAMS) {
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
 #if HAS_ANALYTIC
-    d = scene_analytic_id(p, &best);
+    d = scene_analytic_id(p, &best, obj_xf);
 #endif
 #if HAS_MESH
     VI mid;

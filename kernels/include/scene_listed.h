@@ -44,7 +44,7 @@ inline VF scene_dist_id_listed(V3 p, VI *id, __global const obj_id_t *list, int 
         const int oid = all ? k : (int)list[k];
         VF di = VF_(MAXFLOAT);
 #if HAS_ANALYTIC
-        di = scene_analytic_obj(p, oid);
+        di = scene_analytic_obj(p, oid, obj_xf);
 #endif
 #if HAS_MESH
         const int ii = obj_inst[oid];
