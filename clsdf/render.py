@@ -203,7 +203,10 @@ class Renderer:
             "scene_cull.h": cull_header(gen.analytic, len(scene.objects)),
         }
         ctx = self.device.context
-        self.trace = Trace(ctx, self.features, self.generated)
+        # Only the levels that run trace.cl build it (naive and perbox have their own kernels): each scene
+        # compiles what it uses.
+        self._uses_trace = self.accel_level not in ("naive", "perbox")
+        self.trace = Trace(ctx, self.features, self.generated) if self._uses_trace else None
         self.shade = Shade(ctx, self.features)
         self.profiler = Profiler(enabled=profile)
         self.pool = BufferPool(ctx)
@@ -367,6 +370,7 @@ class Renderer:
             cfg,
             tables,
             lambda: (self._cam, self.profiler, self.scene_args),
+            build=self.accel_level != "naive",  # naive.cl does the effects itself
         )
         # The world field's arguments (WORLD_FIELD builds; built after the effects, hence late-bound).
         self.effects.world_args = lambda: self.world.trace_args() if getattr(self, "world", None) else []
@@ -448,7 +452,7 @@ class Renderer:
         }
         if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
             self.generated = generated
-            self.trace = Trace(ctx, self.features, self.generated)
+            self.trace = Trace(ctx, self.features, self.generated) if self._uses_trace else None
         self._upload_tables()
         self.culling = (
             accel.Culling(self, int(self.settings["tile_cull.max"]))

@@ -112,7 +112,10 @@ class Effects:
         cfg: EffectConfig,
         tables: EffectTables,
         frame: Callable[[], tuple],
+        build: bool = True,
     ):
+        """``build`` False: the configuration and tables only, no stage programs (the naive level does the
+        effects in its own kernel)."""
         self.context = context
         self.features = features
         self.frame = frame
@@ -146,12 +149,12 @@ class Effects:
         lp[:n_lights, :3] = self.light_pos
         self.lights = upload(lp)
         c = self.cfg
-        self.shadow = Shadow(context, features, generated) if c.shadow else None
-        self.ao = AO(context, features, generated) if c.ao else None
-        self.thickness = Thickness(context, features, generated) if c.thickness else None
-        self.light_cull = LightCull(context, features) if c.cull else None
+        self.shadow = Shadow(context, features, generated) if c.shadow and build else None
+        self.ao = AO(context, features, generated) if c.ao and build else None
+        self.thickness = Thickness(context, features, generated) if c.thickness and build else None
+        self.light_cull = LightCull(context, features) if c.cull and build else None
         need_up = (c.shadow and c.shadow.divisor > 1) or (c.ao and c.ao.divisor > 1)
-        self.upsample = Upsample(context, features) if need_up else None
+        self.upsample = Upsample(context, features) if need_up and build else None
 
     @property
     def available(self) -> tuple[str, ...]:

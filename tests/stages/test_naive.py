@@ -93,3 +93,18 @@ def test_oclgrind_clean(capfd, packet):
     dev.queue.finish()
     assert_oclgrind_clean(capfd.readouterr().err)
     assert np.all(np.isfinite(f.color)) and np.all(f.aovs["depth"] > 0)
+
+
+@pytest.mark.parametrize("level", ["naive", "perbox", "culled"])
+def test_each_level_builds_only_its_kernels(device, level):
+    """naive.cl does everything itself: no trace.cl, no effect programs; perbox traces with trace_box.cl:
+    no trace.cl; the deferred levels build trace.cl and their effects."""
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    r = Renderer(
+        sc, device=device, settings=Settings.build(overrides={"accel.level": level}), width=16, height=9
+    )
+    assert (r.trace is None) == (level in ("naive", "perbox"))
+    assert (r.effects.stages() == []) == (level == "naive")
+    assert (r.effects.shadow is None) == (level == "naive")
+    f = r.render(("color", "depth"))
+    assert np.isfinite(f.color).all() and (f.aovs["depth"] > 0).any()
