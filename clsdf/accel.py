@@ -15,6 +15,9 @@
 - ``perbox``: outside the ladder: ``deferred`` with the trace pass as per-box dispatch (clsdf/perbox.py):
   the environment in its own full-screen pass, then each other object only inside its box, front to back,
   with a depth test.
+- ``hybrid``: ``perbox`` with the world field: inside a box, a packet in empty space steps on the world field
+  rather than evaluating the object, and shadow rays skip the scene where the field reaches their step clamp;
+  the effects at their divisors and the tight storage as at every level.
 
 The levels are cumulative, as in the talk's chart.
 """
@@ -28,9 +31,10 @@ from hostsched.stages.tile_cull import TileCull, bounds_table, cull_margin
 
 from . import codegen
 
-LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox")
+LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox", "hybrid")
 CULLED = ("culled", "undersampled", "world", "tight")  # levels with tile lists
-WORLD = ("world", "tight")  # levels with the world field
+WORLD = ("world", "tight", "hybrid")  # levels with the world field
+PERBOX = ("perbox", "hybrid")  # levels that trace per box
 
 
 def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -126,7 +126,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--accel",
         help="acceleration level (setting accel.level): naive, deferred, culled (default), "
-        "undersampled, world, tight, perbox",
+        "undersampled, world, tight, perbox, hybrid",
     )
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="a setting, e.g. trace.max_steps=128")
 

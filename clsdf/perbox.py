@@ -1,4 +1,6 @@
-"""``accel.level = perbox``: the renderer's trace pass as per-box dispatch (hostsched/stages/trace_box.py).
+"""``accel.level = perbox`` and ``hybrid``: the renderer's trace pass as per-box dispatch
+(hostsched/stages/trace_box.py); ``hybrid`` adds the world field (steps through empty space inside boxes, and
+the shadows' open-air steps).
 
 The G-buffer is the fullscreen trace's (up to the differences listed in that module); every later stage is
 unchanged. ``trace_box.dispatch`` picks one launch over the whole work list or one launch per object.
@@ -54,4 +56,5 @@ class PerBoxLevel:
             r.scene_args,
             dispatch=self.dispatch,
             wait_for=ctx.wait_for,
+            world_args=r.world.trace_args() if r.world is not None else (),
         )

@@ -188,6 +188,8 @@ class Renderer:
         self.accel_level = str(self.settings["accel.level"])
         if self.accel_level in accel.CULLED:
             self.features = self.features.with_(tile_cull=1, world_field=int(self.accel_level in accel.WORLD))
+        elif self.accel_level == "hybrid":
+            self.features = self.features.with_(world_field=1)
         # Two origins (kernels/include/scene_eval.h): the camera's position, which every camera-relative host
         # table is relative to, and the anchor, the origin of the generated literals and the mesh instances
         # (scene space). The anchor moves only when the camera has gone too far from it (_reanchor), so a
@@ -205,7 +207,7 @@ class Renderer:
         ctx = self.device.context
         # Only the levels that run trace.cl build it (naive and perbox have their own kernels): each scene
         # compiles what it uses.
-        self._uses_trace = self.accel_level not in ("naive", "perbox")
+        self._uses_trace = self.accel_level not in ("naive", *accel.PERBOX)
         self.trace = Trace(ctx, self.features, self.generated) if self._uses_trace else None
         self.shade = Shade(ctx, self.features)
         self.profiler = Profiler(enabled=profile)
@@ -217,7 +219,7 @@ class Renderer:
             else None
         )
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
-        self.perbox = self._perbox() if self.accel_level == "perbox" else None
+        self.perbox = self._perbox() if self.accel_level in accel.PERBOX else None
         self._init_effects()
         self._init_motion()
         self.world = accel.WorldLevel(self) if self.accel_level in accel.WORLD else None
@@ -460,7 +462,7 @@ class Renderer:
             else None
         )
         self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
-        self.perbox = self._perbox() if self.accel_level == "perbox" else None
+        self.perbox = self._perbox() if self.accel_level in accel.PERBOX else None
         self._init_effects()
         if getattr(self, "world", None) is not None:
             self.world.sync()

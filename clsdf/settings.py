@@ -60,12 +60,12 @@ SPEC: dict[str, Knob] = {
     "shade.exposure": Knob(float, 1.0, 1e-6, 1e6, "linear scale before sRGB encoding"),
     # Accelerations (issue 5): the talk's ladder, cumulative; the lossless ones never change the image.
     "accel.level": Knob(
-        ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox"),
+        ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox", "hybrid"),
         "culled",
         lossy=False,
         doc="naive: one kernel per frame; deferred: the stages over all objects; culled: + per-8x8-tile "
         "object lists; undersampled: culled; world, tight: + the world field (clsdf/accel.py); perbox: each "
-        "object traced in its own box",
+        "object traced in its own box; hybrid: perbox + the world field",
     ),
     "world.resolution": Knob(
         int, 64, 2, 1024, "world field: cells along the scene bounds' longest side", lossy=False

@@ -20,7 +20,13 @@
  *         work-list item from item0 (a dispatch per object passes its own range; one launch passes all),
  *         padded; work-items past n_items, and lanes outside the image, do nothing.
  * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, N_OBJECTS,
- *         BOX_KEY64 (set by hostsched/stages/trace_box.py for this program only: the device's atomics).
+ *         WORLD_FIELD, BOX_KEY64 (set by hostsched/stages/trace_box.py for this program only: the device's
+ *         atomics).
+ *
+ * Hybrid (WORLD_FIELD builds, accel.level = hybrid): a packet whose marching lanes all sample the world field
+ * at or above its switch distance steps on it (a lower bound of every object's distance, so of this one's)
+ * instead of evaluating the object: one grid read per lane for a step through empty space inside the box.
+ * Such a step is never a hit, never a fallback candidate and never relaxed (nor undone).
  *
  * Keys (box_key.h): 64-bit depth bits << 32 | ID with 64-bit atomics, else 32 bits with the depth truncated
  * to 2^-(24 - ID_BITS) relative (then box_resolve reports the truncated depth). Ties go to the lowest ID, as in
@@ -30,6 +36,7 @@
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
+#include "world_field.h"
 
 #include "box_key.h"
 
@@ -84,7 +91,7 @@ __kernel void box_seed(int width, int height, __global const float *depth, __glo
 __kernel void trace_box(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
                         int max_steps, __global const Bounds *boxes, __global const int2 *items, int item0,
                         int n_items, __global const int *obj_inst, __global key_t *key, __global uint *box_steps,
-                        SCENE_PARAMS) {
+                        SCENE_PARAMS WORLD_PARAMS) {
     const int per_item = (8 / TILE_W) * (8 / TILE_H);
     const int gid = (int)get_global_id(0);
     const int item = item0 + gid / per_item;
@@ -142,27 +149,36 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     for (int i = 0; i < max_steps; ++i) {
         if (!VANY(marching)) break;
         V3 p = v3_scale(dir, t);
+#if WORLD_FIELD
+        const VF wv = WORLD_SAMPLE(p);
+        const int on_world = VALL(!marching | (wv >= w_switch));
+        const VI wl = marching & (VI_(on_world) != 0);
+        VF d = on_world ? wv : box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+#else
+        const VI wl = VI_(0);
         VF d = box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+#endif
         nsteps += select(VI_(0), VI_(1), marching);
         VF ad = vabs(d);
 #if RELAX
-        VI fail = marching & (omega > 1.0f) & (ad + prev_r < prev_step);
+        VI fail = marching & !wl & (omega > 1.0f) & (ad + prev_r < prev_step);
         t = select(t, t - prev_step, fail);
         omega = select(omega, VF_(1.0f), fail);
         VI okm = marching & !fail;
 #else
         VI okm = marching;
 #endif
-        VI hnow = okm & ((d < eps_hit * t) | (d <= 0.0f)); /* as trace.cl: d = 0 at t = 0 is a hit */
+        VI hnow = okm & !wl & ((d < eps_hit * t) | (d <= 0.0f)); /* as trace.cl: d = 0 at t = 0 is a hit */
         VF ratio = ad / vmax(t, VF_(1e-30f));
-        VI better = okm & (ratio < best_r);
+        VI better = okm & !wl & (ratio < best_r);
         best_r = select(best_r, ratio, better);
         best_t = select(best_t, t, better);
         VI go = okm & !hnow;
 #if RELAX
-        VF step = d * omega;
+        VF step = select(d * omega, d, wl);
         prev_r = select(prev_r, ad, go);
         prev_step = select(prev_step, step, go);
+        prev_step = select(prev_step, VF_(0.0f), wl); /* a world step is never undone */
         t = select(t, t + step, go);
 #else
         t = select(t, t + d, go);

@@ -193,7 +193,8 @@ class TraceBox:
         self.k_seed = CACHE.kernel(self.program, "box_seed")
         self.k_trace = CACHE.kernel(self.program, "trace_box")
         self.k_resolve = CACHE.kernel(self.program, "box_resolve")
-        self.env_trace = Trace(context, features.with_(tile_cull=1), generated)
+        # The environment pass is trace.cl over the environment objects alone, without the world field.
+        self.env_trace = Trace(context, features.with_(tile_cull=1, world_field=0), generated)
         self.tile = tile_of(features.pw)
         self.local2 = (4, 4) if features.pw > 1 else (8, 8)
         # One work-group per 8x8 tile of an item: its packets share the object and the keys' cache lines.
@@ -240,8 +241,10 @@ class TraceBox:
         scene_args: list,
         dispatch: str = "list",
         wait_for=None,
+        world_args: list | tuple = (),
     ) -> cl.Event:
-        """Enqueue the four passes; returns the resolve's event.
+        """Enqueue the four passes; returns the resolve's event. ``world_args``: the world field's
+        WORLD_PARAMS (hostsched/world.py ``World.trace_args``) in a WORLD_FIELD build (accel hybrid).
 
         Parameters
         ----------
@@ -300,6 +303,7 @@ class TraceBox:
                     self.key,
                     self.box_steps,
                     *scene_args,
+                    *world_args,
                 )
                 ev = prof.kernel(
                     queue,

@@ -30,13 +30,13 @@ from tests.util import scene
 GBUF = ("depth", "normal", "id", "steps")
 
 
-def _pair(sc: Scene, dev, w: int, h: int, env: bool = True):
+def _pair(sc: Scene, dev, w: int, h: int, env: bool = True, box_level: str = "perbox"):
     """Fullscreen and per-box frames of one scene; ``env=False`` sends every object through the boxes."""
     out = []
-    for lvl in ("deferred", "perbox"):
+    for lvl in ("deferred", box_level):
         st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": lvl})
         r = Renderer(sc, device=dev, settings=st, width=w, height=h)
-        if lvl == "perbox" and not env:
+        if lvl == box_level and not env:
             r.perbox.analytic[:] = False
         out.append((r, r.render(GBUF)))
     return out
@@ -80,6 +80,17 @@ def test_room_matches_fullscreen(room_pair):
     analytic = np.isin(a["id"], [i for i, o in enumerate(box[0].scene.objects) if o.shape is not None])
     band = np.abs(a["depth"] - b["depth"]) / (full[0]._cam.footprint * np.maximum(a["depth"], 1e-30))
     assert band[ok & analytic].max() <= full[0].trace_params().hit_epsilon + 1e-3
+
+
+def test_hybrid_matches_fullscreen(device):
+    """accel hybrid (per box + world-field steps in empty space) keeps perbox's agreement on the room and on
+    overlapping boxes, and steps on the world field (fewer object evaluations: fewer or equal steps is not
+    promised, world steps are shorter)."""
+    full, hyb = _pair(Scene.load(REPO / "scenes" / "room.toml"), device, 64, 36, box_level="hybrid")
+    _compare(full, hyb, id_rate=0.005, depth_q=99.0)
+    assert hyb[0].world is not None and hyb[1].timings.get("world_update", 0.0) > 0.0
+    full, hyb = _pair(scene(_OVERLAP), device, 40, 30, env=False, box_level="hybrid")
+    _compare(full, hyb, id_rate=0.01)
 
 
 def test_room_environment_is_the_walls(room_pair):
