@@ -4,8 +4,10 @@
                           [--size WxH] [--stages-n N] [--plot-only]
 
 Renders ``clsdf.scenegen.family(n)`` (the room with n mesh objects) at each level of ``accel.level`` on the
-talk's chart (naive, deferred, culled, undersampled, world, tight), full frame with every effect the scene
-has, interleaved level by level in each round so that all levels see the same machine state. As in the talk,
+talk's chart (naive, deferred, culled, undersampled, world, tight), and the per-box levels outside the chart
+where the renderer has them (``perbox``: deferred's full-resolution effects and float32 fields with the trace
+as per-box dispatch; ``hybrid``: per-box with the world field and tight's settings), full frame with every
+effect the scene has, interleaved level by level in each round so that all levels see the same machine state. As in the talk,
 the levels below ``undersampled`` run shadows and AO at full resolution (divisor 1), and the levels below
 ``tight`` use float32 mesh fields; ``tight`` is ``world`` with half fields (octahedral normals and 8-bit
 factors and IDs are the only storage the renderer has, at every level), so tight against world is the
@@ -17,7 +19,8 @@ event times of its stages, readback excluded), after a warm-up frame per rendere
 ``samples_per_pixel`` counts the primary trace's field samples only (marching steps plus normal samples,
 times the mesh objects evaluated: all of them, or the tile's list when culled); the effects' samples are not
 counted yet. With the world field a step in empty space is one world-field read, but the steps AOV does not
-say which steps those were, so the world levels' count is an upper bound (``samples_upper_bound``).
+say which steps those were, so the world levels' count is an upper bound (``samples_upper_bound``); so is the
+per-box levels', whose steps AOV sums every box's steps (one object each) and the environment pass's.
 JSON (default ``perf/ladder.json``): the device name and rows ``{level, objects, ms, samples_per_pixel,
 samples_upper_bound, stages}``. Where matplotlib is installed, two PNGs beside it: ms against N per level
 (``<stem>.png``) and, at one N (``--stages-n``, default 20 or else the largest N run), one bar per level
@@ -35,9 +38,11 @@ from pathlib import Path
 
 import numpy as np
 
-LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight")
-FULL_RES_EFFECTS = ("naive", "deferred", "culled")  # shadow and AO at divisor 1, as the talk's first rows
-FLOAT_FIELDS = ("naive", "deferred", "culled", "undersampled", "world")
+CHART = ("naive", "deferred", "culled", "undersampled", "world", "tight")  # the talk's chart
+LEVELS = CHART + ("perbox", "hybrid")  # perf/ladder's default runs those of these that clsdf.accel has
+# shadow and AO at divisor 1, as the talk's first rows
+FULL_RES_EFFECTS = ("naive", "deferred", "culled", "perbox")
+FLOAT_FIELDS = ("naive", "deferred", "culled", "undersampled", "world", "perbox")
 N_NORMAL = 6  # central differences (trace.normal = central, the default)
 
 
@@ -116,14 +121,17 @@ def run(ns: tuple[int, ...], width: int, height: int, frames: int, levels: tuple
         for lvl, r in rs.items():
             g = r.render(("steps", "depth"))
             hit = g.aovs["depth"] >= 0
-            samples = (g.aovs["steps"] + N_NORMAL * hit) * _mesh_objects_per_pixel(r)
+            samples = g.aovs["steps"] + N_NORMAL * hit
+            if r.perbox is None:  # per box, the steps AOV already counts every box's steps (one object each)
+                samples = samples * _mesh_objects_per_pixel(r)
             rows.append(
                 {
                     "level": lvl,
                     "objects": n,
                     "ms": float(np.median(ms[lvl])),
                     "samples_per_pixel": float(samples.mean()),
-                    "samples_upper_bound": r.world is not None,
+                    # per box, the steps AOV holds the environment pass's (analytic) steps too
+                    "samples_upper_bound": r.world is not None or r.perbox is not None,
                     "stages": {k: float(np.median(v)) for k, v in stages[lvl].items()},
                 }
             )
@@ -141,6 +149,22 @@ def run(ns: tuple[int, ...], width: int, height: int, frames: int, levels: tuple
     }
 
 
+def speedups(result: dict) -> list[str]:
+    """naive ms / level ms at each N, and each level's growth from its smallest N (ms ratio against N ratio:
+    1 is linear), one line per level."""
+    ms = {(r["level"], r["objects"]): r["ms"] for r in result["rows"]}
+    ns = sorted({n for _, n in ms})
+    lines = []
+    for lvl in dict.fromkeys(r["level"] for r in result["rows"]):
+        have = [n for n in ns if (lvl, n) in ms]
+        x = [f"N={n}: {ms[('naive', n)] / ms[(lvl, n)]:.1f}x" for n in have if ("naive", n) in ms]
+        n0 = have[0]
+        g = [f"{ms[(lvl, n)] / ms[(lvl, n0)]:.2f}/{n / n0:.0f}" for n in have[1:]]
+        grow = f"; ms/ms(N={n0}) against N/{n0}: {' '.join(g)}" if g else ""
+        lines.append(f"{lvl:12s} vs naive {' '.join(x) or '-'}{grow}")
+    return lines
+
+
 def _plot(result: dict, path: Path) -> None:
     try:
         import matplotlib
@@ -154,7 +178,7 @@ def _plot(result: dict, path: Path) -> None:
         pts = [(r["objects"], r["ms"]) for r in result["rows"] if r["level"] == lvl]
         if not pts:
             continue
-        ax.plot(*zip(*pts, strict=True), marker="o", label=lvl)
+        ax.plot(*zip(*pts, strict=True), marker="o", label=lvl, linestyle="-" if lvl in CHART else "--")
     ax.set_xlabel("objects")
     ax.set_ylabel("ms per frame")
     ax.set_yscale("log")
@@ -263,7 +287,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default="perf/ladder.json", help="output JSON (a PNG is written beside it)")
     ap.add_argument("--frames", type=int, help="timed rounds (default 3 quick, 7 otherwise)")
     ap.add_argument("--objects", help="comma-separated N (default: the sweep's)")
-    ap.add_argument("--levels", help=f"comma-separated subset of {', '.join(LEVELS)} (default: all)")
+    ap.add_argument(
+        "--levels", help=f"comma-separated subset of {', '.join(LEVELS)} (default: all the renderer has)"
+    )
     ap.add_argument("--size", help="WxH (default 160x90 quick, 640x360 otherwise)")
     ap.add_argument("--stages-n", type=int, help="N of the per-stage bars (default 20, else the largest N)")
     ap.add_argument("--plot-only", action="store_true", help="redraw the plots of an existing --json, no run")
@@ -289,10 +315,13 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--size {a.size}: expected WxH, e.g. 320x180")
         if not (1 <= w <= 16384 and 1 <= h <= 16384):
             ap.error(f"--size {a.size}: expected 1 to 16384 pixels on each side")
-    levels = tuple(a.levels.split(",")) if a.levels else LEVELS
-    bad = [v for v in levels if v not in LEVELS]
+    from clsdf import accel
+
+    known = tuple(v for v in LEVELS if v in accel.LEVELS)
+    levels = tuple(a.levels.split(",")) if a.levels else known
+    bad = [v for v in levels if v not in known]
     if bad:
-        ap.error(f"--levels {bad[0]}: unknown level; expected one of: {', '.join(LEVELS)}")
+        ap.error(f"--levels {bad[0]}: unknown level; expected one of: {', '.join(known)}")
     if a.stages_n is not None and a.stages_n not in ns:
         ap.error(f"--stages-n {a.stages_n}: not among the N run; expected one of: {', '.join(map(str, ns))}")
     result = run(ns, w, h, a.frames or frames, levels)
@@ -311,6 +340,8 @@ def _report(ap: argparse.ArgumentParser, result: dict, out: Path, wanted: int | 
         n = stages_n(result, wanted)
     except ValueError as e:
         ap.error(str(e))
+    for line in speedups(result):
+        print(line)
     print(f"per-stage ms at N = {n}, {result['width']}x{result['height']}, {result['device']}:")
     print(markdown_stages(result, n))
     _plot(result, out.with_suffix(".png"))

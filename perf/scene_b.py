@@ -51,10 +51,11 @@ moves), so their world_update is 0.
 ``samples_per_pixel`` counts field samples of the primary trace: (steps + 6 normal samples per hit) times the
 mesh objects evaluated per step (all of them for deferred, the tile's list for culled and world, one for
 perbox, whose steps AOV counts every box's steps); at the world level a step in empty space reads only the world
-field, which the steps AOV cannot tell apart, so the figure is an upper bound there.
+field, which the steps AOV cannot tell apart, so the figure is an upper bound there (and at hybrid).
 
 Rows (``--rows`` picks some): the levels deferred (the naive union), culled, world, perbox in float fields, the
-same with half fields (``*_half``), and knob variants of the world and perbox levels. Writes JSON (default
+same with half fields (``*_half``), knob variants of the world and perbox levels, and ``hybrid`` /
+``hybrid_half`` (per box with the world field; left out where ``clsdf.accel`` has no such level). Writes JSON (default
 ``perf/results/scene_b.json``) and prints a table. Run with ``--worker TOOL`` (by the peers' Python, never by
 the user), it is the Mitsuba / Dr.Jit driver: it reads ``setup N W H`` / ``frame`` / ``dump PATH`` / ``quit``
 lines on stdin and answers one JSON line each.
@@ -94,6 +95,8 @@ ROWS: dict[str, tuple[str, str, dict]] = {
     "perbox_half": ("perbox", "half", {}),
     "world_r128": ("world", "float", {"world.resolution": 128}),
     "perbox_object": ("perbox", "float", {"trace_box.dispatch": "object"}),
+    "hybrid": ("hybrid", "float", {}),  # rows of levels the renderer lacks are left out of the default
+    "hybrid_half": ("hybrid", "half", {}),
 }
 QUICK_ROWS = ("deferred", "culled", "world", "perbox", "world_half", "perbox_half")
 # A clsdf row is checked against the numpy reference before timing (see the module docstring).
@@ -267,8 +270,8 @@ def samples_per_pixel(r, img: dict) -> tuple[float, bool]:
 
     hit = (img["depth"] > 0).reshape(r.height, r.width)
     per_step = img["steps"].reshape(r.height, r.width) + N_NORMAL * hit
-    if r.perbox is not None:
-        return float(per_step.mean()), False
+    if r.perbox is not None:  # hybrid: its world-field steps are in the steps AOV too
+        return float(per_step.mean()), r.world is not None
     return float((per_step * _mesh_objects_per_pixel(r)).mean()), r.world is not None
 
 
@@ -701,13 +704,13 @@ def main(argv: list[str] | None = None) -> int:
     if a.worker:  # in the peers' venv: nothing of clsdf but clsdf.atomic may be imported there
         worker(a.worker, a.peers)
         return 0
+    from clsdf import accel
     from clsdf.errors import UserError
 
+    known = tuple(k for k, v in ROWS.items() if v[0] in accel.LEVELS)
     try:
         ns = _parse_list(a.objects, "objects")
-        rows = (
-            _parse_list(a.rows, "rows", tuple(ROWS)) if a.rows else (QUICK_ROWS if a.quick else tuple(ROWS))
-        )
+        rows = _parse_list(a.rows, "rows", known) if a.rows else (QUICK_ROWS if a.quick else known)
         rounds = a.rounds if a.rounds is not None else (3 if a.quick else 7)
         if rounds < 1:
             raise BenchInputError(f"--rounds: {rounds}; expected at least 1")
