@@ -117,7 +117,7 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
         "    for (int i = 0; i < n_inst; ++i) {",
         "        const int id = inst[i].id;",
         "        if ((m[id >> 5] >> (id & 31)) & 1u) {",
-        "            VF di = instance_dist(p, inst + i, atlas, fdesc);",
+        "            VF di = instance_dist_below(p, inst + i, atlas, fdesc, d);",
         "            d = select(d, di, di < d);",
         "        }",
         "    }",

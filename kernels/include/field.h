@@ -130,7 +130,14 @@ inline VF field_trilinear(__global const FIELD_T *a, uint base, int nx, int ny, 
 }
 #endif
 
-inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p) {
+/* field_dist_below: field_dist times ``scale`` (an instance's), or, where every lane's box distance already
+ * puts that at or above ``bound`` (outside the box, e > 0, the field is at least e + margin), that lower bound
+ * without the sample. The comparison and the value returned are the same floats, so the value is never below
+ * the bound: with a union's running minimum as the bound the union is unchanged bit for bit (a value at or
+ * above the minimum never replaces it), and the 8 x PW corner loads of the objects that cannot win are
+ * skipped. */
+inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p,
+                           float scale, VF bound) {
     __global const FieldDesc *fd = desc + field;
     const float4 o = fd->origin, h = fd->hi;
     const int nx = fd->nx, ny = fd->ny, nz = fd->nz;
@@ -138,6 +145,9 @@ inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *de
     V3 q = v3(vclamp(p.x, o.x, h.x), vclamp(p.y, o.y, h.y), vclamp(p.z, o.z, h.z));
     V3 dq = v3_sub(p, q);
     VF e = v3_len(dq);
+    const VF lower = e + fd->margin; /* a lower bound of the field outside the box only (e > 0) */
+    const VF lower_s = lower * scale;
+    if (VALL((e > 0.0f) & (lower_s >= bound))) return lower_s;
     V3 g = v3_scalef(v3_addf(q, -o.x, -o.y, -o.z), h.w);
     VF s;
 #if PW == 1
@@ -145,8 +155,12 @@ inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *de
 #else
     s = field_trilinear(atlas, base, nx, ny, nz, g);
 #endif
-    VF outside = vmax(e + fd->margin, s - fd->slack - e);
-    return select(s, outside, e > 0.0f);
+    VF outside = vmax(lower, s - fd->slack - e);
+    return select(s, outside, e > 0.0f) * scale;
+}
+
+inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p) {
+    return field_dist_below(atlas, desc, field, p, 1.0f, VF_(INFINITY));
 }
 
 #endif

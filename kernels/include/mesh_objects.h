@@ -38,17 +38,25 @@ inline VF instance_dist(V3 p, __global const Instance *in, __global const FIELD_
     return field_dist(atlas, fdesc, in->field, instance_local(p, in)) * in->scale;
 }
 
+/* instance_dist for a union whose running minimum is ``bound`` (field.h field_dist_below): the same union,
+ * without sampling the instances that cannot lower it. */
+inline VF instance_dist_below(V3 p, __global const Instance *in, __global const FIELD_T *atlas,
+                              __global const FieldDesc *fdesc, VF bound) {
+    return field_dist_below(atlas, fdesc, in->field, instance_local(p, in), in->scale, bound);
+}
+
 inline VF mesh_union(V3 p, MESH_PARAMS) {
     VF d = VF_(MAXFLOAT);
-    for (int i = 0; i < n_inst; ++i) d = vmin(d, instance_dist(p, inst + i, atlas, fdesc));
+    for (int i = 0; i < n_inst; ++i) d = vmin(d, instance_dist_below(p, inst + i, atlas, fdesc, d));
     return d;
 }
 
-inline VF mesh_union_id(V3 p, VI *id, MESH_PARAMS) {
+/* ``bound``: the running minimum of the union this joins (the analytic objects'), for field_dist_below. */
+inline VF mesh_union_id(V3 p, VI *id, VF bound, MESH_PARAMS) {
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     for (int i = 0; i < n_inst; ++i) {
-        VF di = instance_dist(p, inst + i, atlas, fdesc);
+        VF di = instance_dist_below(p, inst + i, atlas, fdesc, vmin(d, bound));
         VI closer = di < d;
         d = select(d, di, closer);
         best = select(best, VI_(inst[i].id), closer);

@@ -37,7 +37,7 @@ inline VF scene_dist_id(V3 p, VI *id, SCENE_PARAMS) {
 #endif
 #if HAS_MESH
     VI mid;
-    VF dm = mesh_union_id(p, &mid, MESH_ARGS);
+    VF dm = mesh_union_id(p, &mid, d, MESH_ARGS);
     VI closer = dm < d;
     d = select(d, dm, closer);
     best = select(best, mid, closer);

@@ -48,7 +48,7 @@ inline VF scene_dist_id_listed(V3 p, VI *id, __global const obj_id_t *list, int 
 #endif
 #if HAS_MESH
         const int ii = obj_inst[oid];
-        if (ii >= 0) di = instance_dist(p, inst + ii, atlas, fdesc);
+        if (ii >= 0) di = instance_dist_below(p, inst + ii, atlas, fdesc, d);
 #endif
         VI closer = di < d;
         d = select(d, di, closer);
