@@ -10,12 +10,15 @@ with the peers' numpy reference (``tool_numpy.py``, with ``compare.py``'s tolera
 
 Variants, timed frame by frame in interleaved rounds (the order rotates every round): ``p16_builtins``
 (packet 16, CLSDF_BUILTINS=1), ``p16_portable`` (packet 16, CLSDF_BUILTINS=0), ``p8`` (packet 8, builtins
-as the device profile chooses), ``p8_builtins`` (forced on), ``p1`` (the GPU form), and ``drjit``: the peers'
+as the device profile chooses), ``p8_builtins`` (forced on), ``p1`` (the GPU form), all at ``accel.level``
+deferred (every object at every step, the peers' algorithm); ``p16_culled``: packet 16 at the renderer's
+default level, culled (8x8 tile lists: rays in tiles without objects stop after one step, so its steps are
+not the reference's and its check reads the step ratio, not equality); and ``drjit``: the peers'
 ``tool_drjit.py`` run unchanged in the peers' virtual environment (default ``/tmp/peers-venv``), in a
 subprocess that this process drives one frame at a time.
 
 Per variant: ``ms`` is the median over the timed rounds (clsdf: the trace kernel's time from OpenCL event
-timestamps, ``Frame.timings["trace"]``; Dr.Jit: the wall time of its frame, as the peers' bench measures it;
+timestamps, ``Frame.timings["trace"]``, plus ``tile_cull`` for p16_culled; Dr.Jit: the wall time of its frame, as the peers' bench measures it;
 ``wall_ms`` is clsdf's whole ``render(("depth", "steps"))`` call),
 ``mrays_per_s`` = pixels / ms, ``sdf_evals_per_s`` = (sum of the steps AOV + 6 per hit) / ms, and
 ``ratio_to_drjit``: the median over rounds of the variant's time over Dr.Jit's time in the same round.
@@ -44,14 +47,18 @@ DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
 DEFAULT_JSON = Path(__file__).resolve().parent / "results" / "trace_bench.json"
 LLVM = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
 
-# name -> (packet width, CLSDF_BUILTINS value or None for the device profile's own choice)
+# name -> (packet width, CLSDF_BUILTINS value or None for the device profile's own choice, accel.level).
+# The peers' algorithm evaluates every object at every step: accel.level deferred (the renderer's default,
+# culled, walks 8x8 tile lists and so takes other steps; it is the extra row p16_culled).
 VARIANTS = {
-    "p16_builtins": (16, "1"),
-    "p16_portable": (16, "0"),
-    "p8": (8, None),
-    "p8_builtins": (8, "1"),
-    "p1": (1, None),
+    "p16_builtins": (16, "1", "deferred"),
+    "p16_portable": (16, "0", "deferred"),
+    "p8": (8, None, "deferred"),
+    "p8_builtins": (8, "1", "deferred"),
+    "p1": (1, None, "deferred"),
+    "p16_culled": (16, None, "culled"),
 }
+TRACE_STAGES = ("tile_cull", "trace")  # what a variant's ms sums: the culled row's tile lists count too
 
 
 def _import_peers(peers: Path):
@@ -97,7 +104,7 @@ def scene_a(common):
     return scene(objs, camera=cam)
 
 
-def _settings(common, packet: int):
+def _settings(common, packet: int, level: str = "deferred"):
     import math
 
     from clsdf.settings import Settings
@@ -112,11 +119,12 @@ def _settings(common, packet: int):
             "trace.far": float(common.TMAX),
             "trace.normal": "central",
             "trace.packet": packet,
+            "accel.level": level,
         }
     )
 
 
-def make_renderer(common, packet: int, builtins: str | None):
+def make_renderer(common, packet: int, builtins: str | None, level: str = "deferred"):
     """A :class:`Renderer` for scene A at one packet width, with the peers' fixed normal step h."""
     from dataclasses import replace
 
@@ -135,7 +143,7 @@ def make_renderer(common, packet: int, builtins: str | None):
             os.environ.pop("CLSDF_BUILTINS", None)
         else:
             os.environ["CLSDF_BUILTINS"] = builtins
-        return _PeerNormals(scene_a(common), settings=_settings(common, packet))  # programs build here
+        return _PeerNormals(scene_a(common), settings=_settings(common, packet, level))  # programs build
     finally:
         if old is None:
             os.environ.pop("CLSDF_BUILTINS", None)
@@ -279,15 +287,16 @@ def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
         "variants": {},
     }
     runners: dict = {}
-    for name, (packet, builtins) in VARIANTS.items():
+    for name, (packet, builtins, level) in VARIANTS.items():
         t0 = time.perf_counter()
-        r = make_renderer(common, packet, builtins)
+        r = make_renderer(common, packet, builtins, level)
         f = r.render(("depth", "normal", "steps"))
         img = frame_arrays(f)
         runners[name] = r
         res["variants"][name] = {
             "packet": packet,
             "builtins": r.features.clsdf_builtins,
+            "accel_level": level,
             "build_and_first_s": time.perf_counter() - t0,
             "hits": int((img["depth"] > 0).sum()),
             "evals": evals_of(img),
@@ -326,7 +335,7 @@ def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
                 t0 = time.perf_counter()
                 f = runners[name].render(aovs)
                 wall = 1e3 * (time.perf_counter() - t0)
-                ms = float(f.timings["trace"])
+                ms = float(sum(f.timings.get(k, 0.0) for k in TRACE_STAGES))
             if rnd >= warmup:
                 times[name].append(ms)
                 walls[name].append(wall)
