@@ -276,14 +276,14 @@ def test_key_packing(device, key64, id_bits):
 
 
 @pytest.mark.oclgrind
-@pytest.mark.parametrize("packet", [1, 16])
-def test_oclgrind_clean(capfd, packet):
+@pytest.mark.parametrize("packet,level", [(1, "perbox"), (16, "perbox"), (1, "hybrid"), (16, "hybrid")])
+def test_oclgrind_clean(capfd, packet, level):
     """Every per-box kernel on a 5x3 room frame with invalid-access and data-race checks (the default ones:
     the uninitialized-value plugin crashes on several kernels, conftest.py)."""
     from tests.conftest import assert_oclgrind_clean, oclgrind_device
 
     dev = oclgrind_device(packet)
-    st = Settings.build(overrides={"accel.level": "perbox"})
+    st = Settings.build(overrides={"accel.level": level})
     r = Renderer(Scene.load(REPO / "scenes" / "room.toml"), device=dev, settings=st, width=5, height=3)
     f = r.render(GBUF)
     dev.queue.finish()

@@ -342,11 +342,12 @@ def test_mixed_scene_after_moves_lossless(device):
 @pytest.mark.oclgrind
 @pytest.mark.parametrize("packet", [1, 16])
 def test_oclgrind_clean(capfd, packet):
-    """world_update (full build, a move, invalidation) and the world trace on a tiny frame."""
+    """world_update (full build, a move, invalidation), the world trace and the shadows that step on the
+    world field, and an analytic move through the transform table, on a tiny frame."""
     from tests.conftest import assert_oclgrind_clean, oclgrind_device
 
     dev = oclgrind_device(packet)
-    sc = random_scene(0, 3, 9, 3)
+    sc = random_scene(0, 3, 9, 3, lights=[{"position": [0.0, 3.0, 0.0], "intensity": 1.0}])
     r = Renderer(
         sc,
         device=dev,
@@ -358,7 +359,8 @@ def test_oclgrind_clean(capfd, packet):
     )
     r.render(GBUF)
     r.set_transform(1, position=[0.5, 0.0, -3.0])
-    f = r.render(GBUF)
+    f = r.render(("color", *GBUF))
+    assert r.dynamic == ((1,) if r.scene.objects[1].shape is not None else ())
     dev.queue.finish()
     assert_oclgrind_clean(capfd.readouterr().err)
-    assert np.any(f.aovs["depth"] > 0)
+    assert np.any(f.aovs["depth"] > 0) and np.all(np.isfinite(f.color))
