@@ -24,9 +24,10 @@ unique fields are in the field cache; baking them first takes longer). Otherwise
 
 JSON (default ``perf/results/scaling.json``): the device, the size, rows ``{mode, objects, unique, ms,
 frame_ms, stages}``, and ``crossings``: for each sweep, pass (``ms``, ``frame_ms``) and pair of modes, the N
-from which the second beats the first (interpolated linearly between the two rows around the sign change;
-the first N if it wins there already; null if never in the range); a PNG beside it where matplotlib is
-installed.
+from which the second stays faster than the first (interpolated linearly between the two rows around the
+last sign change; the first N if it wins at every N; null if it loses at the largest N); a PNG beside it
+where matplotlib is installed. ``--plot-only`` recomputes the crossings of an existing JSON, redraws the PNG
+and reprints the tables.
 """
 
 from __future__ import annotations
@@ -61,18 +62,22 @@ def _ms(timings: dict) -> tuple[float, float]:
 
 
 def crossing(rows: list[dict], a: str, b: str, key: str = "ms") -> float | None:
-    """The object count where mode ``b`` becomes faster than mode ``a`` on ``key`` (interpolated), or None.
+    """The object count from which mode ``b`` stays faster than mode ``a`` on ``key``, or None.
 
-    Only the N that both modes ran count; ``rows`` is one sweep (instanced or unique)."""
+    Interpolated linearly between the two rows around the last sign change (a noisy win at small N that is
+    lost again later does not count); the first N if ``b`` wins at every N; None if ``b`` loses at the
+    largest N. Only the N that both modes ran count; ``rows`` is one sweep (instanced or unique)."""
     ms = {(r["mode"], r["objects"]): r[key] for r in rows}
     ns = sorted({r["objects"] for r in rows if (a, r["objects"]) in ms and (b, r["objects"]) in ms})
     diff = [ms[(b, n)] - ms[(a, n)] for n in ns]
-    if diff and diff[0] <= 0:
+    if not diff or diff[-1] > 0:
+        return None
+    i = len(diff) - 1
+    while i > 0 and diff[i - 1] <= 0:
+        i -= 1
+    if i == 0:
         return float(ns[0])
-    for i in range(1, len(ns)):
-        if diff[i] <= 0 < diff[i - 1]:
-            return float(ns[i - 1] + (ns[i] - ns[i - 1]) * diff[i - 1] / (diff[i - 1] - diff[i]))
-    return None
+    return float(ns[i - 1] + (ns[i] - ns[i - 1]) * diff[i - 1] / (diff[i - 1] - diff[i]))
 
 
 def crossings(rows: list[dict], modes: tuple[str, ...]) -> dict:
@@ -211,6 +216,9 @@ def _plot(result: dict, path: Path) -> None:
                     ax.plot(*zip(*pts, strict=True), marker="o", label=m)
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ns = sorted({r["objects"] for r in result["rows"] if r["unique"] == uniq})
+            ax.set_xticks(ns, [str(n) for n in ns])  # the N run, not log decades
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
             ax.set_xlabel(f"objects ({name})")
             ax.set_ylabel(f"ms, {what}")
             ax.legend(fontsize=7)
@@ -245,7 +253,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--modes", help=f"comma-separated subset of {', '.join(MODES)} (default: {','.join(DEFAULT_MODES)})"
     )
+    ap.add_argument("--plot-only", action="store_true", help="redo crossings, plot and tables of --json")
     a = ap.parse_args(argv)
+    out = Path(a.json)
+    if a.plot_only:
+        try:
+            result = json.loads(out.read_text())
+        except (OSError, ValueError) as e:
+            ap.error(f"--plot-only: cannot read {out}: {e}")
+        modes = tuple(dict.fromkeys(r["mode"] for r in result["rows"]))
+        result["crossings"] = crossings(result["rows"], modes)
+        _write(result, out)
+        _report(result, out)
+        return 0
     if a.quick:
         ns, uns, (w, h), frames = (20, 100, 500), (20, 60), (160, 90), 2
     else:
@@ -267,18 +287,26 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         ap.error(f"--modes {bad[0]}: unknown mode; expected one of: {', '.join(known)}")
     result = run(ns, uns, w, h, a.frames or frames, modes)
-    out = Path(a.json)
+    _write(result, out)
+    _report(result, out)
+    return 0
+
+
+def _write(result: dict, out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(json.dumps(result, indent=1))
     tmp.replace(out)
+
+
+def _report(result: dict, out: Path) -> None:
+    """The PNG beside ``out``, the tables and the crossings on stdout."""
     _plot(result, out.with_suffix(".png"))
     print(markdown(result))
     for sweep_name, by_key in result["crossings"].items():
         for key, pairs in by_key.items():
             print(f"{sweep_name} {key}: " + ", ".join(f"{p} from N = {v}" for p, v in pairs.items()))
     print(f"wrote {out}")
-    return 0
 
 
 if __name__ == "__main__":
