@@ -57,6 +57,9 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
     VF best_r = VF_(MAXFLOAT);
     VI best_id = VI_(ID_NONE);
     VI id = VI_(ID_NONE);
+#if WORLD_FIELD
+    VF last_d = VF_(MAXFLOAT); /* each lane's distance a step ago (the world-field gate below) */
+#endif
     V3 g = v3s(0.0f, 0.0f, 0.0f);
     VF h = VF_(0.0f);
 #if RELAX
@@ -77,9 +80,16 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         VF d = VF_(MAXFLOAT);
 #if WORLD_FIELD
         /* The packet steps on the world field only when every live lane can: once the scene is evaluated for
-         * one lane, its exact distance (a larger bound) is the better step for all of them. */
-        VF wv = WORLD_SAMPLE(p);
-        VI wl = marching & (wv >= w_switch);
+         * one lane, its exact distance (a larger bound) is the better step for all of them. The field is read
+         * only while every live lane was at least the switch distance from the scene a step ago: elsewhere the
+         * lanes rarely agree, and 16 grid reads a step cost the PoCL tracer more than the steps they saved
+         * (perf/README.md, ladder: the world level's trace 1.8x the undersampled level's). */
+        VF wv = VF_(0.0f);
+        VI wl = VI_(0);
+        if (VALL(!(marching | sampling) | (last_d >= w_switch))) {
+            wv = WORLD_SAMPLE(p);
+            wl = marching & (wv >= w_switch);
+        }
         const int need_exact = VANY((marching | sampling) & !wl);
         if (need_exact) wl = VI_(0);
         if (need_exact) {
@@ -94,6 +104,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 #if WORLD_FIELD
         }
         d = select(d, wv, wl);
+        last_d = select(last_d, d, marching);
 #endif
 
         /* Normal samples. */
