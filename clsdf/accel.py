@@ -67,6 +67,22 @@ def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarra
     return centers, axes, halves
 
 
+LIST_BUDGET = 16 << 20  # bytes of tile lists that tile_cull.max = 0 may take
+
+
+def auto_tile_max(n_objects: int, width: int, height: int, id_bits: int) -> int:
+    """``tile_cull.max = 0``: room for every object in every tile's list (no tile ever falls back to walking
+    all objects), unless that takes more than LIST_BUDGET; then as many as fit, at least 64. A tile that
+    overflowed walked all objects: family scene at N = 1000, 320x180, the culled trace took 577 ms with
+    lists of 64 and 166 ms with lists of 1000."""
+    tiles = ((width + 7) // 8) * ((height + 7) // 8)
+    per = max(1, LIST_BUDGET // (tiles * (id_bits // 8)))
+    cap = (
+        255 if id_bits == 8 else 65534
+    )  # as TileCull allows (the count is uint16, its overflow value reserved)
+    return max(1, min(n_objects, cap, max(64, per)))
+
+
 class Culling:
     """The tile_cull stage of one renderer: bounds and the object-to-instance map uploaded once."""
 
@@ -86,7 +102,10 @@ class Culling:
         self.bounds = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=self.bounds_host)
         self.obj_inst = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
         # A list never holds more than every object: no larger stride is ever needed (and 8-bit IDs fit).
-        self.stage = TileCull(ctx, renderer.features, max(1, min(int(tile_max), len(sc.objects))))
+        n = len(sc.objects)
+        if int(tile_max) == 0:
+            tile_max = auto_tile_max(n, renderer.width, renderer.height, renderer.features.id_bits)
+        self.stage = TileCull(ctx, renderer.features, max(1, min(int(tile_max), n)))
 
     def add_passes(self, g, w: int, h: int) -> tuple[str, ...]:
         """Declare the tile lists and the pass that writes them; returns what trace must read."""

@@ -86,7 +86,13 @@ SPEC: dict[str, Knob] = {
         doc="perbox: one launch over all (object, tile) pairs, or one per object",
     ),
     "tile_cull.max": Knob(
-        int, 64, 1, 65534, "object IDs per tile list; a fuller tile walks all objects", lossy=False
+        int,
+        0,
+        0,
+        65534,
+        "object IDs per tile list (0: every object, while the lists take at most 16 MiB); a fuller tile "
+        "walks all objects",
+        lossy=False,
     ),
     # Deferred effects (issue 4): distances in scene units, offsets in pixel footprints at the hit's distance.
     "shadow.enabled": Knob(

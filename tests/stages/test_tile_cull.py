@@ -342,3 +342,25 @@ def test_cli_accel(tmp_path, capsys):
     out = tmp_path / "culled.png"
     assert main(["render", room, "--accel", "culled", "-o", str(out), "--width", "16", "--height", "9"]) == 0
     assert out.stat().st_size > 0
+
+
+def test_auto_tile_max_fits_every_object_within_the_budget():
+    from clsdf.accel import LIST_BUDGET, auto_tile_max
+
+    assert auto_tile_max(20, 640, 360, 8) == 20  # small scenes: lists as long as the scene, no more
+    assert auto_tile_max(1000, 320, 180, 16) == 1000  # 900 tiles x 1000 x 2 bytes fit in 16 MiB
+    big = auto_tile_max(5000, 3840, 2160, 16)  # 129 600 tiles: the budget binds
+    assert 64 <= big < 5000 and big * 129600 * 2 <= LIST_BUDGET
+    assert auto_tile_max(300, 64, 64, 8) == 255  # 8-bit IDs: the list length's own limit
+
+
+def test_default_lists_never_overflow_a_crowded_tile(device):
+    """tile_cull.max = 0 (the default): 100 objects and a floor, lists long enough for all 101."""
+    from clsdf.accel import object_boxes
+
+    sc = random_scene(3, 100, 16, 8)
+    r = Renderer(sc, device=device, width=16, height=8)
+    assert r.culling.stage.tile_max == 101
+    r.render(("depth",))
+    count, _ = run_tile_cull(device, r._cam, 2.0, *object_boxes(r.scene, None, r.cam_origin), tile_max=101)
+    assert np.all(count != TILE_OVERFLOW) and count.max() > 64  # 64, the old default, would have overflowed
