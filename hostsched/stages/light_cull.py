@@ -23,7 +23,9 @@ from hostsched.program import CACHE, build
 from hostsched.stages.common import f4, grid2d
 
 CULL_CELL = 4
-LIST_MAX = 15
+# 63 IDs a cell (64 bytes with the count): with 15, crowded cells overflowed into every object; family scene at
+# N = 200, 320x180, shadow 148-181 ms with 15, 140 with 31, 60 with 63 (same sessions, noisy machine).
+LIST_MAX = 63
 LIST_STRIDE = LIST_MAX + 1
 LIST_ALL = 255
 #: Bounds of unbounded objects (planes, infinite repetition): finite, so the slab test needs no inf cases.

@@ -37,7 +37,7 @@ def _spread(n=14):
     return objs
 
 
-def _clump(n=24):
+def _clump(n=LIST_MAX + 9):
     # More objects near every cell than a list holds: lists overflow and fall back to every object.
     return [PLANE] + [
         {
