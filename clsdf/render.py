@@ -192,7 +192,7 @@ class Renderer:
             self.features = self.features.with_(world_field=1)
         # Two origins (kernels/include/scene_eval.h): the camera's position, which every camera-relative host
         # table is relative to, and the anchor, the origin of the generated literals and the mesh instances
-        # (scene space). The anchor moves only when the camera has gone too far from it (_reanchor), so a
+        # (scene space). The anchor moves only when the camera has gone too far from it (reanchor_limit), so a
         # camera move is a new kernel argument, not a rebuild.
         self.cam_origin = np.asarray(scene.camera.position, np.float64)
         self.anchor = self.cam_origin.copy()

@@ -240,7 +240,7 @@ class World:
         """The scene as it is now: world AABBs ``lo, hi`` (n, 3) float64, ``poses`` (n, k) float64 (anything
         that changes when an object moves: position, rotation, scale), the anchor (3,) float64 (the origin of the
         generated literals and of the instances: scene space).
-        Queues what changed; a new ``generated`` rebuilds the program (analytic poses are literals in it)."""
+        Queues what changed; a new ``generated`` rebuilds the program (analytic poses that have never moved are literals in it)."""
         lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
         poses, cam = np.asarray(poses, np.float64), np.asarray(anchor, np.float64)
         if generated is not None and generated != self.generated:

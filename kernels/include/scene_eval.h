@@ -9,7 +9,8 @@
  * the mesh instances are in scene space, relative to the renderer's anchor (a recent camera position, in
  * float64 on the host). scene_eye, the camera's position in scene space, turns one into the other at every
  * entry to the scene (SCENE_AT), so a camera move is a new kernel argument, not new code. The host keeps
- * |scene_eye| below the scene's size (trace.reanchor), which bounds the rounding of that addition.
+ * |scene_eye| below the larger of the scene's extent and the camera's distance to it (trace.reanchor,
+ * Renderer.reanchor_limit), which bounds the rounding of that addition by the rounding the points carry.
  *
  * Needs: HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS.
  */
