@@ -31,10 +31,14 @@
 #error "light_cull needs 8-bit object IDs (more than 255 objects disable culling)"
 #endif
 
+/* The arithmetic below avoids OpenCL built-ins (fmin, fmax, fabs, length, distance, normalize: out-of-line
+ * calls on the PoCL 3.0 wheel) for scalar_math.h's inline forms: the cell-object loop is the whole kernel. */
+
 /* Distance from point p to the box [lo, hi] (0 inside). */
 inline float box_point_dist(float3 p, float3 lo, float3 hi) {
-    float3 q = fmax(fmax(lo - p, p - hi), (float3)(0.0f));
-    return length(q);
+    const float3 a = lo - p, b = p - hi;
+    const float3 q = (float3)(s_max(s_max(a.x, b.x), 0.0f), s_max(s_max(a.y, b.y), 0.0f), s_max(s_max(a.z, b.z), 0.0f));
+    return s_sqrt(s_dot(q, q));
 }
 
 /* Whether the segment a -> b meets the box [lo - r, hi + r] (slab test). */
@@ -44,13 +48,13 @@ inline int segment_meets_box(float3 a, float3 b, float3 lo, float3 hi, float r) 
     float av[3] = {a.x, a.y, a.z}, dv[3] = {d.x, d.y, d.z};
     float lv[3] = {lo.x - r, lo.y - r, lo.z - r}, hv[3] = {hi.x + r, hi.y + r, hi.z + r};
     for (int k = 0; k < 3; ++k) {
-        if (fabs(dv[k]) < 1e-20f) {
+        if (s_abs(dv[k]) < 1e-20f) {
             if (av[k] < lv[k] || av[k] > hv[k]) return 0;
         } else {
             float inv = 1.0f / dv[k];
             float u0 = (lv[k] - av[k]) * inv, u1 = (hv[k] - av[k]) * inv;
-            t0 = fmax(t0, fmin(u0, u1));
-            t1 = fmin(t1, fmax(u0, u1));
+            t0 = s_max(t0, s_min(u0, u1));
+            t1 = s_min(t1, s_max(u0, u1));
         }
     }
     return t0 <= t1;
@@ -60,8 +64,8 @@ inline int segment_meets_box(float3 a, float3 b, float3 lo, float3 hi, float r) 
 inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
     float sx = ((float)x + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
     float sy = 1.0f - ((float)y + 0.5f + jit.y) * (2.0f / (float)height);
-    return normalize((float3)(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                              fwd.z + sx * right.z + sy * up.z));
+    return s_norm((float3)(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                           fwd.z + sx * right.z + sy * up.z));
 }
 
 /* sh: x shadow start offset per unit t, y largest per-object bias, z shadow margin per unit length.
@@ -79,8 +83,8 @@ __kernel void light_cull(int width, int height, int cells_w, int cells_h, float4
         for (int x = x0; x < x1; ++x) {
             float t = depth[y * width + x];
             if (t >= 0.0f) {
-                tmin = fmin(tmin, t);
-                tmax = fmax(tmax, t);
+                tmin = s_min(tmin, t);
+                tmax = s_max(tmax, t);
             }
         }
     const size_t cell = (size_t)cy * cells_w + cx;
@@ -92,12 +96,15 @@ __kernel void light_cull(int width, int height, int cells_w, int cells_h, float4
     }
     const float3 c = pixel_ray(x0, y0, width, height, right, up, fwd, jit) +
                      pixel_ray(x1 - 1, y1 - 1, width, height, right, up, fwd, jit);
-    const float3 centre = normalize(c) * (0.5f * (tmin + tmax));
+    const float3 centre = s_norm(c) * (0.5f * (tmin + tmax));
     float rad = 0.0f;
     for (int y = y0; y < y1; ++y)
         for (int x = x0; x < x1; ++x) {
             float t = depth[y * width + x];
-            if (t >= 0.0f) rad = fmax(rad, distance(pixel_ray(x, y, width, height, right, up, fwd, jit) * t, centre));
+            if (t >= 0.0f) {
+                const float3 dp = pixel_ray(x, y, width, height, right, up, fwd, jit) * t - centre;
+                rad = s_max(rad, s_sqrt(s_dot(dp, dp)));
+            }
         }
     /* Rounding: the effect kernels rebuild the points in their own (packet) arithmetic. */
     rad += 1e-5f * tmax + 1e-6f;
@@ -105,7 +112,8 @@ __kernel void light_cull(int width, int height, int cells_w, int cells_h, float4
     for (int j = 0; j < n_lights; ++j) {
         const float3 L = lights[j].xyz;
         const float reach = rad + sh.x * tmax + sh.y;
-        const float margin = sh.z * (distance(L, centre) + reach);
+        const float3 lc = L - centre;
+        const float margin = sh.z * (s_sqrt(s_dot(lc, lc)) + reach);
         __global uchar *list = shadow_lists + ((size_t)j * n_cells + cell) * LIST_STRIDE;
         int n = 0;
         for (int i = 0; i < n_obj; ++i) {

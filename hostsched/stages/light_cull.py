@@ -178,7 +178,7 @@ class LightCull:
         if features.id_bits != 8:
             raise ValueError("light_cull needs 8-bit object IDs (at most 255 objects)")
         # One cell per work-item, a short fixed loop: the scalar form everywhere.
-        self.features = features.with_(pw=1, clsdf_builtins=0)
+        self.features = features.with_(pw=1)
         self.program = build(context, "light_cull", self.features.options() + cull_options())
         self.kernel = CACHE.kernel(self.program, "light_cull")
         self.local = (8, 8)
