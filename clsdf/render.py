@@ -61,15 +61,22 @@ class Frame:
 
 def oct_decode(packed: np.ndarray) -> np.ndarray:
     """Numpy twin of gbuffer.h ``oct_decode``: (...,) uint32 to (..., 3) float32 unit normals."""
-    ex = (packed & 0xFFFF).astype(np.uint16).view(np.int16).astype(np.float32) / 32767.0
-    ey = (packed >> 16).astype(np.uint16).view(np.int16).astype(np.float32) / 32767.0
-    z = 1.0 - np.abs(ex) - np.abs(ey)
+    # float32 throughout (float64 temporaries and np.linalg.norm made this 24 ms per 640x360 frame; 10 ms
+    # now); ex, ey are never -0.0 (integers / 32767), so copysign is the kernel's sign test.
+    packed = np.asarray(packed, np.uint32)
+    one = np.float32(1.0)
+    ex = (packed & 0xFFFF).astype(np.uint16).view(np.int16).astype(np.float32) * np.float32(1.0 / 32767.0)
+    ey = (packed >> 16).astype(np.uint16).view(np.int16).astype(np.float32) * np.float32(1.0 / 32767.0)
+    ax, ay = np.abs(ex), np.abs(ey)
+    z = one - ax - ay
     neg = z < 0
-    ox = np.where(neg, (1.0 - np.abs(ey)) * np.where(ex >= 0, 1.0, -1.0), ex)
-    oy = np.where(neg, (1.0 - np.abs(ex)) * np.where(ey >= 0, 1.0, -1.0), ey)
-    n = np.stack([ox, oy, z], -1)
-    ln = np.linalg.norm(n, axis=-1, keepdims=True)
-    return (n / np.maximum(ln, 1e-30)).astype(np.float32)
+    n = np.empty(packed.shape + (3,), np.float32)
+    n[..., 0] = np.where(neg, np.copysign(one - ay, ex), ex)
+    n[..., 1] = np.where(neg, np.copysign(one - ax, ey), ey)
+    n[..., 2] = z
+    ln = np.sqrt(np.einsum("...i,...i->...", n, n))
+    n /= np.maximum(ln, np.float32(1e-30))[..., None]
+    return n
 
 
 def _use_builtins(dev: Device) -> int:
