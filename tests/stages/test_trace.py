@@ -178,3 +178,32 @@ def test_relaxation_same_surface(device):
     both = (a >= 0) & (b >= 0)
     assert both.sum() >= 0.98 * (a >= 0).sum()
     assert np.median(np.abs(a[both] - b[both]) / a[both]) < 1e-3
+
+
+def test_host_oct_decode_matches_a_float64_decode():
+    """clsdf.render.oct_decode (float32) against the octahedral decode in float64, every sign pattern."""
+    from clsdf.render import oct_decode
+
+    rng = np.random.default_rng(5)
+    q = rng.integers(-32767, 32768, (4000, 2))
+    q[:8] = [
+        [0, 0],
+        [32767, 0],
+        [-32767, 0],
+        [0, 32767],
+        [0, -32767],
+        [32767, 32767],
+        [-32767, -32767],
+        [1, -1],
+    ]
+    packed = ((q[:, 0] & 0xFFFF) | ((q[:, 1] & 0xFFFF) << 16)).astype(np.uint32)
+    ex, ey = q[:, 0] / 32767.0, q[:, 1] / 32767.0
+    z = 1.0 - np.abs(ex) - np.abs(ey)
+    sx, sy = np.where(ex >= 0, 1.0, -1.0), np.where(ey >= 0, 1.0, -1.0)
+    x = np.where(z < 0, (1.0 - np.abs(ey)) * sx, ex)
+    y = np.where(z < 0, (1.0 - np.abs(ex)) * sy, ey)
+    want = np.stack([x, y, z], -1)
+    want /= np.linalg.norm(want, axis=-1, keepdims=True)
+    got = oct_decode(packed)
+    assert got.dtype == np.float32 and got.shape == (4000, 3)
+    np.testing.assert_allclose(got, want, atol=3e-7)
