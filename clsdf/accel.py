@@ -67,6 +67,15 @@ def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarra
     return centers, axes, halves
 
 
+def object_instances(scene) -> np.ndarray:
+    """(max(n, 1),) int32: each object's mesh instance record, -1 for analytic objects (instance records are
+    appended in object order: render.py)."""
+    inst = np.full(max(1, len(scene.objects)), -1, np.int32)
+    mesh = [i for i, o in enumerate(scene.objects) if o.mesh is not None]
+    inst[mesh] = np.arange(len(mesh), dtype=np.int32)
+    return inst
+
+
 LIST_BUDGET = 16 << 20  # bytes of tile lists that tile_cull.max = 0 may take
 
 
@@ -92,12 +101,7 @@ class Culling:
         sc = renderer.scene
         fields = getattr(renderer, "fields", None)
         self.bounds_host = bounds_table(*object_boxes(sc, fields, renderer.cam_origin))
-        inst = np.full(max(1, len(sc.objects)), -1, np.int32)
-        k = 0
-        for i, o in enumerate(sc.objects):  # instance records are appended in object order (render.py)
-            if o.mesh is not None:
-                inst[i] = k
-                k += 1
+        inst = object_instances(sc)
         mf = cl.mem_flags
         self.bounds = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=self.bounds_host)
         self.obj_inst = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
@@ -236,12 +240,7 @@ class WorldLevel:
         b = scene_bounds(sc, fields)
         lo, hi = b if b is not None else (np.full(3, -1.0), np.full(3, 1.0))
         grid = WorldGrid.over(lo, hi, int(s["world.resolution"]))
-        inst = np.full(max(1, len(sc.objects)), -1, np.int32)
-        k = 0
-        for i, o in enumerate(sc.objects):  # instance records are appended in object order (render.py)
-            if o.mesh is not None:
-                inst[i] = k
-                k += 1
+        inst = object_instances(sc)
         self.world = World(
             renderer.device.context,
             renderer.features,

@@ -130,20 +130,10 @@ def parse_keys(ctx: Ctx, v: Any, p: tuple, camera: bool) -> tuple[Key, ...]:
 
 # -- rotations -------------------------------------------------------------------------------------------
 def euler_matrix(deg_xyz) -> np.ndarray:
-    """(3, 3) float64 ``Rz @ Ry @ Rx``: the scene files' convention (clsdf.codegen.rotation_matrix)."""
-    ax, ay, az = (math.radians(float(a)) for a in deg_xyz)
-    cx, sx, cy, sy, cz, sz = (
-        math.cos(ax),
-        math.sin(ax),
-        math.cos(ay),
-        math.sin(ay),
-        math.cos(az),
-        math.sin(az),
-    )
-    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return rz @ ry @ rx
+    """(3, 3) float64 ``Rz @ Ry @ Rx``: the scene files' convention, clsdf.codegen.rotation_matrix itself."""
+    from .codegen import rotation_matrix  # codegen imports scene, which imports this module
+
+    return rotation_matrix(deg_xyz)
 
 
 def matrix_euler(r: np.ndarray) -> tuple[float, float, float]:

@@ -14,7 +14,7 @@ import pyopencl as cl
 from hostsched.stages.tile_cull import bounds_table
 from hostsched.stages.trace_box import TraceBox, environment
 
-from .accel import object_boxes
+from .accel import object_boxes, object_instances
 
 
 class PerBoxLevel:
@@ -27,12 +27,7 @@ class PerBoxLevel:
         self.env_fraction = env_fraction
         self.bounds = bounds_table(*object_boxes(sc, getattr(renderer, "fields", None), renderer.cam_origin))
         self.analytic = np.array([o.shape is not None for o in sc.objects] or [False], bool)
-        inst = np.full(max(1, len(sc.objects)), -1, np.int32)
-        k = 0
-        for i, o in enumerate(sc.objects):  # instance records are appended in object order (render.py)
-            if o.mesh is not None:
-                inst[i] = k
-                k += 1
+        inst = object_instances(sc)
         mf = cl.mem_flags
         self.obj_inst = cl.Buffer(renderer.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
         key64 = bool(renderer.device.profile.int64_atomics)

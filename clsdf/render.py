@@ -220,14 +220,7 @@ class Renderer:
         self.profiler = Profiler(enabled=profile)
         self.pool = BufferPool(ctx)
         self._upload_tables()
-        self.culling = (
-            accel.Culling(self, int(self.settings["tile_cull.max"]))
-            if self.accel_level in accel.CULLED
-            else None
-        )
-        self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
-        self.perbox = self._perbox() if self.accel_level in accel.PERBOX else None
-        self._init_effects()
+        self._init_levels()
         self._init_motion()
         self.world = accel.WorldLevel(self) if self.accel_level in accel.WORLD else None
 
@@ -342,6 +335,17 @@ class Renderer:
         self._mesh_host = inst
         ibuf = cl.Buffer(self.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
         self.scene_args = [*self._atlas_args, ibuf, np.int32(len(recs))]
+
+    def _init_levels(self) -> None:
+        """The accel level's objects and the effects, from the scene as it is (construction and every move)."""
+        self.culling = (
+            accel.Culling(self, int(self.settings["tile_cull.max"]))
+            if self.accel_level in accel.CULLED
+            else None
+        )
+        self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
+        self.perbox = self._perbox() if self.accel_level in accel.PERBOX else None
+        self._init_effects()
 
     def _init_effects(self) -> None:
         """Shadow, AO, SSS thickness, their upsampling and light culling (hostsched/stages/effects.py)."""
@@ -463,14 +467,7 @@ class Renderer:
             self.generated = generated
             self.trace = Trace(ctx, self.features, self.generated) if self._uses_trace else None
         self._upload_tables()
-        self.culling = (
-            accel.Culling(self, int(self.settings["tile_cull.max"]))
-            if self.accel_level in accel.CULLED
-            else None
-        )
-        self.naive = accel.NaiveLevel(self) if self.accel_level == "naive" else None
-        self.perbox = self._perbox() if self.accel_level in accel.PERBOX else None
-        self._init_effects()
+        self._init_levels()
         if getattr(self, "world", None) is not None:
             self.world.sync()
 
