@@ -374,6 +374,7 @@ class Renderer:
             bounds=bounds_table(bounds, self.cam_origin),
             obj_bias=bias[: max(1, n)],
             obj_sss=sss,
+            obj_inst=accel.object_instances(sc),
         )
         cfg = effect_config(self.settings, len(sc.lights), bool(self.features.has_sss))
         self.effects = Effects(

@@ -119,6 +119,9 @@ SPEC: dict[str, Knob] = {
     "upsample.normal_power": Knob(int, 8, 0, 64, "bilateral: exponent of the normal agreement"),
     "sss.max_thickness": Knob(float, 4.0, 1e-6, 1e9, "SSS thickness saturates here (scene units)"),
     "sss.max_steps": Knob(int, 32, 1, 10000, "steps of the SSS thickness march"),
+    "sss.cull": Knob(
+        int, 1, 0, 1, "per-packet object lists for the SSS thickness march (lossless)", lossy=False
+    ),
     "light_cull.enabled": Knob(
         int, 1, 0, 1, "per-cell object lists for shadow and AO (lossless)", lossy=False
     ),

@@ -51,12 +51,14 @@ class EffectTables:
     bounds : (n_objects, 2, 4) float32 camera-relative object bounds (light_cull.bounds_table)
     obj_bias : (n_objects,) float32 start bias per object, scene units (the hook for mesh field cell sizes)
     obj_sss : (n_objects,) uint8, 1 where the object's material has sss
+    obj_inst : (n_objects,) int32 mesh instance record of each object, -1 for analytic ones
     """
 
     lights: np.ndarray
     bounds: np.ndarray
     obj_bias: np.ndarray
     obj_sss: np.ndarray
+    obj_inst: np.ndarray
 
 
 def effect_config(settings: Mapping[str, object], n_lights: int, has_sss: bool) -> EffectConfig:
@@ -81,7 +83,11 @@ def effect_config(settings: Mapping[str, object], n_lights: int, has_sss: bool) 
         )
     th = None
     if has_sss:
-        th = ThicknessParams(max_thickness=float(s["sss.max_thickness"]), max_steps=int(s["sss.max_steps"]))
+        th = ThicknessParams(
+            max_thickness=float(s["sss.max_thickness"]),
+            max_steps=int(s["sss.max_steps"]),
+            cull=bool(int(s["sss.cull"])),
+        )
     up = UpsampleParams(
         method=str(s["upsample.method"]),
         depth_sigma=float(s["upsample.depth_sigma"]),
@@ -143,6 +149,7 @@ class Effects:
         self.bias_max = float(np.max(tables.obj_bias)) if n_obj else 0.0
         self.obj_sss = upload(np.asarray(tables.obj_sss, np.uint8) if n_obj else np.zeros(1, np.uint8))
         self.bounds = upload(np.asarray(tables.bounds, np.float32))
+        self.obj_inst = upload(np.asarray(tables.obj_inst, np.int32).reshape(-1))
         self.n_obj = n_obj
         self.light_pos = np.asarray(tables.lights, np.float64).reshape(-1, 3)
         lp = np.zeros((max(1, n_lights), 4), np.float32)
@@ -347,6 +354,8 @@ class Effects:
             gb,
             self.obj_sss,
             self.obj_bias,
+            self.bounds,
+            self.obj_inst,
             ctx.buffer("thickness"),
             scene_args,
             wait_for=ctx.wait_for,

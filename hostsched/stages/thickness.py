@@ -28,6 +28,7 @@ class ThicknessParams:
     max_thickness: float = 4.0
     max_steps: int = 32
     offset: float = 1.0
+    cull: bool = True  # per-packet object lists (lossless: kernels/thickness.cl)
 
 
 class Thickness:
@@ -49,11 +50,15 @@ class Thickness:
         gb: dict,
         obj_sss: cl.Buffer,
         obj_bias: cl.Buffer,
+        obox: cl.Buffer,
+        obj_inst: cl.Buffer,
         out: cl.Buffer,
         scene_args: list,
         wait_for=None,
     ) -> cl.Event:
-        """``gb``: depth and id; ``obj_sss``: (n_objects,) uchar, 1 where the object's material has sss."""
+        """``gb``: depth and id; ``obj_sss``: (n_objects,) uchar, 1 where the object's material has sss;
+        ``obox``: (n_objects, 2) float4 camera-relative bounds (light_cull.bounds_table); ``obj_inst``:
+        (n_objects,) int32 mesh instance record per object, -1 for analytic ones."""
         self.kernel.set_args(
             np.int32(cam.width),
             np.int32(cam.height),
@@ -67,6 +72,9 @@ class Thickness:
             gb["id"],
             obj_sss,
             obj_bias,
+            obox,
+            obj_inst,
+            np.int32(p.cull),
             out,
             *scene_args,
         )

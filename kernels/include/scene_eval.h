@@ -47,6 +47,28 @@ inline VF scene_dist_id(V3 p, VI *id, SCENE_PARAMS) {
     return d;
 }
 
+/* The union over a subset of the objects: ``list`` holds ``n`` ascending object indices, or with ``all`` set
+ * every index below ``n``; ``obj_inst`` is each object's mesh instance record (-1 for analytic objects). Over
+ * every object it is scene_dist's value (a min is exact in any order; instance_dist_below never lowers it).
+ * A kernel calls it from one place, like scene_dist. */
+inline VF scene_dist_subset(V3 p, const int *list, int n, int all, __global const int *obj_inst, SCENE_PARAMS) {
+    p = SCENE_AT(p);
+    VF d = VF_(MAXFLOAT);
+    for (int k = 0; k < n; ++k) {
+        const int oid = all ? k : list[k];
+        VF di = VF_(MAXFLOAT);
+#if HAS_ANALYTIC
+        di = scene_analytic_obj(p, oid, obj_xf);
+#endif
+#if HAS_MESH
+        const int ii = obj_inst[oid];
+        if (ii >= 0) di = instance_dist_below(p, inst + ii, atlas, fdesc, d);
+#endif
+        d = select(d, di, di < d);
+    }
+    return d;
+}
+
 /* Distance only: the ID selects are dead code and the compiler drops them. Call either function from one
  * place per kernel: each call site inlines the whole scene. */
 inline VF scene_dist(V3 p, SCENE_PARAMS) {

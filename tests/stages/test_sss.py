@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from clsdf.render import Renderer
 from clsdf.settings import Settings
@@ -62,3 +63,38 @@ def test_no_sss_material_no_thickness(device):
     assert r.features.has_sss == 0 and r.effects.thickness is None
     assert "thickness" not in r.info()["stages"]
     assert np.all(r.render(("thickness",)).aovs["thickness"] == 0.0)
+
+
+def _crowd(n: int, mesh: bool):
+    """sss spheres on a floor, overlapping one another and the floor in places, with knot instances among
+    them: the march crosses from object to object, so every object its segment meets must be listed."""
+    from tests.test_mesh_render import ASSETS
+
+    rng = np.random.default_rng(11)
+    objs = [{"shape": {"box": {"size": [8.0, 0.4, 8.0]}}, "position": [0.0, -1.2, 0.0], "material": "jade"}]
+    for i in range(n):
+        p = [float(rng.uniform(-1.6, 1.6)), float(rng.uniform(-1.1, 0.6)), float(rng.uniform(-1.5, 1.0))]
+        if mesh and i % 5 == 0:
+            objs.append({"mesh": str(ASSETS / "knot.ply"), "field": {"resolution": 24}, "position": p,
+                         "scale": 0.5, "material": "jade"})
+        else:
+            objs.append({"shape": {"sphere": {"radius": float(rng.uniform(0.15, 0.45))}}, "position": p,
+                         "material": "jade" if i % 7 else "stone"})
+    return objs
+
+
+@pytest.mark.parametrize(
+    "n, mesh", [(12, False), (20, True), (80, False)], ids=["spheres", "with-meshes", "overflow"]
+)
+@pytest.mark.parametrize("form", ["packet", "scalar"])
+def test_thickness_lists_are_lossless(n, mesh, form, device, scalar_device):
+    """Per-packet object lists (sss.cull) leave every thickness bit as the march over all objects; at 80
+    objects packets overflow TH_LIST (64) and walk everything."""
+    dev = device if form == "packet" else scalar_device
+    out = {}
+    for cull in (1, 0):
+        sc = scene(_crowd(n, mesh), camera=CAM, materials=MATS, lights=[{"position": [0.0, 3.0, 4.0]}])
+        s = Settings.build(overrides={"sss.cull": cull, "sss.max_thickness": 3.0})
+        out[cull] = Renderer(sc, device=dev, settings=s).render(("thickness", "depth")).aovs["thickness"]
+    assert np.array_equal(out[1], out[0]), np.abs(out[1] - out[0]).max()
+    assert (out[1] > 0).mean() > 0.4 and out[1].max() > 0.7  # marches through the crowd: something to lose
