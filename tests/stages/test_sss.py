@@ -75,11 +75,23 @@ def _crowd(n: int, mesh: bool):
     for i in range(n):
         p = [float(rng.uniform(-1.6, 1.6)), float(rng.uniform(-1.1, 0.6)), float(rng.uniform(-1.5, 1.0))]
         if mesh and i % 5 == 0:
-            objs.append({"mesh": str(ASSETS / "knot.ply"), "field": {"resolution": 24}, "position": p,
-                         "scale": 0.5, "material": "jade"})
+            objs.append(
+                {
+                    "mesh": str(ASSETS / "knot.ply"),
+                    "field": {"resolution": 24},
+                    "position": p,
+                    "scale": 0.5,
+                    "material": "jade",
+                }
+            )
         else:
-            objs.append({"shape": {"sphere": {"radius": float(rng.uniform(0.15, 0.45))}}, "position": p,
-                         "material": "jade" if i % 7 else "stone"})
+            objs.append(
+                {
+                    "shape": {"sphere": {"radius": float(rng.uniform(0.15, 0.45))}},
+                    "position": p,
+                    "material": "jade" if i % 7 else "stone",
+                }
+            )
     return objs
 
 
