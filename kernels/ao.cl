@@ -1,7 +1,8 @@
 /* ao.cl: ambient occlusion from several directions around the normal, at 1/divisor of the resolution.
  *
  * Reads:  depth, normal, id (G-buffer, full resolution), per-object start bias, tap directions (tangent
- *         space), the AO cull lists (light_cull.cl, when use_lists), the scene
+ *         space), the AO cull lists (light_cull.cl, when use_lists), or in CULL_PACKET builds (more than 255
+ *         objects) per-object bounds and instance records for a per-packet list (packet_cull.h), the scene
  * Writes: uchar AO factor (255 open, lower where occluded; 255 where the ray missed) at
  *         (lh, lw) = ceil((height, width) / divisor)
  * Grid:   2-D, one work-item per TILE_W x TILE_H tile of low-resolution pixels (platform.h), padded to the
@@ -23,13 +24,15 @@
 #include "gbuffer.h"
 #include "scene_eval.h"
 #include "scene_cull.h"
+#include "packet_cull.h"
 
 /* ap: x radius (scene units), y start offset per unit t, z strength.
  * dirs: n_dirs tangent-space unit directions (x, y along the tangents, z along the normal). */
 __kernel void ao(int width, int height, int lw, int lh, int div, float4 right, float4 up, float4 fwd, float4 jit,
                  float4 ap, int taps, __global const float4 *dirs, int n_dirs, __global const float *depth,
                  __global const uint *normal, __global const obj_id_t *ids, __global const float *obj_bias,
-                 __global const uchar *lists, int cells_w, int use_lists, __global uchar *out, SCENE_PARAMS) {
+                 __global const uchar *lists, int cells_w, int use_lists, __global const float4 *obox,
+                 __global const int *obj_inst, __global uchar *out, SCENE_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
@@ -73,6 +76,28 @@ __kernel void ao(int width, int height, int lw, int lh, int div, float4 right, f
     const V3 tu = v3(1.0f + sg * n.x * n.x * a, sg * b, -sg * n.x);
     const V3 tv = v3(b, sg + n.y * n.y * a, -n.y);
 
+#if CULL_PACKET
+    /* No cell lists (more than 255 objects): the packet's own list, by light_cull.cl's AO test on the sphere
+     * around the packet's start points (taps lie within radius of their start and see distances below
+     * off + radius; the reach is doubled for distance bounds, as there). */
+    PacketList pl;
+    plist_every(&pl);
+    float3 pc;
+    float prad;
+    if (use_lists && packet_sphere(start, hit, &pc, &prad)) {
+        float off_max = 0.0f;
+        for (int l = 0; l < PW; ++l)
+            if (LANEI(hit, l)) off_max = s_max(off_max, LANE(off, l));
+        const float reach = prad + 2.0f * (off_max + ap.x);
+        plist_empty(&pl);
+        for (int o = 0; o < N_OBJECTS && !pl.all; ++o)
+            if (box_point_dist(pc, obox[2 * o].xyz, obox[2 * o + 1].xyz) <= reach) plist_add(&pl, o);
+    }
+#define AO_SCENE(q) scene_dist_subset(q, pl.ids, pl.n, pl.all, obj_inst, SCENE_ARGS)
+#else
+#define AO_SCENE(q) scene_dist_culled(q, mask, SCENE_ARGS)
+#endif
+
     float wsum = 0.0f, w = 1.0f;
     for (int i = 0; i < taps; ++i) {
         wsum += w;
@@ -89,7 +114,7 @@ __kernel void ao(int width, int height, int lw, int lh, int div, float4 right, f
         V3 q = v3(start.x + (tu.x * dj.x + tv.x * dj.y + n.x * dj.z) * h,
                   start.y + (tu.y * dj.x + tv.y * dj.y + n.y * dj.z) * h,
                   start.z + (tu.z * dj.x + tv.z * dj.y + n.z * dj.z) * h);
-        VF d = scene_dist_culled(q, mask, SCENE_ARGS);
+        VF d = AO_SCENE(q);
         const float hc = h * dj.z;
         occ += w * vclamp((off + hc - d) * (1.0f / hc), 0.0f, 1.0f);
         w *= 0.75f;

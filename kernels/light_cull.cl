@@ -26,6 +26,7 @@
  */
 #include "features.h"
 #include "gbuffer.h"
+#include "packet_cull.h"
 
 #if ID_BITS != 8
 #error "light_cull needs 8-bit object IDs (more than 255 objects disable culling)"
@@ -33,32 +34,6 @@
 
 /* The arithmetic below avoids OpenCL built-ins (fmin, fmax, fabs, length, distance, normalize: out-of-line
  * calls on the PoCL 3.0 wheel) for scalar_math.h's inline forms: the cell-object loop is the whole kernel. */
-
-/* Distance from point p to the box [lo, hi] (0 inside). */
-inline float box_point_dist(float3 p, float3 lo, float3 hi) {
-    const float3 a = lo - p, b = p - hi;
-    const float3 q = (float3)(s_max(s_max(a.x, b.x), 0.0f), s_max(s_max(a.y, b.y), 0.0f), s_max(s_max(a.z, b.z), 0.0f));
-    return s_sqrt(s_dot(q, q));
-}
-
-/* Whether the segment a -> b meets the box [lo - r, hi + r] (slab test). */
-inline int segment_meets_box(float3 a, float3 b, float3 lo, float3 hi, float r) {
-    float3 d = b - a;
-    float t0 = 0.0f, t1 = 1.0f;
-    float av[3] = {a.x, a.y, a.z}, dv[3] = {d.x, d.y, d.z};
-    float lv[3] = {lo.x - r, lo.y - r, lo.z - r}, hv[3] = {hi.x + r, hi.y + r, hi.z + r};
-    for (int k = 0; k < 3; ++k) {
-        if (s_abs(dv[k]) < 1e-20f) {
-            if (av[k] < lv[k] || av[k] > hv[k]) return 0;
-        } else {
-            float inv = 1.0f / dv[k];
-            float u0 = (lv[k] - av[k]) * inv, u1 = (hv[k] - av[k]) * inv;
-            t0 = s_max(t0, s_min(u0, u1));
-            t1 = s_min(t1, s_max(u0, u1));
-        }
-    }
-    return t0 <= t1;
-}
 
 /* The pixel-centre ray as trace.cl computes it (same expression order, so the points agree to rounding). */
 inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {

@@ -1,7 +1,8 @@
 /* shadow.cl: soft shadow toward one point light, at 1/divisor of the resolution.
  *
  * Reads:  depth, normal, id (G-buffer, full resolution), per-object start bias, the light's cull lists
- *         (light_cull.cl, when use_lists), the scene (generated analytic code, mesh atlas and instances)
+ *         (light_cull.cl, when use_lists), or in CULL_PACKET builds (more than 255 objects) per-object
+ *         bounds and instance records for a per-packet list (packet_cull.h, when use_lists), the scene
  * Writes: one uchar plane of the shadow factor (255 lit, 0 in umbra; 255 where the ray missed) at
  *         (lh, lw) = ceil((height, width) / divisor)
  * Grid:   2-D, one work-item per TILE_W x TILE_H tile of low-resolution pixels (platform.h), padded to the
@@ -37,13 +38,15 @@
 #include "scene_eval.h"
 #include "scene_cull.h"
 #include "world_field.h"
+#include "packet_cull.h"
 
 /* sp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the light. */
 __kernel void shadow(int width, int height, int lw, int lh, int div, float4 right, float4 up, float4 fwd,
                      float4 jit, float4 sp, int max_steps, float4 light, int plane,
                      __global const float *depth, __global const uint *normal, __global const obj_id_t *ids,
                      __global const float *obj_bias, __global const uchar *lists, int cells_w, int cells_h, int use_lists,
-                     __global uchar *out, SCENE_PARAMS WORLD_PARAMS) {
+                     __global const float4 *obox, __global const int *obj_inst, __global uchar *out,
+                     SCENE_PARAMS WORLD_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
@@ -86,6 +89,26 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
     const VF clamp_h = VF_(sp.z) * dist;
     const float k = sp.x;
 
+#if CULL_PACKET
+    /* No cell lists (more than 255 objects): the packet's own list, by light_cull.cl's shadow test on the
+     * sphere around the packet's start points (every path point lies within its radius of the axis from the
+     * sphere's centre to the light, and steps are clamped to sp.z times the distance to the light). */
+    PacketList pl;
+    plist_every(&pl);
+    float3 pc;
+    float prad;
+    if (use_lists && packet_sphere(start, hit, &pc, &prad)) {
+        const float3 L = light.xyz, lc = L - pc;
+        const float r = prad + sp.z * (s_sqrt(s_dot(lc, lc)) + prad);
+        plist_empty(&pl);
+        for (int o = 0; o < N_OBJECTS && !pl.all; ++o)
+            if (segment_meets_box(pc, L, obox[2 * o].xyz, obox[2 * o + 1].xyz, r)) plist_add(&pl, o);
+    }
+#define SHADOW_SCENE(q) scene_dist_subset(q, pl.ids, pl.n, pl.all, obj_inst, SCENE_ARGS)
+#else
+#define SHADOW_SCENE(q) scene_dist_culled(q, mask, SCENE_ARGS)
+#endif
+
     VI run = hit;
     VF res = VF_(1.0f), ph = VF_(1e20f), s = VF_(0.0f);
     for (int i = 0; i < max_steps; ++i) {
@@ -93,9 +116,9 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
         V3 q = v3_add(start, v3_scale(l, s));
 #if WORLD_FIELD
         VF h = clamp_h;
-        if (VANY(run & !(WORLD_SAMPLE(q) >= clamp_h))) h = vmin(scene_dist_culled(q, mask, SCENE_ARGS), clamp_h);
+        if (VANY(run & !(WORLD_SAMPLE(q) >= clamp_h))) h = vmin(SHADOW_SCENE(q), clamp_h);
 #else
-        VF h = vmin(scene_dist_culled(q, mask, SCENE_ARGS), clamp_h);
+        VF h = vmin(SHADOW_SCENE(q), clamp_h);
 #endif
         VF y = h * h / (2.0f * ph);
         VI circle = y < h;

@@ -19,14 +19,13 @@
  * decision: where the listed union is below -eps it is the full union's minimum, the same float (a min is
  * exact in any order, and instance_dist_below never lowers a union); elsewhere both exit. The march therefore
  * walks the packet's list, once per packet, instead of all N_OBJECTS objects at every step. A list longer
- * than TH_LIST (or use_list 0) walks every object, which gives scene_dist's value too.
+ * than PACKET_LIST_MAX (or use_list 0) walks every object, which gives scene_dist's value too.
  */
 #include "platform.h"
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
-
-#define TH_LIST 64
+#include "packet_cull.h"
 
 /* tp: x max thickness (scene units), y start offset per unit t. */
 __kernel void thickness(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
@@ -68,8 +67,8 @@ __kernel void thickness(int width, int height, float4 right, float4 up, float4 f
     VF s = off;
 
     /* The packet's list: the objects whose bounds meet the box around every marching lane's segment. */
-    int list[TH_LIST];
-    int n_list = N_OBJECTS, all = 1;
+    PacketList pl;
+    plist_every(&pl);
     if (use_list && VANY(run)) {
         float3 lo = (float3)(MAXFLOAT), hi = (float3)(-MAXFLOAT);
         float reach = 0.0f;
@@ -85,24 +84,18 @@ __kernel void thickness(int width, int height, float4 right, float4 up, float4 f
         const float m = 1e-5f * reach + 1e-6f;
         lo -= m;
         hi += m;
-        n_list = 0;
-        all = 0;
-        for (int k = 0; k < N_OBJECTS && !all; ++k) {
+        plist_empty(&pl);
+        for (int k = 0; k < N_OBJECTS && !pl.all; ++k) {
             const float4 bl = obox[2 * k], bh = obox[2 * k + 1];
-            if (bl.x > hi.x || bl.y > hi.y || bl.z > hi.z || bh.x < lo.x || bh.y < lo.y || bh.z < lo.z) continue;
-            if (n_list == TH_LIST) {
-                all = 1;
-            } else {
-                list[n_list++] = k;
-            }
+            if (!(bl.x > hi.x || bl.y > hi.y || bl.z > hi.z || bh.x < lo.x || bh.y < lo.y || bh.z < lo.z))
+                plist_add(&pl, k);
         }
-        if (all) n_list = N_OBJECTS;
     }
 
     for (int i = 0; i < max_steps; ++i) {
         if (!VANY(run)) break;
         V3 q = v3_scale(dir, t + s);
-        VF d = scene_dist_subset(q, list, n_list, all, obj_inst, SCENE_ARGS);
+        VF d = scene_dist_subset(q, pl.ids, pl.n, pl.all, obj_inst, SCENE_ARGS);
         VI exited = d > -eps;
         run &= !exited;
         s = select(s, s + vmax(-d, eps), run);

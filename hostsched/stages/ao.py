@@ -85,8 +85,13 @@ class AO:
         out: cl.Buffer,
         scene_args: list,
         wait_for=None,
+        objects: tuple[cl.Buffer, cl.Buffer] | None = None,
+        packet_lists: bool = False,
     ) -> cl.Event:
-        """Enqueue AO into ``out`` ((lh, lw) uchar); ``lists`` the AO cull lists, or None for every object."""
+        """Enqueue AO into ``out`` ((lh, lw) uchar); ``lists`` the AO cull lists, or None for every object;
+        ``objects`` (object bounds, instance
+        records) are what a CULL_PACKET build (more than 255 objects) needs; with ``packet_lists`` it lists the
+        objects per packet (packet_cull.h)."""
         if p.divisor not in DIVISORS:
             raise ValueError(f"ao divisor {p.divisor}; expected one of 1, 2, 4")
         lw, lh = low_size(cam.width, cam.height, p.divisor)
@@ -111,7 +116,8 @@ class AO:
             obj_bias,
             lists if lists is not None else dummy,
             np.int32(cw),
-            np.int32(lists is not None),
+            np.int32(lists is not None or packet_lists),
+            *(objects if objects is not None else (dummy, dummy)),
             out,
             *scene_args,
         )

@@ -137,6 +137,8 @@ class Effects:
             upsample=cfg.upsample,
             cull=cfg.cull and can_cull(n_obj) and (self.n_lights > 0 or features.has_ao == 1),
         )
+        # More than 255 objects: no light_cull lists; shadow and AO list objects per packet instead.
+        self.packet_cull = cfg.cull and not can_cull(n_obj)
         mf = cl.mem_flags
 
         def upload(a: np.ndarray) -> cl.Buffer:
@@ -288,6 +290,8 @@ class Effects:
                     scene_args,
                     wait_for=ctx.wait_for,
                     world_args=world_args,
+                    objects=(self.bounds, self.obj_inst),
+                    packet_lists=self.packet_cull,
                 )
             )
         return evs
@@ -309,6 +313,8 @@ class Effects:
             out,
             scene_args,
             wait_for=ctx.wait_for,
+            objects=(self.bounds, self.obj_inst),
+            packet_lists=self.packet_cull,
         )
 
     def _run_up_shadow(self, ctx) -> cl.Event:

@@ -69,12 +69,16 @@ class Shadow:
         scene_args: list,
         wait_for=None,
         world_args: list | tuple = (),
+        objects: tuple[cl.Buffer, cl.Buffer] | None = None,
+        packet_lists: bool = False,
     ) -> cl.Event:
         """Enqueue light ``plane`` (camera-relative position ``light_pos``, (3,) floats) into ``out``.
 
         ``gb`` holds depth, normal, id; ``lists`` every light's cull lists (this one's plane is used), or None
         to use every object; ``world_args`` the world field's WORLD_PARAMS (hostsched/world.py
-        ``World.trace_args``) in a WORLD_FIELD build, nothing otherwise.
+        ``World.trace_args``) in a WORLD_FIELD build, nothing otherwise; ``objects`` (object bounds,
+        instance records) are what a CULL_PACKET build (more than 255 objects) needs; with ``packet_lists`` it
+        lists the objects per packet (packet_cull.h).
         """
         if p.divisor not in DIVISORS:
             raise ValueError(f"shadow divisor {p.divisor}; expected one of 1, 2, 4")
@@ -101,7 +105,8 @@ class Shadow:
             lists if lists is not None else dummy,
             np.int32(cw),
             np.int32(ch),
-            np.int32(lists is not None),
+            np.int32(lists is not None or packet_lists),
+            *(objects if objects is not None else (dummy, dummy)),
             out,
             *scene_args,
             *world_args,

@@ -188,3 +188,35 @@ def test_no_lights_no_ao_no_light_cull(device):
     assert r.effects.light_cull is None
     # Only the primary path is left (with its tile lists at the default accel level): no effect stage at all.
     assert [s for s in r.info()["stages"] if s != "tile_cull"] == ["trace", "shade"]
+
+
+def _many(n=300):
+    """More objects than 8-bit cell lists hold: one small knot field instanced n times on a floor."""
+    from tests.test_mesh_render import ASSETS
+
+    knot = str(ASSETS / "knot.ply")
+    cols = 20
+    return [PLANE] + [
+        {
+            "mesh": knot,
+            "field": {"resolution": 12},
+            "position": [0.5 * (i % cols) - 4.75, 0.2 + 0.1 * (i % 3), 0.45 * (i // cols) - 5.0],
+            "scale": 0.22,
+        }
+        for i in range(n - 1)
+    ]
+
+
+@pytest.mark.parametrize("form", ["packet", "scalar"])
+def test_packet_lists_above_255_objects_are_lossless(form, device, scalar_device):
+    """Above 255 objects there are no cell lists; shadow and AO list objects per packet instead: the same
+    factors, bit for bit, as walking every object."""
+    dev = device if form == "packet" else scalar_device
+    objs = _many()
+    r, on = _factors(objs, dev, True)
+    assert r.features.id_bits == 16 and r.effects.packet_cull and "light_cull" not in r.info()["stages"]
+    r2, off = _factors(objs, dev, False)
+    assert not r2.effects.packet_cull
+    for k in ("shadow", "ao"):
+        assert np.array_equal(on.aovs[k], off.aovs[k]), (k, np.abs(on.aovs[k] - off.aovs[k]).max())
+    assert on.aovs["shadow"].min() < 0.5 and on.aovs["ao"].min() < 0.9  # there is something to lose

@@ -1,0 +1,97 @@
+/* packet_cull.h: the geometry of conservative object culling, and per-packet object lists.
+ *
+ * light_cull.cl lists objects per 4x4 pixel cell for shadow and AO, with 8-bit IDs, so scenes of more than
+ * 255 objects get no cell lists. The effect kernels of such scenes (CULL_PACKET, set by the generated
+ * scene_cull.h) build a list per packet instead, from the same tests on the packet's own start points, and
+ * evaluate the scene over it (scene_eval.h scene_dist_subset); thickness.cl always does. A list that
+ * would exceed PACKET_LIST_MAX objects falls back to every object (``all``), which gives scene_dist's value.
+ *
+ * Needs: scalar_math.h; for the lists N_OBJECTS, PW and platform.h included first.
+ */
+#ifndef CLSDF_PACKET_CULL_H
+#define CLSDF_PACKET_CULL_H
+
+#include "scalar_math.h"
+
+/* Distance from point p to the box [lo, hi] (0 inside). */
+inline float box_point_dist(float3 p, float3 lo, float3 hi) {
+    const float3 a = lo - p, b = p - hi;
+    const float3 q = (float3)(s_max(s_max(a.x, b.x), 0.0f), s_max(s_max(a.y, b.y), 0.0f), s_max(s_max(a.z, b.z), 0.0f));
+    return s_sqrt(s_dot(q, q));
+}
+
+/* Whether the segment a -> b meets the box [lo - r, hi + r] (slab test). */
+inline int segment_meets_box(float3 a, float3 b, float3 lo, float3 hi, float r) {
+    float3 d = b - a;
+    float t0 = 0.0f, t1 = 1.0f;
+    float av[3] = {a.x, a.y, a.z}, dv[3] = {d.x, d.y, d.z};
+    float lv[3] = {lo.x - r, lo.y - r, lo.z - r}, hv[3] = {hi.x + r, hi.y + r, hi.z + r};
+    for (int k = 0; k < 3; ++k) {
+        if (s_abs(dv[k]) < 1e-20f) {
+            if (av[k] < lv[k] || av[k] > hv[k]) return 0;
+        } else {
+            float inv = 1.0f / dv[k];
+            float u0 = (lv[k] - av[k]) * inv, u1 = (hv[k] - av[k]) * inv;
+            t0 = s_max(t0, s_min(u0, u1));
+            t1 = s_min(t1, s_max(u0, u1));
+        }
+    }
+    return t0 <= t1;
+}
+
+#if defined(N_OBJECTS) && defined(CLSDF_PLATFORM_H) /* the lists are for packet kernels (platform.h) */
+#define PACKET_LIST_MAX 64
+
+/* ids: ascending object indices (n of them), or all: every object (n = N_OBJECTS). */
+typedef struct {
+    int ids[PACKET_LIST_MAX];
+    int n;
+    int all;
+} PacketList;
+
+inline void plist_every(PacketList *L) {
+    L->n = N_OBJECTS;
+    L->all = 1;
+}
+
+inline void plist_empty(PacketList *L) {
+    L->n = 0;
+    L->all = 0;
+}
+
+/* Append object k (ascending calls); past PACKET_LIST_MAX the list becomes every object. */
+inline void plist_add(PacketList *L, int k) {
+    if (L->all) return;
+    if (L->n == PACKET_LIST_MAX) {
+        plist_every(L);
+    } else {
+        L->ids[L->n++] = k;
+    }
+}
+
+/* The enclosing sphere of the marked lanes' points (centre: the middle of their bounding box; radius rounded
+ * up for the rounding of points rebuilt in other arithmetic). Returns 0 when no lane is marked. */
+inline int packet_sphere(V3 p, VI on, float3 *centre, float *rad) {
+    float3 lo = (float3)(MAXFLOAT), hi = (float3)(-MAXFLOAT);
+    int any = 0;
+    for (int l = 0; l < PW; ++l) {
+        if (!LANEI(on, l)) continue;
+        any = 1;
+        lo = (float3)(s_min(lo.x, LANE(p.x, l)), s_min(lo.y, LANE(p.y, l)), s_min(lo.z, LANE(p.z, l)));
+        hi = (float3)(s_max(hi.x, LANE(p.x, l)), s_max(hi.y, LANE(p.y, l)), s_max(hi.z, LANE(p.z, l)));
+    }
+    if (!any) return 0;
+    const float3 c = 0.5f * (lo + hi);
+    float r = 0.0f, mag = 0.0f;
+    for (int l = 0; l < PW; ++l) {
+        if (!LANEI(on, l)) continue;
+        const float3 d = (float3)(LANE(p.x, l), LANE(p.y, l), LANE(p.z, l)) - c;
+        r = s_max(r, s_sqrt(s_dot(d, d)));
+        mag = s_max(mag, s_max(s_abs(LANE(p.x, l)), s_max(s_abs(LANE(p.y, l)), s_abs(LANE(p.z, l)))));
+    }
+    *centre = c;
+    *rad = r + 1e-5f * mag + 1e-6f;
+    return 1;
+}
+#endif
+#endif
