@@ -120,7 +120,21 @@ def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:
         n_objects=n,
         taa=int(settings["taa.enabled"]),
         motion_blur=int(settings["motion_blur.enabled"]),
+        packet_list=_packet_list(n, settings, dev),
     )
+
+
+def _packet_list(n: int, settings: Settings, dev: Device) -> int:
+    """Capacity of the per-packet object lists (kernels/include/packet_cull.h).
+
+    A list that overflows walks every object: at 1000 objects (family, 320x180) shadows took 145 ms with
+    64-entry lists, 87 with 256 and 68 with 1024 (no overflow). Packets on a CPU afford 2 KiB of IDs each;
+    one ray per work-item (GPUs) keeps 64, private memory there being registers.
+    """
+    m = int(settings["light_cull.packet_max"])
+    if m == 0:
+        m = 1024 if dev.profile.packet > 1 else 64
+    return max(1, min(m, n))
 
 
 def _uses_sss(scene: Scene) -> bool:

@@ -125,6 +125,15 @@ SPEC: dict[str, Knob] = {
     "light_cull.enabled": Knob(
         int, 1, 0, 1, "per-cell object lists for shadow and AO (lossless)", lossy=False
     ),
+    "light_cull.packet_max": Knob(
+        int,
+        0,
+        0,
+        65535,
+        "IDs per packet list (SSS, and shadow and AO above 255 objects); 0: every object up to 1024 with "
+        "ray packets, 64 with one ray per work-item; a fuller packet walks all objects",
+        lossy=False,
+    ),
     # Motion (issue 9): temporal anti-aliasing and motion blur, both post-processes over the velocity buffer.
     "taa.enabled": Knob(
         int, 0, 0, 1, "temporal anti-aliasing: jittered frames resolved against their history"

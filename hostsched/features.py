@@ -35,6 +35,8 @@ class FeatureSet:
     motion_blur : motion blur from the velocity buffer (motion_blur stage)
     box_key64 : per-box keys are 64-bit (cl_khr_int64_extended_atomics), else 32-bit (trace_box stage)
     world_field : trace steps on the world field in empty space (world_update stage; lossless)
+    packet_list : capacity of the effect kernels' per-packet object lists (packet_cull.h; a fuller packet
+        walks every object)
     """
 
     pw: int = 1
@@ -54,6 +56,7 @@ class FeatureSet:
     motion_blur: int = 0
     box_key64: int = 0
     world_field: int = 0
+    packet_list: int = 64
 
     def __post_init__(self) -> None:
         if self.pw not in (1, 4, 8, 16):

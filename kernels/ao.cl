@@ -24,6 +24,9 @@
 #include "gbuffer.h"
 #include "scene_eval.h"
 #include "scene_cull.h"
+#ifndef CULL_PACKET
+#error "scene_cull.h without CULL_PACKET"
+#endif
 #include "packet_cull.h"
 
 /* ap: x radius (scene units), y start offset per unit t, z strength.

@@ -37,6 +37,9 @@
 #include "gbuffer.h"
 #include "scene_eval.h"
 #include "scene_cull.h"
+#ifndef CULL_PACKET
+#error "scene_cull.h without CULL_PACKET"
+#endif
 #include "world_field.h"
 #include "packet_cull.h"
 

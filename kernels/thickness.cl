@@ -19,7 +19,7 @@
  * decision: where the listed union is below -eps it is the full union's minimum, the same float (a min is
  * exact in any order, and instance_dist_below never lowers a union); elsewhere both exit. The march therefore
  * walks the packet's list, once per packet, instead of all N_OBJECTS objects at every step. A list longer
- * than PACKET_LIST_MAX (or use_list 0) walks every object, which gives scene_dist's value too.
+ * than PACKET_LIST (or use_list 0) walks every object, which gives scene_dist's value too.
  */
 #include "platform.h"
 #include "features.h"

@@ -83,7 +83,11 @@ def test_every_if_in_kernels_tests_a_key_or_a_local_macro():
     """A ``#if NAME`` on a name that is neither a build key nor defined in the kernels is 0 silently."""
     kdir = REPO / "kernels"
     texts = [p.read_text() for p in sorted(kdir.glob("*.cl")) + sorted((kdir / "include").glob("*.h"))]
-    defined = {m for t in texts for m in re.findall(r"^\s*#\s*define\s+(\w+)", t, re.M)}
+    # Generated headers define some names too (each kernel that tests one fails its build without it).
+    from hostsched.stages.light_cull import cull_header
+
+    gen = [cull_header((0,), 10), cull_header((0,), 300)]
+    defined = {m for t in texts + gen for m in re.findall(r"^\s*#\s*define\s+(\w+)", t, re.M)}
     used = set()
     for t in texts:
         for expr in re.findall(r"^\s*#\s*(?:if|elif)\b(.*)$", t, re.M):

@@ -53,6 +53,9 @@
 #ifndef N_OBJECTS
 #error "build key N_OBJECTS missing"
 #endif
+#ifndef PACKET_LIST
+#error "build key PACKET_LIST missing"
+#endif
 
 #if ID_BITS == 8
 typedef uchar obj_id_t;

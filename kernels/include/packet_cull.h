@@ -4,9 +4,10 @@
  * 255 objects get no cell lists. The effect kernels of such scenes (CULL_PACKET, set by the generated
  * scene_cull.h) build a list per packet instead, from the same tests on the packet's own start points, and
  * evaluate the scene over it (scene_eval.h scene_dist_subset); thickness.cl always does. A list that
- * would exceed PACKET_LIST_MAX objects falls back to every object (``all``), which gives scene_dist's value.
+ * would exceed PACKET_LIST objects (a build key: clsdf/render.py _packet_list) falls back to every object
+ * (``all``), which gives scene_dist's value.
  *
- * Needs: scalar_math.h; for the lists N_OBJECTS, PW and platform.h included first.
+ * Needs: scalar_math.h; for the lists N_OBJECTS, PACKET_LIST, PW and platform.h included first.
  */
 #ifndef CLSDF_PACKET_CULL_H
 #define CLSDF_PACKET_CULL_H
@@ -40,11 +41,10 @@ inline int segment_meets_box(float3 a, float3 b, float3 lo, float3 hi, float r) 
 }
 
 #if defined(N_OBJECTS) && defined(CLSDF_PLATFORM_H) /* the lists are for packet kernels (platform.h) */
-#define PACKET_LIST_MAX 64
-
-/* ids: ascending object indices (n of them), or all: every object (n = N_OBJECTS). */
+/* ids: ascending object indices (n of them), or all: every object (n = N_OBJECTS). ushort: at most 65535
+ * objects (clsdf/render.py), half the private memory of int. */
 typedef struct {
-    int ids[PACKET_LIST_MAX];
+    ushort ids[PACKET_LIST];
     int n;
     int all;
 } PacketList;
@@ -59,13 +59,13 @@ inline void plist_empty(PacketList *L) {
     L->all = 0;
 }
 
-/* Append object k (ascending calls); past PACKET_LIST_MAX the list becomes every object. */
+/* Append object k (ascending calls); past PACKET_LIST the list becomes every object. */
 inline void plist_add(PacketList *L, int k) {
     if (L->all) return;
-    if (L->n == PACKET_LIST_MAX) {
+    if (L->n == PACKET_LIST) {
         plist_every(L);
     } else {
-        L->ids[L->n++] = k;
+        L->ids[L->n++] = (ushort)k;
     }
 }
 

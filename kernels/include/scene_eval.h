@@ -51,7 +51,7 @@ inline VF scene_dist_id(V3 p, VI *id, SCENE_PARAMS) {
  * every index below ``n``; ``obj_inst`` is each object's mesh instance record (-1 for analytic objects). Over
  * every object it is scene_dist's value (a min is exact in any order; instance_dist_below never lowers it).
  * A kernel calls it from one place, like scene_dist. */
-inline VF scene_dist_subset(V3 p, const int *list, int n, int all, __global const int *obj_inst, SCENE_PARAMS) {
+inline VF scene_dist_subset(V3 p, const ushort *list, int n, int all, __global const int *obj_inst, SCENE_PARAMS) {
     p = SCENE_AT(p);
     VF d = VF_(MAXFLOAT);
     for (int k = 0; k < n; ++k) {

@@ -207,14 +207,15 @@ def _many(n=300):
     ]
 
 
-@pytest.mark.parametrize("form", ["packet", "scalar"])
-def test_packet_lists_above_255_objects_are_lossless(form, device, scalar_device):
+@pytest.mark.parametrize("form, cap", [("packet", 0), ("packet", 8), ("scalar", 0)])
+def test_packet_lists_above_255_objects_are_lossless(form, cap, device, scalar_device):
     """Above 255 objects there are no cell lists; shadow and AO list objects per packet instead: the same
-    factors, bit for bit, as walking every object."""
+    factors, bit for bit, as walking every object, also where lists of ``cap`` IDs overflow."""
     dev = device if form == "packet" else scalar_device
     objs = _many()
-    r, on = _factors(objs, dev, True)
+    r, on = _factors(objs, dev, True, **{"light_cull.packet_max": cap})
     assert r.features.id_bits == 16 and r.effects.packet_cull and "light_cull" not in r.info()["stages"]
+    assert r.features.packet_list == (cap or (300 if form == "packet" else 64))
     r2, off = _factors(objs, dev, False)
     assert not r2.effects.packet_cull
     for k in ("shadow", "ao"):

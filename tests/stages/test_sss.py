@@ -101,12 +101,15 @@ def _crowd(n: int, mesh: bool):
 @pytest.mark.parametrize("form", ["packet", "scalar"])
 def test_thickness_lists_are_lossless(n, mesh, form, device, scalar_device):
     """Per-packet object lists (sss.cull) leave every thickness bit as the march over all objects; at 80
-    objects packets overflow TH_LIST (64) and walk everything."""
+    objects, with lists of 16 IDs (light_cull.packet_max), packets overflow and walk everything."""
     dev = device if form == "packet" else scalar_device
     out = {}
     for cull in (1, 0):
         sc = scene(_crowd(n, mesh), camera=CAM, materials=MATS, lights=[{"position": [0.0, 3.0, 4.0]}])
-        s = Settings.build(overrides={"sss.cull": cull, "sss.max_thickness": 3.0})
+        cap = 16 if n == 80 else 0
+        s = Settings.build(
+            overrides={"sss.cull": cull, "sss.max_thickness": 3.0, "light_cull.packet_max": cap}
+        )
         out[cull] = Renderer(sc, device=dev, settings=s).render(("thickness", "depth")).aovs["thickness"]
     assert np.array_equal(out[1], out[0]), np.abs(out[1] - out[0]).max()
     assert (out[1] > 0).mean() > 0.4 and out[1].max() > 0.7  # marches through the crowd: something to lose
