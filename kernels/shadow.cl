@@ -114,12 +114,18 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
 
     VI run = hit;
     VF res = VF_(1.0f), ph = VF_(1e20f), s = VF_(0.0f);
+#if WORLD_FIELD
+    /* The field is read only while every running lane took a full (clamped) step a step ago: the start
+     * points lie on surfaces, and near them 16 grid reads a step cost more than the evaluations they save. */
+    VI open = VI_(0);
+#endif
     for (int i = 0; i < max_steps; ++i) {
         if (!VANY(run)) break;
         V3 q = v3_add(start, v3_scale(l, s));
 #if WORLD_FIELD
         VF h = clamp_h;
-        if (VANY(run & !(WORLD_SAMPLE(q) >= clamp_h))) h = vmin(SHADOW_SCENE(q), clamp_h);
+        if (!VALL(!run | open) || VANY(run & !(WORLD_SAMPLE(q) >= clamp_h))) h = vmin(SHADOW_SCENE(q), clamp_h);
+        open = h >= clamp_h;
 #else
         VF h = vmin(SHADOW_SCENE(q), clamp_h);
 #endif

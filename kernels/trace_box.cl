@@ -26,7 +26,8 @@
  * Hybrid (WORLD_FIELD builds, accel.level = hybrid): a packet whose marching lanes all sample the world field
  * at or above its switch distance steps on it (a lower bound of every object's distance, so of this one's)
  * instead of evaluating the object: one grid read per lane for a step through empty space inside the box.
- * Such a step is never a hit, never a fallback candidate and never relaxed (nor undone).
+ * Such a step is never a hit, never a fallback candidate and never relaxed (nor undone). The field is read
+ * only in boxes large enough to hold such a step, and only while the packet was in open space a step ago.
  *
  * Keys (box_key.h): 64-bit depth bits << 32 | ID with 64-bit atomics, else 32 bits with the depth truncated
  * to 2^-(24 - ID_BITS) relative (then box_resolve reports the truncated depth). Ties go to the lowest ID, as in
@@ -146,14 +147,27 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     VF prev_r = VF_(0.0f);
     VF prev_step = VF_(0.0f);
 #endif
+#if WORLD_FIELD
+    /* The field is read only in a box with room for a world step (its bounding sphere more than twice the
+     * switch distance: elsewhere every sample is below it), and, as in trace.cl, only while every marching
+     * lane was at least the switch distance from the object a step ago: 16 grid reads a step cost more than
+     * the evaluations they save near the surface. */
+    const int box_world = b.sphere.w > 2.0f * w_switch;
+    VF last_d = VF_(MAXFLOAT);
+#endif
     for (int i = 0; i < max_steps; ++i) {
         if (!VANY(marching)) break;
         V3 p = v3_scale(dir, t);
 #if WORLD_FIELD
-        const VF wv = WORLD_SAMPLE(p);
-        const int on_world = VALL(!marching | (wv >= w_switch));
+        int on_world = 0;
+        VF wv = VF_(0.0f);
+        if (box_world && VALL(!marching | (last_d >= w_switch))) {
+            wv = WORLD_SAMPLE(p);
+            on_world = VALL(!marching | (wv >= w_switch));
+        }
         const VI wl = marching & (VI_(on_world) != 0);
         VF d = on_world ? wv : box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+        last_d = select(last_d, d, marching);
 #else
         const VI wl = VI_(0);
         VF d = box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
