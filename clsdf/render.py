@@ -211,6 +211,10 @@ class Renderer:
             self.features = self.features.with_(tile_cull=1, world_field=int(self.accel_level in accel.WORLD))
         elif self.accel_level == "hybrid":
             self.features = self.features.with_(world_field=1)
+        skip = str(self.settings["accel.bound_skip"])
+        if skip == "level":
+            skip = "off" if self.accel_level in ("naive", "deferred") else "on"
+        self.features = self.features.with_(bound_skip=int(skip == "on"))
         # Two origins (kernels/include/scene_eval.h): the camera's position, which every camera-relative host
         # table is relative to, and the anchor, the origin of the generated literals and the mesh instances
         # (scene space). The anchor moves only when the camera has gone too far from it (reanchor_limit), so a

@@ -67,6 +67,13 @@ SPEC: dict[str, Knob] = {
         "object lists; undersampled: culled; world, tight: + the world field (clsdf/accel.py); perbox: each "
         "object traced in its own box; hybrid: perbox + the world field",
     ),
+    "accel.bound_skip": Knob(
+        ("level", "on", "off"),
+        "level",
+        lossy=False,
+        doc="mesh unions skip the fields whose box bound cannot beat the running minimum; level: off at "
+        "naive and deferred (the talk's union samples every field at every step), on above",
+    ),
     "world.resolution": Knob(
         int, 64, 2, 1024, "world field: cells along the scene bounds' longest side", lossy=False
     ),

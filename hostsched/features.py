@@ -37,6 +37,8 @@ class FeatureSet:
     world_field : trace steps on the world field in empty space (world_update stage; lossless)
     packet_list : capacity of the effect kernels' per-packet object lists (packet_cull.h; a fuller packet
         walks every object)
+    bound_skip : mesh unions skip the instances whose box bound cannot beat the running minimum (field.h;
+        lossless); off at the naive and deferred levels, whose union samples every field at every step
     """
 
     pw: int = 1
@@ -57,6 +59,7 @@ class FeatureSet:
     box_key64: int = 0
     world_field: int = 0
     packet_list: int = 64
+    bound_skip: int = 1
 
     def __post_init__(self) -> None:
         if self.pw not in (1, 4, 8, 16):

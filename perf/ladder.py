@@ -11,7 +11,9 @@ effect the scene has, interleaved level by level in each round so that all level
 the levels below ``undersampled`` run shadows and AO at full resolution (divisor 1), and the levels below
 ``tight`` use float32 mesh fields; ``tight`` is ``world`` with half fields (octahedral normals and 8-bit
 factors and IDs are the only storage the renderer has, at every level), so tight against world is the
-half-field measurement. Reports the median over the rounds of the frame's device time (sum of the OpenCL
+half-field measurement. ``naive`` and ``deferred`` sample every mesh field at every step, as the talk's
+shader; from ``culled`` up mesh unions skip the fields whose box bound cannot beat the running minimum
+(``accel.bound_skip``), and the row ``naive_skip`` (naive with that skip) shows that acceleration alone. Reports the median over the rounds of the frame's device time (sum of the OpenCL
 event times of its stages, readback excluded), after a warm-up frame per renderer, and the per-stage medians.
 ``--quick``: N = 5, 20 at 160x90, 2 rounds (about a minute); otherwise N = 5, 10, 15, 20, 40, 60, 100 at
 640x360 (``--objects`` and ``--levels`` take subsets, ``--size`` another image size).
@@ -39,10 +41,13 @@ from pathlib import Path
 import numpy as np
 
 CHART = ("naive", "deferred", "culled", "undersampled", "world", "tight")  # the talk's chart
-LEVELS = CHART + ("perbox", "hybrid")  # perf/ladder's default runs those of these that clsdf.accel has
+# Rows outside the chart that are a level with other settings: naive with the mesh-union bound skip
+# (accel.bound_skip, on from culled up), to show what that one acceleration does on its own.
+VARIANTS = {"naive_skip": {"accel.level": "naive", "accel.bound_skip": "on"}}
+LEVELS = CHART + ("perbox", "hybrid", "naive_skip")  # the default runs those of these the renderer has
 # shadow and AO at divisor 1, as the talk's first rows
-FULL_RES_EFFECTS = ("naive", "deferred", "culled", "perbox")
-FLOAT_FIELDS = ("naive", "deferred", "culled", "undersampled", "world", "perbox")
+FULL_RES_EFFECTS = ("naive", "deferred", "culled", "perbox", "naive_skip")
+FLOAT_FIELDS = ("naive", "deferred", "culled", "undersampled", "world", "perbox", "naive_skip")
 N_NORMAL = 6  # central differences (trace.normal = central, the default)
 
 
@@ -103,7 +108,7 @@ def run(ns: tuple[int, ...], width: int, height: int, frames: int, levels: tuple
         sc_float = scene_with_fields(sc, precision="float")
         rs = {}
         for lvl in levels:
-            over: dict[str, object] = {"accel.level": lvl}
+            over: dict[str, object] = dict(VARIANTS.get(lvl, {"accel.level": lvl}))
             if lvl in FULL_RES_EFFECTS:
                 over.update({"shadow.divisor": 1, "ao.divisor": 1})
             s = Settings.build(overrides=over)
@@ -130,8 +135,11 @@ def run(ns: tuple[int, ...], width: int, height: int, frames: int, levels: tuple
                     "objects": n,
                     "ms": float(np.median(ms[lvl])),
                     "samples_per_pixel": float(samples.mean()),
-                    # per box, the steps AOV holds the environment pass's (analytic) steps too
-                    "samples_upper_bound": r.world is not None or r.perbox is not None,
+                    # per box, the steps AOV holds the environment pass's (analytic) steps too; with the
+                    # bound skip, the skipped instances are counted but not sampled
+                    "samples_upper_bound": bool(
+                        r.world is not None or r.perbox is not None or r.features.bound_skip
+                    ),
                     "stages": {k: float(np.median(v)) for k, v in stages[lvl].items()},
                 }
             )
@@ -317,7 +325,9 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--size {a.size}: expected 1 to 16384 pixels on each side")
     from clsdf import accel
 
-    known = tuple(v for v in LEVELS if v in accel.LEVELS)
+    known = tuple(
+        v for v in LEVELS if v in accel.LEVELS or VARIANTS.get(v, {}).get("accel.level") in accel.LEVELS
+    )
     levels = tuple(a.levels.split(",")) if a.levels else known
     bad = [v for v in levels if v not in known]
     if bad:

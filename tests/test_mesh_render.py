@@ -82,3 +82,29 @@ def test_instances_share_one_field(device):
     f = r.render(("depth", "id"))
     ids = f.aovs["id"][f.aovs["depth"] >= 0]
     assert set(np.unique(ids)) == {0, 1, 2, 3}
+
+
+@pytest.mark.parametrize("level", ["deferred", "naive"])
+def test_bound_skip_is_lossless(device, level):
+    """accel.bound_skip (mesh unions skip the fields whose box bound cannot beat the running minimum) leaves
+    every AOV bit for bit; the talk's levels (naive, deferred) leave it off, the accelerated ones on."""
+    path = str(ASSETS / "knot.ply")
+    objs = [{"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": -0.9}}}]
+    objs += [
+        {"mesh": path, "field": {"resolution": 16}, "position": [x, 0.1 * (i % 2), z], "scale": 0.5}
+        for i, (x, z) in enumerate((x, z) for x in (-1.4, -0.4, 0.6, 1.6) for z in (-1.0, 0.0, 1.0))
+    ]
+    sc = scene(
+        objs, camera={"resolution": [40, 24], "position": [0.3, 1.6, 4.0]}, lights=[{"position": [2, 4, 3]}]
+    )
+    out = {}
+    for skip in ("level", "on", "off"):
+        s = Settings.build(overrides={"accel.level": level, "accel.bound_skip": skip})
+        r = Renderer(sc, device=device, settings=s)
+        assert r.features.bound_skip == (skip == "on")
+        out[skip] = r.render(("color", "depth", "normal", "id", "steps")).aovs
+    for k in out["on"]:
+        assert np.array_equal(out["on"][k], out["off"][k]), k
+    assert (out["on"]["depth"] >= 0).mean() > 0.5 and len(np.unique(out["on"]["id"])) > 6
+    culled = Renderer(sc, device=device, settings=Settings.build(overrides={"accel.level": "culled"}))
+    assert culled.features.bound_skip == 1

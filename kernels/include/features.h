@@ -56,6 +56,9 @@
 #ifndef PACKET_LIST
 #error "build key PACKET_LIST missing"
 #endif
+#ifndef BOUND_SKIP
+#error "build key BOUND_SKIP missing"
+#endif
 
 #if ID_BITS == 8
 typedef uchar obj_id_t;

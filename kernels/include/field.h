@@ -130,9 +130,9 @@ inline VF field_trilinear(__global const FIELD_T *a, uint base, int nx, int ny, 
 }
 #endif
 
-/* field_dist_below: field_dist times ``scale`` (an instance's), or, where every lane's box distance already
- * puts that at or above ``bound`` (outside the box, e > 0, the field is at least e + margin), that lower bound
- * without the sample. The comparison and the value returned are the same floats, so the value is never below
+/* field_dist_below: field_dist times ``scale`` (an instance's), or, in BOUND_SKIP builds, where every lane's
+ * box distance already puts that at or above ``bound`` (outside the box, e > 0, the field is at least
+ * e + margin), that lower bound without the sample. The comparison and the value returned are the same floats, so the value is never below
  * the bound: with a union's running minimum as the bound the union is unchanged bit for bit (a value at or
  * above the minimum never replaces it), and the 8 x PW corner loads of the objects that cannot win are
  * skipped. */
@@ -146,8 +146,10 @@ inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDe
     V3 dq = v3_sub(p, q);
     VF e = v3_len(dq);
     const VF lower = e + fd->margin; /* a lower bound of the field outside the box only (e > 0) */
+#if BOUND_SKIP
     const VF lower_s = lower * scale;
     if (VALL((e > 0.0f) & (lower_s >= bound))) return lower_s;
+#endif
     V3 g = v3_scalef(v3_addf(q, -o.x, -o.y, -o.z), h.w);
     VF s;
 #if PW == 1
