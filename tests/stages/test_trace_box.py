@@ -308,3 +308,31 @@ def test_full_frame_colour_matches(device):
     d = np.abs(a - b).max(-1)
     assert np.median(d) < 1e-3
     assert (d[same] > 0.1).mean() <= 0.03
+
+
+def _crowd(n: int, unique: bool) -> list[dict]:
+    """A floor and n - 1 knots on a grid: one field instanced, or with ``unique`` a distinct field each
+    (a node spacing of its own, about 12 nodes along the knot)."""
+    from tests.test_mesh_render import ASSETS
+
+    knot, cols = str(ASSETS / "knot.ply"), 20
+    objs = [{"name": "floor", "shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": -0.1}}}]
+    for i in range(n - 1):
+        field = {"cell": 0.17 + 2e-4 * i} if unique else {"resolution": 12}
+        pos = [0.5 * (i % cols) - 4.75, 0.2 + 0.1 * (i % 3), 0.45 * (i // cols) - 5.0]
+        objs.append({"mesh": knot, "field": field, "position": pos, "scale": 0.22})
+    return objs
+
+
+@pytest.mark.parametrize("unique", [False, True], ids=["instanced", "unique"])
+def test_hundreds_of_objects_with_16bit_ids(device, unique):
+    """Instancing at scale: 300 objects (16-bit IDs), one field instanced 299 times or 260 distinct fields;
+    per box and hybrid against the fullscreen G-buffer, every visible object found."""
+    n = 260 if unique else 300
+    sc = scene(_crowd(n, unique), camera={"position": [0.0, 4.0, 5.0], "target": [0.0, 0.0, -1.5]})
+    for lvl in ("perbox", "hybrid"):
+        full, box = _pair(sc, device, 64, 40, box_level=lvl)
+        assert box[0].features.id_bits == 16 and len(box[0].atlas) == (n - 1 if unique else 1)
+        _compare(full, box, id_rate=0.02, depth_q=99.0)
+        seen = set(np.unique(box[1].aovs["id"])) - {0xFFFF}
+        assert len(seen) > 100 and max(seen) > 255
