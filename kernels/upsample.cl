@@ -61,27 +61,27 @@ __kernel void upsample_samples(int width, int height, int lw, int lh, int div, f
 inline void bilateral_tap(int ii, int jj, float ws, int lw, int lh, float3 p, float3 nrm, float inv_ds, int npow,
                           __global const float4 *spos, __global const float4 *snrm, float *w, int *idx,
                           float *wsum, float *best, int *best_i, int *cnt) {
-    *w = 0.0f;
-    *idx = 0;
-    if (ii < 0 || jj < 0 || ii >= lw || jj >= lh) return;
-    const int k = jj * lw + ii;
-    const float4 s = spos[k];
-    if (!(s.w >= 0.0f)) return;
+    /* Straight-line code (an outside tap reads sample 0 and is masked off): without branches or early
+     * returns PoCL vectorizes the work-group loop across pixels. Adding a masked tap's 0 changes no sum. */
+    const int in = ii >= 0 && jj >= 0 && ii < lw && jj < lh;
+    const int kk = in ? jj * lw + ii : 0;
+    const float4 s = spos[kk];
+    const int ok = in && s.w >= 0.0f;
     const float plane = s_abs(s_dot(nrm, s.xyz - p));
-    const float nd = s_dot(nrm, snrm[k].xyz);
+    const float nd = s_dot(nrm, snrm[kk].xyz);
     const float ndot = nd > 0.0f ? nd : 0.0f;
     const float g = plane * inv_ds;
     /* exp(-g^2) in shape, without the call: 1 / (1 + g^2 + g^4 / 2). */
     float nw = 1.0f;
     for (int e = 0; e < npow; ++e) nw *= ndot;
-    *w = ws * (nw / (1.0f + g * g * (1.0f + 0.5f * g * g)));
-    if (plane < *best) {
-        *best = plane;
-        *best_i = k;
-    }
-    *idx = k;
+    const float wk = ws * (nw / (1.0f + g * g * (1.0f + 0.5f * g * g)));
+    const int closer = ok && plane < *best;
+    *best = closer ? plane : *best;
+    *best_i = closer ? kk : *best_i;
+    *w = ok ? wk : 0.0f;
+    *idx = ok ? kk : 0;
     *wsum += *w;
-    *cnt += 1;
+    *cnt += ok;
 }
 
 /* up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma (low-resolution pixels). */
@@ -101,7 +101,10 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
     /* The pixel in low-resolution coordinates: sample i sits at full-resolution x = i * div + div / 2. */
     const float u = ((float)x - (float)(div / 2)) / (float)div;
     const float v = ((float)y - (float)(div / 2)) / (float)div;
-    const int i0 = (int)floor(u), j0 = (int)floor(v);
+    /* floor without the call (an out-of-line built-in on PoCL): u, v >= -1/2, so the truncation is off by
+     * one only for negative non-integers. */
+    const int tu = (int)u, tv = (int)v;
+    const int i0 = tu - ((float)tu > u), j0 = tv - ((float)tv > v);
     const float fu = u - (float)i0, fv = v - (float)j0;
 
     if (method == 3) {
@@ -142,7 +145,8 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
             acc += w1 * (float)src[k1];
             acc += w2 * (float)src[k2];
             acc += w3 * (float)src[k3];
-            out[c * full + o] = cnt > 0 ? (uchar)clamp(acc * inv + 0.5f, 0.0f, 255.0f) : (uchar)255;
+            const float q = acc * inv + 0.5f; /* ternaries: clamp() is an out-of-line call on PoCL */
+            out[c * full + o] = cnt > 0 ? (uchar)(q < 0.0f ? 0.0f : (q > 255.0f ? 255.0f : q)) : (uchar)255;
         }
         return;
     }

@@ -14,7 +14,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d
+from hostsched.stages.common import f4, grid2d, tile_of
 
 METHODS = ("nearest", "bilinear", "gaussian", "bilateral")
 
@@ -34,12 +34,21 @@ class Upsample:
     name = "upsample"
 
     def __init__(self, context: cl.Context, features: FeatureSet):
-        # One pixel per work-item: a fixed 4x4 gather, nothing for packets to help.
+        # One pixel per work-item for every method; on packet devices the bilateral one, the default and the
+        # only one with real arithmetic, has its packet form (upsample_bilateral.cl): PoCL does not vectorize
+        # the scalar kernel across work-items (its per-pixel loops); the packet form took family(20) at 640x360
+        # from 12.8 to 8.5 ms of upsampling (shadow and AO; the per-lane gathers of the taps are what is left).
         self.features = features.with_(pw=1)
         self.program = build(context, "upsample", self.features.options())
         self.kernel = CACHE.kernel(self.program, "upsample_factors")  # upsample() is an OpenCL built-in
         self.samples_kernel = CACHE.kernel(self.program, "upsample_samples")
         self.local = (8, 8)
+        self.packet_kernel = None
+        if features.pw > 1:
+            prog = build(context, "upsample_bilateral", features.options())
+            self.packet_kernel = CACHE.kernel(prog, "upsample_bilateral")
+            self.packet_tile = tile_of(features.pw)
+            self.packet_local = (4, 4)
         self.context = context
         # Bilateral only: each low-resolution sample's point and normal (2 x float4), per low-resolution size,
         # owned here (a scratch the two upsample passes of a frame reuse in queue order).
@@ -117,6 +126,37 @@ class Upsample:
                 wait_for=wait_for,
             )
             wait_for = [ev]
+        if p.method == "bilateral" and self.packet_kernel is not None:
+            self.packet_kernel.set_args(
+                np.int32(cam.width),
+                np.int32(cam.height),
+                np.int32(lw),
+                np.int32(lh),
+                np.int32(divisor),
+                f4([p.depth_sigma, p.normal_power, p.sigma, 0.0]),
+                cam.right,
+                cam.up,
+                cam.fwd,
+                f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+                gb["depth"],
+                gb["normal"],
+                lo,
+                np.int32(planes),
+                spos,
+                snrm,
+                wtab,
+                out,
+            )
+            gsize = grid2d(cam.width, cam.height, self.packet_tile, self.packet_local)
+            return prof.kernel(
+                queue,
+                self.packet_kernel,
+                gsize,
+                self.packet_local,
+                name=name,
+                stage="upsample",
+                wait_for=wait_for,
+            )
         self.kernel.set_args(
             np.int32(cam.width),
             np.int32(cam.height),

@@ -1,0 +1,156 @@
+/* upsample_bilateral.cl: the bilateral method of upsample.cl in ray-packet form (PW > 1 devices).
+ *
+ * Reads:  planes x (lh, lw) uchar factors; full-resolution depth and normal; each low-resolution sample's point
+ *         and decoded normal (upsample.cl upsample_samples); the spatial weights by pixel residue (wtab)
+ * Writes: planes x (height, width) uchar factors; 255 where the full-resolution ray missed
+ * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (platform.h), padded to the work-group size;
+ *         out-of-image lanes are masked.
+ * Needs:  PW, CLSDF_BUILTINS, ID_BITS
+ *
+ * The same weights, taps, fallback and sums, in the same order, as upsample_factors' bilateral branch (its
+ * comment has the method): there one pixel is one work-item, and the per-pixel loops over the normal power
+ * and the planes keep PoCL from vectorizing across work-items, so the CPU ran it one pixel at a time. Here the
+ * lanes are the pixels: the arithmetic is vector code, the gathers are per-lane loads.
+ */
+#include "platform.h"
+#include "features.h"
+#include "gbuffer.h"
+
+/* One tap of the 2x2: sample (ii, jj) with spatial weight ws; a tap outside the low-resolution image or on a
+ * missed sample gets weight 0 and index 0 and is not counted (a 0 added changes no sum). */
+inline void packet_tap(VI ii, VI jj, VF ws, int lw, int lh, V3 p, V3 nrm, float inv_ds, int npow,
+                       __global const float4 *spos, __global const float4 *snrm, VF *w, VI *idx, VF *wsum,
+                       VF *best, VI *best_i, VI *cnt) {
+    const VI in = (ii >= 0) & (jj >= 0) & (ii < lw) & (jj < lh);
+    const VI kk = select(VI_(0), jj * lw + ii, in);
+    V3 sp, sn;
+    VF sw;
+    for (int l = 0; l < PW; ++l) {
+        const int k = LANEI(kk, l);
+        const float4 s = spos[k], n = snrm[k];
+        LANE(sp.x, l) = s.x;
+        LANE(sp.y, l) = s.y;
+        LANE(sp.z, l) = s.z;
+        LANE(sw, l) = s.w;
+        LANE(sn.x, l) = n.x;
+        LANE(sn.y, l) = n.y;
+        LANE(sn.z, l) = n.z;
+    }
+    const VI ok = in & (sw >= 0.0f);
+    const VF plane = vabs(v3_dot(nrm, v3_sub(sp, p)));
+    const VF nd = v3_dot(nrm, sn);
+    const VF ndot = select(VF_(0.0f), nd, nd > 0.0f);
+    const VF g = plane * inv_ds;
+    VF nw = VF_(1.0f);
+    for (int e = 0; e < npow; ++e) nw *= ndot;
+    const VF wk = ws * (nw / (1.0f + g * g * (1.0f + 0.5f * g * g)));
+    const VI closer = ok & (plane < *best);
+    *best = select(*best, plane, closer);
+    *best_i = select(*best_i, kk, closer);
+    *w = select(VF_(0.0f), wk, ok);
+    *idx = select(VI_(0), kk, ok);
+    *wsum += *w;
+    *cnt += select(VI_(0), VI_(1), ok);
+}
+
+/* up_p: x depth_sigma (scene units), y normal power (integer), z unused here (the spatial weights are wtab). */
+__kernel void upsample_bilateral(int width, int height, int lw, int lh, int div, float4 up_p, float4 right,
+                                 float4 up, float4 fwd, float4 jit, __global const float *depth,
+                                 __global const uint *normal, __global const uchar *lo, int planes,
+                                 __global const float4 *spos, __global const float4 *snrm,
+                                 __global const float *wtab, __global uchar *out) {
+    const int bx = (int)get_global_id(0) * TILE_W;
+    const int by = (int)get_global_id(1) * TILE_H;
+    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
+    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
+    const VI inside = (lx < width) & (ly < height);
+    const size_t full = (size_t)width * height, low = (size_t)lw * lh;
+
+    VF t = VF_(-1.0f), wx0, wx1, wy0, wy1;
+    VI raw = VI_(0);
+    for (int l = 0; l < PW; ++l) {
+        const int x = bx + l % TILE_W, y = by + l / TILE_W;
+        const int xc = x < width ? x : width - 1, yc = y < height ? y : height - 1;
+        const int o = yc * width + xc;
+        LANE(t, l) = LANEI(inside, l) ? depth[o] : -1.0f;
+        LANEI(raw, l) = (int)normal[o];
+        const int mx = xc % div, my = yc % div;
+        LANE(wx0, l) = wtab[mx];
+        LANE(wx1, l) = wtab[div + mx];
+        LANE(wy0, l) = wtab[my];
+        LANE(wy1, l) = wtab[div + my];
+    }
+    const VI hit = inside & (t >= 0.0f);
+    const VI xc = select(lx, VI_(width - 1), lx >= width), yc = select(ly, VI_(height - 1), ly >= height);
+
+    /* gbuffer.h oct_decode, per lane in vector form: the halves sign-extended by shifts. */
+    const VF ex = VI_TO_VF((raw << 16) >> 16) / 32767.0f, ey = VI_TO_VF(raw >> 16) / 32767.0f;
+    V3 nrm = v3(ex, ey, 1.0f - vabs(ex) - vabs(ey));
+    const VI fold = nrm.z < 0.0f;
+    nrm.x = select(nrm.x, (1.0f - vabs(ey)) * select(VF_(1.0f), VF_(-1.0f), ex < 0.0f), fold);
+    nrm.y = select(nrm.y, (1.0f - vabs(ex)) * select(VF_(1.0f), VF_(-1.0f), ey < 0.0f), fold);
+    nrm = v3_scale(nrm, 1.0f / vsqrt(vmax(v3_dot(nrm, nrm), VF_(1e-30f))));
+
+    /* The pixel in low-resolution coordinates (sample i sits at full-resolution x = i * div + div / 2),
+     * floored without the call: u, v >= -1/2, so the truncation is off by one only below 0. */
+    const VF u = (VI_TO_VF(xc) - (float)(div / 2)) / (float)div;
+    const VF v = (VI_TO_VF(yc) - (float)(div / 2)) / (float)div;
+    const VI tu = VF_TO_VI(u), tv = VF_TO_VI(v);
+    const VI i0 = select(tu, tu - 1, VI_TO_VF(tu) > u), j0 = select(tv, tv - 1, VI_TO_VF(tv) > v);
+
+    /* The pixel's camera-relative point, with upsample.cl up_ray's normalization. */
+    const VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
+    const VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
+    const V3 r = v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                    fwd.z + sx * right.z + sy * up.z);
+    const V3 p = v3_scale(r, (1.0f / vsqrt(vmax(v3_dot(r, r), VF_(1e-30f)))) * t);
+
+    const float inv_ds = 1.0f / up_p.x;
+    const int npow = (int)up_p.y;
+    VF best = VF_(MAXFLOAT), wsum = VF_(0.0f), w0, w1, w2, w3;
+    VI best_i = VI_(-1), cnt = VI_(0), k0, k1, k2, k3;
+    packet_tap(i0, j0, wx0 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w0, &k0, &wsum, &best, &best_i, &cnt);
+    packet_tap(i0 + 1, j0, wx1 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w1, &k1, &wsum, &best, &best_i,
+               &cnt);
+    packet_tap(i0, j0 + 1, wx0 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w2, &k2, &wsum, &best, &best_i,
+               &cnt);
+    packet_tap(i0 + 1, j0 + 1, wx1 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w3, &k3, &wsum, &best,
+               &best_i, &cnt);
+    /* No tap has weight: the one nearest the tangent plane alone, if any. */
+    const VI none = !(wsum > 1e-12f);
+    cnt = select(cnt, select(VI_(0), VI_(1), best_i >= 0), none);
+    w0 = select(w0, VF_(1.0f), none);
+    k0 = select(k0, select(VI_(0), best_i, best_i >= 0), none);
+    w1 = select(w1, VF_(0.0f), none);
+    w2 = select(w2, VF_(0.0f), none);
+    w3 = select(w3, VF_(0.0f), none);
+    k1 = select(k1, VI_(0), none);
+    k2 = select(k2, VI_(0), none);
+    k3 = select(k3, VI_(0), none);
+    wsum = select(wsum, VF_(1.0f), none);
+    const VF inv = 1.0f / wsum;
+
+    for (int c = 0; c < planes; ++c) {
+        __global const uchar *src = lo + c * low;
+        VF s0, s1, s2, s3;
+        for (int l = 0; l < PW; ++l) {
+            LANE(s0, l) = (float)src[LANEI(k0, l)];
+            LANE(s1, l) = (float)src[LANEI(k1, l)];
+            LANE(s2, l) = (float)src[LANEI(k2, l)];
+            LANE(s3, l) = (float)src[LANEI(k3, l)];
+        }
+        VF acc = VF_(0.0f);
+        acc += w0 * s0;
+        acc += w1 * s1;
+        acc += w2 * s2;
+        acc += w3 * s3;
+        VF q = acc * inv + 0.5f;
+        q = select(q, VF_(0.0f), q < 0.0f);
+        q = select(q, VF_(255.0f), q > 255.0f);
+        q = select(VF_(255.0f), q, hit & (cnt > 0));
+        for (int l = 0; l < PW; ++l) {
+            const int x = bx + l % TILE_W, y = by + l / TILE_W;
+            if (x < width && y < height) out[c * full + (size_t)y * width + x] = (uchar)LANE(q, l);
+        }
+    }
+}
