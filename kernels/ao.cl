@@ -84,15 +84,13 @@ __kernel void ao(int width, int height, int lw, int lh, int div, float4 right, f
      * around the packet's start points (taps lie within radius of their start and see distances below
      * off + radius; the reach is doubled for distance bounds, as there). */
     PacketList pl;
-    plist_every(&pl);
     float3 pc;
     float prad;
-    if (use_lists && packet_sphere(start, hit, &pc, &prad)) {
+    if (plist_begin(&pl, use_lists, start, hit, &pc, &prad)) {
         float off_max = 0.0f;
         for (int l = 0; l < PW; ++l)
             if (LANEI(hit, l)) off_max = s_max(off_max, LANE(off, l));
         const float reach = prad + 2.0f * (off_max + ap.x);
-        plist_empty(&pl);
         for (int o = 0; o < N_OBJECTS && !pl.all; ++o)
             if (box_point_dist(pc, obox[2 * o].xyz, obox[2 * o + 1].xyz) <= reach) plist_add(&pl, o);
     }

@@ -97,13 +97,11 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
      * sphere around the packet's start points (every path point lies within its radius of the axis from the
      * sphere's centre to the light, and steps are clamped to sp.z times the distance to the light). */
     PacketList pl;
-    plist_every(&pl);
     float3 pc;
     float prad;
-    if (use_lists && packet_sphere(start, hit, &pc, &prad)) {
+    if (plist_begin(&pl, use_lists, start, hit, &pc, &prad)) {
         const float3 L = light.xyz, lc = L - pc;
         const float r = prad + sp.z * (s_sqrt(s_dot(lc, lc)) + prad);
-        plist_empty(&pl);
         for (int o = 0; o < N_OBJECTS && !pl.all; ++o)
             if (segment_meets_box(pc, L, obox[2 * o].xyz, obox[2 * o + 1].xyz, r)) plist_add(&pl, o);
     }

@@ -91,6 +91,8 @@ class Upsample:
         if p.method not in METHODS:
             raise ValueError(f"upsample method {p.method!r}; expected one of {', '.join(METHODS)}")
         lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
+        view = (cam.right, cam.up, cam.fwd, f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]))
+        shape = (np.int32(cam.width), np.int32(cam.height), np.int32(lw), np.int32(lh), np.int32(divisor))
         spos = snrm = wtab = self._dummy
         if p.method == "bilateral":
             wtab = self._weights(divisor, p.sigma)
@@ -101,21 +103,7 @@ class Upsample:
                     cl.Buffer(self.context, mf, 16 * lw * lh),
                 )
             spos, snrm = self._samples[(lw, lh)]
-            self.samples_kernel.set_args(
-                np.int32(cam.width),
-                np.int32(cam.height),
-                np.int32(lw),
-                np.int32(lh),
-                np.int32(divisor),
-                cam.right,
-                cam.up,
-                cam.fwd,
-                f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-                gb["depth"],
-                gb["normal"],
-                spos,
-                snrm,
-            )
+            self.samples_kernel.set_args(*shape, *view, gb["depth"], gb["normal"], spos, snrm)
             ev = prof.kernel(
                 queue,
                 self.samples_kernel,
@@ -126,27 +114,10 @@ class Upsample:
                 wait_for=wait_for,
             )
             wait_for = [ev]
+        up_p = f4([p.depth_sigma, p.normal_power, p.sigma, 0.0])
+        data = (gb["depth"], gb["normal"], lo, np.int32(planes), spos, snrm, wtab, out)
         if p.method == "bilateral" and self.packet_kernel is not None:
-            self.packet_kernel.set_args(
-                np.int32(cam.width),
-                np.int32(cam.height),
-                np.int32(lw),
-                np.int32(lh),
-                np.int32(divisor),
-                f4([p.depth_sigma, p.normal_power, p.sigma, 0.0]),
-                cam.right,
-                cam.up,
-                cam.fwd,
-                f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-                gb["depth"],
-                gb["normal"],
-                lo,
-                np.int32(planes),
-                spos,
-                snrm,
-                wtab,
-                out,
-            )
+            self.packet_kernel.set_args(*shape, up_p, *view, *data)
             gsize = grid2d(cam.width, cam.height, self.packet_tile, self.packet_local)
             return prof.kernel(
                 queue,
@@ -157,27 +128,7 @@ class Upsample:
                 stage="upsample",
                 wait_for=wait_for,
             )
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
-            np.int32(lw),
-            np.int32(lh),
-            np.int32(divisor),
-            np.int32(METHODS.index(p.method)),
-            f4([p.depth_sigma, p.normal_power, p.sigma, 0.0]),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-            gb["depth"],
-            gb["normal"],
-            lo,
-            np.int32(planes),
-            spos,
-            snrm,
-            wtab,
-            out,
-        )
+        self.kernel.set_args(*shape, np.int32(METHODS.index(p.method)), up_p, *view, *data)
         gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
         return prof.kernel(
             queue, self.kernel, gsize, self.local, name=name, stage="upsample", wait_for=wait_for

@@ -93,5 +93,14 @@ inline int packet_sphere(V3 p, VI on, float3 *centre, float *rad) {
     *rad = r + 1e-5f * mag + 1e-6f;
     return 1;
 }
+
+/* Starts the list of the marked lanes' points: every object when ``use`` is 0 or no lane is marked (returns
+ * 0); otherwise an empty list and the points' enclosing sphere (returns 1), for the caller's plist_add loop. */
+inline int plist_begin(PacketList *L, int use, V3 p, VI on, float3 *centre, float *rad) {
+    plist_every(L);
+    if (!use || !packet_sphere(p, on, centre, rad)) return 0;
+    plist_empty(L);
+    return 1;
+}
 #endif
 #endif
