@@ -12,17 +12,18 @@
 
 inline float oct_sign_(float v) { return v >= 0.0f ? 1.0f : -1.0f; }
 
+/* Without built-in calls (fabs, clamp and rint are out-of-line on PoCL: 2 % of a tight frame's samples). */
 inline uint oct_encode(float3 n) {
-    float s = fabs(n.x) + fabs(n.y) + fabs(n.z);
+    float s = s_abs(n.x) + s_abs(n.y) + s_abs(n.z);
     s = s > 0.0f ? s : 1.0f;
     float2 e = (float2)(n.x, n.y) / s;
     if (n.z < 0.0f) {
-        float2 f = (float2)((1.0f - fabs(e.y)) * oct_sign_(e.x), (1.0f - fabs(e.x)) * oct_sign_(e.y));
+        float2 f = (float2)((1.0f - s_abs(e.y)) * oct_sign_(e.x), (1.0f - s_abs(e.x)) * oct_sign_(e.y));
         e = f;
     }
-    e = clamp(e, -1.0f, 1.0f);
-    int ex = (int)rint(e.x * 32767.0f);
-    int ey = (int)rint(e.y * 32767.0f);
+    e = (float2)(s_clamp(e.x, -1.0f, 1.0f), s_clamp(e.y, -1.0f, 1.0f));
+    int ex = (int)s_rint(e.x * 32767.0f);
+    int ey = (int)s_rint(e.y * 32767.0f);
     return ((uint)ex & 0xffffu) | (((uint)ey & 0xffffu) << 16);
 }
 

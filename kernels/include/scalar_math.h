@@ -16,10 +16,12 @@
 #define s_sqrt(x) __builtin_sqrtf(x)
 #define s_exp2(x) __builtin_exp2f(x)
 #define s_log2(x) __builtin_log2f(x)
+#define s_rint(x) __builtin_rintf(x) /* one rounding instruction, to nearest even as rint() */
 #else
 #define s_sqrt(x) sqrt(x)
 #define s_exp2(x) exp2(x)
 #define s_log2(x) log2(x)
+#define s_rint(x) rint(x)
 #endif
 
 inline float s_abs(float x) { return as_float(as_uint(x) & 0x7fffffffu); }
