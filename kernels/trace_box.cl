@@ -148,10 +148,13 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     VF prev_step = VF_(0.0f);
 #endif
 #if WORLD_FIELD
-    /* The field is read only in a box with room for a world step (its bounding sphere more than twice the
-     * switch distance: elsewhere every sample is below it), and, as in trace.cl, only while every marching
-     * lane was at least the switch distance from the object a step ago: 16 grid reads a step cost more than
-     * the evaluations they save near the surface. */
+    /* Speed heuristics (15dd42d: hybrid's boxes from 1.3x to 1.0x perbox's time on the family scenes): the
+     * field is read only in a box whose bounding sphere exceeds twice the switch distance (smaller boxes can
+     * hold a world step, from a radius of half the switch on, but their samples are rarely above it), and, as
+     * in trace.cl, only while every marching lane was at least the switch distance from the object a step
+     * ago: 16 grid reads a step cost more than the evaluations they save near the surface. Which steps are
+     * world steps changes the march, so the hit moves within the hit band (the G-buffer keeps its agreement
+     * with the fullscreen trace: tests/stages/test_trace_box.py), not bit for bit. */
     const int box_world = b.sphere.w > 2.0f * w_switch;
     VF last_d = VF_(MAXFLOAT);
 #endif

@@ -103,7 +103,8 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
     const VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
     const V3 r = v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
                     fwd.z + sx * right.z + sy * up.z);
-    const V3 p = v3_scale(r, (1.0f / vsqrt(vmax(v3_dot(r, r), VF_(1e-30f)))) * t);
+    /* (r * inv) * t, in up_ray's order: r * (inv * t) rounds differently and moved a factor by 1 now and then. */
+    const V3 p = v3_scale(v3_scale(r, 1.0f / vsqrt(vmax(v3_dot(r, r), VF_(1e-30f)))), t);
 
     const float inv_ds = 1.0f / up_p.x;
     const int npow = (int)up_p.y;

@@ -84,3 +84,54 @@ def test_error_against_full_resolution_room(device):
     assert mean <= min(v[0] for v in errs.values()) + 1e-6, errs
     assert errs["bilateral"][2] < errs["bilinear"][2], errs
     assert errs["bilateral"][2] < errs["gaussian"][2], errs
+
+
+def test_packet_bilateral_equals_scalar(device):
+    """The packet form of the bilateral method (upsample_bilateral.cl, packet devices) gives every byte of
+    the one-pixel-per-work-item kernel: random cameras and jitters, sizes that are no multiple of the 4x4
+    packet, divisors 2 and 4, two planes (a first version rounded the pixel's point in another order and
+    moved one byte by 1 in 5 of these 12 cases)."""
+    objs = [
+        {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}},
+        {"shape": {"sphere": {"radius": 0.6}}, "position": [0.0, 0.6, 0.0]},
+        {
+            "shape": {"box": {"size": [0.3, 1.4, 0.3]}},
+            "position": [0.9, 0.7, 0.3],
+            "rotation": [0.0, 30.0, 0.0],
+        },
+        {
+            "shape": {"torus": {"major": 0.5, "minor": 0.1}},
+            "position": [-0.9, 0.5, 0.2],
+            "rotation": [70.0, 0.0, 20.0],
+        },
+    ]
+    rng = np.random.default_rng(3)
+    ctx, q = device.context, device.queue
+    mf = cl.mem_flags
+    for trial in range(6):
+        w, h = [(160, 90), (157, 89), (37, 23)][trial % 3]
+        pos = [float(rng.uniform(-2, 2)), float(rng.uniform(0.5, 2.5)), float(rng.uniform(2, 4))]
+        r = Renderer(
+            scene(objs, camera={"position": pos, "target": [0.0, 0.5, 0.0]}), device=device, width=w, height=h
+        )
+        assert r.features.pw > 1
+        jit = (float(rng.uniform(-0.5, 0.5)), float(rng.uniform(-0.5, 0.5)))
+        f = r.render(("depth", "normal"), jitter=jit)
+        cam = r.camera(jit)
+        bufs = {
+            k: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")
+        }
+        ups = {pw: Upsample(ctx, r.features.with_(pw=pw)) for pw in (r.features.pw, 1)}
+        assert ups[1].packet_kernel is None and ups[r.features.pw].packet_kernel is not None
+        for div in (2, 4):
+            lh, lw = (h + div - 1) // div, (w + div - 1) // div
+            lo = rng.integers(0, 256, (2, lh, lw), dtype=np.uint8)
+            lbuf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lo)
+            got = {}
+            for pw, up in ups.items():
+                obuf = cl.Buffer(ctx, mf.WRITE_ONLY, 2 * h * w)
+                up.enqueue(Profiler(enabled=False), q, cam, UpsampleParams(), div, 2, bufs, lbuf, obuf)
+                got[pw] = np.empty((2, h, w), np.uint8)
+                cl.enqueue_copy(q, got[pw], obuf)
+            assert np.array_equal(got[r.features.pw], got[1]), (trial, div)
+            assert np.all(got[1][:, f.aovs["depth"] < 0] == 255)
