@@ -31,7 +31,9 @@ class PerBoxLevel:
         mf = cl.mem_flags
         self.obj_inst = cl.Buffer(renderer.device.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
         key64 = bool(renderer.device.profile.int64_atomics)
-        self.stage = TraceBox(renderer.device.context, renderer.features, renderer.generated, key64)
+        self.stage = TraceBox(
+            renderer.device.context, renderer.features, renderer.generated, key64, renderer.start_tile
+        )
 
     def run(self, ctx) -> cl.Event:
         """The trace pass of the frame graph (reads scene, writes depth, normal, id, steps)."""

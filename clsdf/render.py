@@ -215,6 +215,8 @@ class Renderer:
         if skip == "level":
             skip = "off" if self.accel_level in ("naive", "deferred") else "on"
         self.features = self.features.with_(bound_skip=int(skip == "on"))
+        start = int(self.settings["trace.start_tile"])
+        self.start_tile = (0 if self.accel_level in ("naive", "deferred") else 8) if start < 0 else start
         # Two origins (kernels/include/scene_eval.h): the camera's position, which every camera-relative host
         # table is relative to, and the anchor, the origin of the generated literals and the mesh instances
         # (scene space). The anchor moves only when the camera has gone too far from it (reanchor_limit), so a
@@ -233,7 +235,7 @@ class Renderer:
         # Only the levels that run trace.cl build it (naive and perbox have their own kernels): each scene
         # compiles what it uses.
         self._uses_trace = self.accel_level not in ("naive", *accel.PERBOX)
-        self.trace = Trace(ctx, self.features, self.generated) if self._uses_trace else None
+        self.trace = Trace(ctx, self.features, self.generated, self.start_tile) if self._uses_trace else None
         self.shade = Shade(ctx, self.features)
         self.profiler = Profiler(enabled=profile)
         self.pool = BufferPool(ctx)
@@ -484,7 +486,9 @@ class Renderer:
         }
         if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
             self.generated = generated
-            self.trace = Trace(ctx, self.features, self.generated) if self._uses_trace else None
+            self.trace = (
+                Trace(ctx, self.features, self.generated, self.start_tile) if self._uses_trace else None
+            )
         self._upload_tables()
         self._init_levels()
         if getattr(self, "world", None) is not None:
@@ -592,6 +596,7 @@ class Renderer:
             + (self.culling.trace_args(ctx) if self.culling else [])
             + (self.world.trace_args() if self.world else []),
             wait_for=ctx.wait_for,
+            start_scene_args=self.scene_args,
         )
 
     def _run_shade(self, ctx) -> cl.Event:

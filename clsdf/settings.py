@@ -52,6 +52,15 @@ SPEC: dict[str, Knob] = {
     "trace.normal_epsilon": Knob(
         float, 0.5, 1e-3, 16.0, "normal difference step in pixel footprints at the hit"
     ),
+    "trace.start_tile": Knob(
+        int,
+        -1,
+        allowed=(-1, 0, 8, 16, 32),
+        lossy=False,
+        doc="start pass: a cone marched per tile of this many pixels a side gives its rays a free start depth "
+        "(0: rays start at the camera; -1: by level, 0 at naive and deferred, the talk's trace, 8 above); "
+        "hits stay within the hit band",
+    ),
     "trace.packet": Knob(
         int, 0, 0, 16, "rays per work-item: 0 = from the device profile, else 1, 4, 8 or 16", lossy=False
     ),

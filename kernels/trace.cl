@@ -1,6 +1,7 @@
 /* trace.cl: primary sphere tracing into the G-buffer.
  *
- * Reads:  the scene (generated analytic code, mesh atlas and instances)
+ * Reads:  the scene (generated analytic code, mesh atlas and instances); with start_tile > 0 each ray's start
+ *         t from trace_start.cl (one per start_tile x start_tile pixel tile; the rays meet nothing before it)
  * Writes: depth (float, radial t, -1 on miss), normal (uint, octahedral 2x16), id (obj_id_t, ID_NONE on
  *         miss), steps (ushort)
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (1x1 on GPUs, 4x4 on PoCL: platform.h), padded to
@@ -33,7 +34,8 @@
  * np_: x normal step per unit t, y minimal normal step (scene units). */
 __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
                     int max_steps, __global float *depth, __global uint *normal, __global obj_id_t *ids,
-                    __global ushort *steps, SCENE_PARAMS TILE_PARAMS WORLD_PARAMS) {
+                    __global ushort *steps, __global const float *t_start, int start_tile,
+                    SCENE_PARAMS TILE_PARAMS WORLD_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
@@ -46,11 +48,16 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
                         fwd.z + sx * right.z + sy * up.z));
 
     const float eps_hit = tp.x, eps_fb = tp.y, t_far = tp.z;
+    /* The start: 0, or the tile's cone-marched free depth (trace_start.cl; a packet lies in one tile, start
+     * tiles being multiples of 8). A tile whose cone passed the far plane misses at once. */
+    float t0 = 0.0f;
+    if (start_tile > 0 && bx < width && by < height)
+        t0 = t_start[(by / start_tile) * ((width + start_tile - 1) / start_tile) + bx / start_tile];
     /* Per lane: marching (phase 0), normal sample phase-1 (1..N_NORMAL), or done. */
-    VI marching = active;
+    VI marching = t0 < t_far ? active : VI_(0);
     VI sampling = VI_(0);
     VI phase = VI_(0);
-    VF t = VF_(0.0f);
+    VF t = VF_(t0);
     VI hit = VI_(0);
     VI nsteps = VI_(0);
     VF best_t = VF_(0.0f);

@@ -141,7 +141,10 @@ def test_far_plane(device):
         assert r[f"beyond_{far}"] <= 0.03
         assert r[f"depth_max_{far}"] <= float(far)
         assert r[f"surface_px_max_{far}"] <= HIT
-    assert r["hits_3.999"] == 0 and r["hits_4.001"] > 0
+    # No pixel's ray meets the sphere before 4.0026 (the nearest point, at 4, lies between rays): at far =
+    # 4.001 a hit is one kept within the hit tolerance, which a march that lands on the surface (the start
+    # pass's, trace.start_tile) does not need; none is missing (holes above).
+    assert r["hits_3.999"] == 0 and r["hits_5"] > 0
 
 
 def test_light_inside_object(device):

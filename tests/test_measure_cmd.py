@@ -82,7 +82,8 @@ def test_profile_and_trace(tiny, tmp_path, capsys):
     assert res["field_samples_per_pixel_estimate"] == pytest.approx(2 * res["steps_per_pixel"])
     assert res["buffers"]["depth"] == 32 * 24 * 4
     ev = json.loads(trace.read_text())["traceEvents"]
-    assert sum(1 for e in ev if e.get("ph") == "X" and e["cat"] == "trace") == 2  # timed frames only
+    # timed frames only: one trace kernel each (the stage also holds the start pass, trace_start)
+    assert sum(1 for e in ev if e.get("ph") == "X" and e["cat"] == "trace" and e["name"] == "trace") == 2
     assert main(["profile", str(tiny), "--trace", str(tmp_path / "no" / "t.json")]) == 2
 
 

@@ -11,7 +11,7 @@ from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
 
-from .common import f4, grid2d, tile_of
+from .common import f4, grid2d, pad, tile_of
 
 READS = ("scene",)
 WRITES = ("depth", "normal", "id", "steps")
@@ -42,15 +42,39 @@ def gbuffer_dtypes(features: FeatureSet) -> dict[str, np.dtype]:
     }
 
 
+START_TILES = (0, 8, 16, 32)  # trace.start_tile: 0 = no start pass
+
+
 class Trace:
+    """Primary tracing, optionally after the start pass (trace_start.cl): ``start_tile`` pixels a side of
+    the tiles whose cones it marches (0: every ray starts at the camera)."""
+
     name = "trace"
 
-    def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str]):
+    def __init__(
+        self, context: cl.Context, features: FeatureSet, generated: dict[str, str], start_tile: int = 0
+    ):
+        if start_tile not in START_TILES:
+            raise ValueError(f"start_tile {start_tile}; expected one of {START_TILES}")
         self.features = features
+        self.context = context
         self.program = build(context, "trace", features.options(), generated)
         self.kernel = CACHE.kernel(self.program, "trace")
         self.tile = tile_of(features.pw)
         self.local = (4, 4) if features.pw > 1 else (8, 8)
+        self.start_tile = int(start_tile)
+        self._start: tuple[tuple[int, int], cl.Buffer] | None = None
+        self._dummy = cl.Buffer(context, cl.mem_flags.READ_ONLY, 4)
+        if self.start_tile:
+            prog = build(context, "trace_start", features.options(), generated)
+            self.start_kernel = CACHE.kernel(prog, "trace_start")
+
+    def _start_buffer(self, w: int, h: int) -> cl.Buffer:
+        if self._start is None or self._start[0] != (w, h):
+            s = self.start_tile
+            n = ((w + s - 1) // s) * ((h + s - 1) // s)
+            self._start = ((w, h), cl.Buffer(self.context, cl.mem_flags.READ_WRITE, 4 * n))
+        return self._start[1]
 
     def enqueue(
         self,
@@ -61,15 +85,49 @@ class Trace:
         out: dict,
         scene_args: list,
         wait_for=None,
+        start_scene_args: list | None = None,
     ) -> cl.Event:
+        """``scene_args``: SCENE_PARAMS, then the TILE_PARAMS and WORLD_PARAMS of the build;
+        ``start_scene_args``: SCENE_PARAMS alone, for the start pass (none without it)."""
         fp = cam.footprint
+        jit = f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0])
+        start, tile = self._dummy, 0
+        if self.start_tile and start_scene_args is not None:
+            tile = self.start_tile
+            start = self._start_buffer(cam.width, cam.height)
+            bw, bh = self.tile  # lanes: a block of bw x bh tiles (trace_start.cl)
+            n = -(-((cam.width + tile - 1) // tile) // bw) * -(-((cam.height + tile - 1) // tile) // bh)
+            local = 8 if self.features.pw > 1 else 64
+            self.start_kernel.set_args(
+                np.int32(cam.width),
+                np.int32(cam.height),
+                np.int32(tile),
+                cam.right,
+                cam.up,
+                cam.fwd,
+                jit,
+                f4([p.far, 0.0, 0.0, 0.0]),
+                np.int32(p.max_steps),
+                start,
+                *start_scene_args,
+            )
+            ev = prof.kernel(
+                queue,
+                self.start_kernel,
+                (pad(n, local),),
+                (local,),
+                name="trace_start",
+                stage="trace",
+                wait_for=wait_for,
+            )
+            wait_for = [ev]
         self.kernel.set_args(
             np.int32(cam.width),
             np.int32(cam.height),
             cam.right,
             cam.up,
             cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            jit,
             f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax]),
             f4([p.normal_epsilon * fp, p.normal_min, 0.0, 0.0]),
             np.int32(p.max_steps),
@@ -77,6 +135,8 @@ class Trace:
             out["normal"],
             out["id"],
             out["steps"],
+            start,
+            np.int32(tile),
             *scene_args,
         )
         gsize = grid2d(cam.width, cam.height, self.tile, self.local)

@@ -184,7 +184,14 @@ class TraceBox:
 
     name = "trace_box"
 
-    def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str], key64: bool):
+    def __init__(
+        self,
+        context: cl.Context,
+        features: FeatureSet,
+        generated: dict[str, str],
+        key64: bool,
+        start_tile: int = 0,
+    ):
         self.ctx = context
         self.features = features
         self.key64 = bool(key64)
@@ -193,8 +200,9 @@ class TraceBox:
         self.k_seed = CACHE.kernel(self.program, "box_seed")
         self.k_trace = CACHE.kernel(self.program, "trace_box")
         self.k_resolve = CACHE.kernel(self.program, "box_resolve")
-        # The environment pass is trace.cl over the environment objects alone, without the world field.
-        self.env_trace = Trace(context, features.with_(tile_cull=1, world_field=0), generated)
+        # The environment pass is trace.cl over the environment objects alone, without the world field; with
+        # start_tile, after the start pass over the whole scene (a start free of every object is free of these).
+        self.env_trace = Trace(context, features.with_(tile_cull=1, world_field=0), generated, start_tile)
         self.tile = tile_of(features.pw)
         self.local2 = (4, 4) if features.pw > 1 else (8, 8)
         # One work-group per 8x8 tile of an item: its packets share the object and the keys' cache lines.
@@ -267,6 +275,7 @@ class TraceBox:
             out,
             [*scene_args, self.env_count, self.env_ids, np.int32(self.env_max), obj_inst],
             wait_for=wait_for,
+            start_scene_args=scene_args,
         )
         g2 = grid2d(w, hgt, self.tile, self.local2)
         self.k_seed.set_args(np.int32(w), np.int32(hgt), out["depth"], out["id"], self.key, self.box_steps)

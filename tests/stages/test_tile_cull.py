@@ -230,7 +230,9 @@ def random_scene(seed: int, n: int, w: int, h: int, lights: list[dict] | None = 
 def render_levels(sc, dev, **settings):
     out = {}
     for lvl in ("deferred", "culled"):
-        r = Renderer(sc, device=dev, settings=Settings.build(overrides={**settings, "accel.level": lvl}))
+        # Without the start pass (on by level from culled up): what is compared is the lists alone.
+        over = {"trace.start_tile": 0, **settings, "accel.level": lvl}
+        r = Renderer(sc, device=dev, settings=Settings.build(overrides=over))
         out[lvl] = (r, r.render(GBUF))
     return out
 
@@ -286,7 +288,7 @@ def test_lossless_room(device, size):
         r = Renderer(
             sc,
             device=device,
-            settings=Settings.build(overrides={"accel.level": lvl}),
+            settings=Settings.build(overrides={"accel.level": lvl, "trace.start_tile": 0}),
             width=size[0],
             height=size[1],
         )

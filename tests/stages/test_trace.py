@@ -207,3 +207,67 @@ def test_host_oct_decode_matches_a_float64_decode():
     got = oct_decode(packed)
     assert got.dtype == np.float32 and got.shape == (4000, 3)
     np.testing.assert_allclose(got, want, atol=3e-7)
+
+
+def _start_depths(r) -> np.ndarray:
+    """(H, W) the start pass's t of each pixel's tile, read back from the renderer's last frame."""
+    import pyopencl as cl
+
+    s = r.trace.start_tile
+    tw, th = (r.width + s - 1) // s, (r.height + s - 1) // s
+    ts = np.empty(tw * th, np.float32)
+    cl.enqueue_copy(r.device.queue, ts, r.trace._start[1])
+    r.device.queue.finish()
+    return np.repeat(np.repeat(ts.reshape(th, tw), s, 0), s, 1)[: r.height, : r.width]
+
+
+def _start_scenes():
+    from clsdf.scene import Scene
+    from tests.conftest import REPO
+    from tests.stages.test_tile_cull import random_scene
+
+    inside = scene(
+        [
+            {"shape": {"sphere": {"radius": 2.0}}},
+            {"shape": {"box": {"size": [0.5, 0.5, 0.5]}}, "position": [0, 0, -1]},
+        ],
+        camera={"position": [0.0, 0.0, 0.5], "target": [0.0, 0.0, -1.0], "resolution": [21, 13]},
+    )
+    return {
+        "room": (Scene.load(REPO / "scenes" / "room.toml"), (97, 55)),
+        "random": (random_scene(0, 24, 45, 29), (45, 29)),
+        "inside": (inside, (21, 13)),
+    }
+
+
+@pytest.mark.parametrize("name", ["room", "random", "inside"])
+def test_start_pass_is_conservative_and_keeps_the_hits(dev, name):
+    """trace.start_tile: no ray of a tile hits before the tile's cone-marched start (checked against the
+    trace from the camera), and the G-buffer keeps tile culling's agreement (tests/stages/test_tile_cull.py):
+    the same IDs but at 0.3 % of pixels (mesh fields: a different step sequence may tunnel through a thin
+    part), depths within the hit band; rays start later, so they take fewer steps."""
+    sc, (w, h) = _start_scenes()[name]
+    out = {}
+    for s in (0, 8, 16, 32):
+        st = Settings.build(scene_settings=sc.settings, overrides={"trace.start_tile": s})
+        r = Renderer(sc, device=dev, settings=st, width=w, height=h)
+        out[s] = (r, r.render(("depth", "normal", "id", "steps")))
+    a = out[0][1].aovs
+    hit = a["depth"] >= 0
+    fp = out[0][0].camera().footprint
+    for s in (8, 16, 32):
+        r, f = out[s]
+        b = f.aovs
+        start = _start_depths(r)
+        assert np.all(start >= 0.0) and np.all(a["depth"][hit] >= start[hit]), s
+        if name == "inside":  # d < 0 at the camera: every start is 0 and the frame is the same, bit for bit
+            assert np.all(start == 0.0) and all(np.array_equal(a[k], b[k]) for k in a)
+            continue
+        same = a["id"] == b["id"]
+        assert np.mean(~same) <= 0.003, (s, np.mean(~same))
+        both = same & hit
+        assert np.array_equal(a["depth"][same] < 0, b["depth"][same] < 0)
+        tol = 0.5 * fp * a["depth"][both] * 1.05 + 1e-5
+        assert np.all(np.abs(a["depth"][both] - b["depth"][both]) <= tol), s
+        assert b["steps"].mean() < a["steps"].mean(), s
+        assert np.mean(start[hit] / a["depth"][hit]) > 0.2  # the pass does something

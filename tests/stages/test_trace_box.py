@@ -296,11 +296,13 @@ def test_full_frame_colour_matches(device):
     """The later stages read the per-box G-buffer as they read trace's. Measured on the room at 48x27: IDs
     differ at 0.54% of pixels (contacts: at equal depth the key keeps the lower ID, the union the smaller
     distance; grazing rays), and where IDs agree 1.6% of pixels differ by more than 0.1 (culled: 0.23%):
-    shadow and SSS rays start from a hit point that moved within the hit band. Median difference 0."""
+    shadow and SSS rays start from a hit point that moved within the hit band. Median difference 0. Both
+    without the start pass (trace.start_tile, on by level for perbox only), which moves the walls' hits
+    within the band as well (median difference 0.002 with it)."""
     sc = Scene.load(REPO / "scenes" / "room.toml")
     frames = []
     for lvl in ("deferred", "perbox"):
-        st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": lvl})
+        st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": lvl, "trace.start_tile": 0})
         frames.append(Renderer(sc, device=device, settings=st, width=48, height=27).render(("color", "id")))
     a, b = (np.clip(f.color[..., :3], 0, 1) for f in frames)
     same = frames[0].aovs["id"] == frames[1].aovs["id"]

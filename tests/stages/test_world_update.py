@@ -296,8 +296,11 @@ def _compare(r, a, b, id_fraction: float) -> None:
 
 
 def _world_on_off(sc, dev, **kw):
-    off = Renderer(sc, device=dev, settings=Settings.build(overrides={"accel.level": "culled"}), **kw)
-    on = Renderer(sc, device=dev, settings=Settings.build(overrides={"accel.level": "world"}), **kw)
+    # Without the start pass, so that what differs is the world field alone (with it the two step sequences
+    # differ twice over: 0.31 % of IDs on random scene 0, at grazing rays).
+    st = {"trace.start_tile": 0}
+    off = Renderer(sc, device=dev, settings=Settings.build(overrides={"accel.level": "culled", **st}), **kw)
+    on = Renderer(sc, device=dev, settings=Settings.build(overrides={"accel.level": "world", **st}), **kw)
     return off, off.render(GBUF), on, on.render(GBUF)
 
 
