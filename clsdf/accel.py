@@ -35,6 +35,8 @@ LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight", "perb
 CULLED = ("culled", "undersampled", "world", "tight")  # levels with tile lists
 WORLD = ("world", "tight", "hybrid")  # levels with the world field
 PERBOX = ("perbox", "hybrid")  # levels that trace per box
+# The talk's unaccelerated levels: settings that follow the level (accel.bound_skip, trace.start_tile) are off.
+BASELINE = ("naive", "deferred")
 
 
 def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -211,12 +211,13 @@ class Renderer:
             self.features = self.features.with_(tile_cull=1, world_field=int(self.accel_level in accel.WORLD))
         elif self.accel_level == "hybrid":
             self.features = self.features.with_(world_field=1)
+        baseline = self.accel_level in accel.BASELINE
         skip = str(self.settings["accel.bound_skip"])
-        if skip == "level":
-            skip = "off" if self.accel_level in ("naive", "deferred") else "on"
-        self.features = self.features.with_(bound_skip=int(skip == "on"))
+        self.features = self.features.with_(
+            bound_skip=int(skip == "on" or (skip == "level" and not baseline))
+        )
         start = int(self.settings["trace.start_tile"])
-        self.start_tile = (0 if self.accel_level in ("naive", "deferred") else 8) if start < 0 else start
+        self.start_tile = (0 if baseline else 8) if start < 0 else start
         # Two origins (kernels/include/scene_eval.h): the camera's position, which every camera-relative host
         # table is relative to, and the anchor, the origin of the generated literals and the mesh instances
         # (scene space). The anchor moves only when the camera has gone too far from it (reanchor_limit), so a

@@ -89,9 +89,8 @@ class AO:
         packet_lists: bool = False,
     ) -> cl.Event:
         """Enqueue AO into ``out`` ((lh, lw) uchar); ``lists`` the AO cull lists, or None for every object;
-        ``objects`` (object bounds, instance
-        records) are what a CULL_PACKET build (more than 255 objects) needs; with ``packet_lists`` it lists the
-        objects per packet (packet_cull.h)."""
+        ``objects`` (object bounds, instance records) are what a CULL_PACKET build (more than 255 objects)
+        needs; with ``packet_lists`` it lists the objects per packet (packet_cull.h)."""
         if p.divisor not in DIVISORS:
             raise ValueError(f"ao divisor {p.divisor}; expected one of 1, 2, 4")
         lw, lh = low_size(cam.width, cam.height, p.divisor)
