@@ -53,9 +53,13 @@ def _aov_channels(name: str, a: np.ndarray) -> tuple[list[str], np.ndarray]:
 
 
 def write_image(
-    path: str | os.PathLike, color: np.ndarray, aovs: dict[str, np.ndarray] | None = None
+    path: str | os.PathLike,
+    color: np.ndarray,
+    aovs: dict[str, np.ndarray] | None = None,
+    attributes: dict[str, float | str] | None = None,
 ) -> Path:
-    """Write ``color`` ((H, W, 3|4) float32, linear) and, for EXR, ``aovs`` as extra channels."""
+    """Write ``color`` ((H, W, 3|4) float32, linear) and, for EXR, ``aovs`` as extra channels and
+    ``attributes`` as header metadata (e.g. ``clsdf:footprint``, which ``clsdf compare`` reads)."""
     import OpenImageIO as oiio
 
     p = check_output_path(path)
@@ -76,6 +80,8 @@ def write_image(
         spec = oiio.ImageSpec(w, h, len(names), "float")
         spec.channelnames = tuple(names)
         spec.attribute("compression", "zip")
+        for k, v in (attributes or {}).items():
+            spec.attribute(k, v)
     with atomic_path(p) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
