@@ -2,10 +2,10 @@
 
     python -m perf.bake [--quick] [--json PATH] [--meshes DIR]
 
-For each mesh in ../shared/meshes at 64^3 and 128^3 (``--quick``: 64^3 only, smaller trimesh sample): the
-bake's wall time (warm: the program is built once before timing; best of ``--repeat``), nodes per second,
-and trimesh's time on a random sample of the same grid's nodes, extrapolated per point. Prints a table and
-writes JSON (default ``perf/bake.json``).
+For each mesh the repository ships (``scenes/assets``; ``--meshes`` another folder) at 64^3 and 128^3
+(``--quick``: 64^3 only, smaller trimesh sample): the bake's wall time (warm: the program is built once before
+timing; best of ``--repeat``), nodes per second, and trimesh's time on a random sample of the same grid's
+nodes, extrapolated per point. Prints a table and writes JSON (default ``perf/results/bake.json``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_MESHES = Path(__file__).resolve().parent.parent.parent / "shared" / "meshes"
+DEFAULT_MESHES = Path(__file__).resolve().parent.parent / "scenes" / "assets"
 
 
 def _node_sample(field, n: int, rng) -> np.ndarray:
@@ -90,13 +90,17 @@ def run(meshes: list[Path], resolutions: list[int], sample: int, repeat: int) ->
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m perf.bake", description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="64^3 only, smaller trimesh sample")
-    ap.add_argument("--json", default="perf/bake.json", help="output JSON (default perf/bake.json)")
-    ap.add_argument("--meshes", default=str(DEFAULT_MESHES), help="folder of .ply meshes")
+    ap.add_argument(
+        "--json", default="perf/results/bake.json", help="output JSON (default perf/results/bake.json)"
+    )
+    ap.add_argument(
+        "--meshes", default=str(DEFAULT_MESHES), help="folder of .ply meshes (default scenes/assets)"
+    )
     ap.add_argument("--repeat", type=int, default=3, help="bakes per case; the best is reported")
     args = ap.parse_args(argv)
     meshes = sorted(Path(args.meshes).glob("*.ply"))
     if not meshes:
-        print(f"{args.meshes}: no .ply meshes", file=sys.stderr)
+        print(f"--meshes: {args.meshes} has no .ply meshes; expected a folder of .ply files", file=sys.stderr)
         return 2
     res = [64] if args.quick else [64, 128]
     result = run(meshes, res, sample=300 if args.quick else 1000, repeat=1 if args.quick else args.repeat)

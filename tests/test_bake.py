@@ -16,7 +16,8 @@ from scipy.spatial import cKDTree
 from clsdf.bake import Field, bake, quantize_half_rtz, signed_distance
 from clsdf.errors import UserError
 
-MESHES = Path(__file__).resolve().parent.parent.parent / "shared" / "meshes"
+# The meshes the repository ships with its scenes (scenes/assets/SOURCES.md gives their origin).
+MESHES = Path(__file__).resolve().parent.parent / "scenes" / "assets"
 WATERTIGHT = {"knot", "man"}
 
 
@@ -91,10 +92,7 @@ def node_points(f: Field, idx: np.ndarray) -> np.ndarray:
 def load(name: str) -> trimesh.Trimesh:
     from clsdf.mesh import load_mesh
 
-    path = MESHES / f"{name}.ply"
-    if not path.exists():
-        pytest.skip(f"{path} is absent")
-    return load_mesh(path)
+    return load_mesh(MESHES / f"{name}.ply")
 
 
 # ------------------------------------------------------------------------------------------ real meshes

@@ -11,7 +11,8 @@ import trimesh
 from clsdf.errors import UserError
 from clsdf.mesh import check_mesh, diagnose, load_mesh
 
-MESHES = Path(__file__).resolve().parent.parent.parent / "shared" / "meshes"
+# The meshes the repository ships with its scenes (scenes/assets/SOURCES.md gives their origin).
+MESHES = Path(__file__).resolve().parent.parent / "scenes" / "assets"
 
 
 def _one_line(exc: pytest.ExceptionInfo, path) -> str:
@@ -64,9 +65,7 @@ def test_check_mesh_indices_and_faces():
     check_mesh(v, np.array([[0, 1, 2]]), "m.ply")  # a single good triangle is fine
 
 
-def test_loads_the_shared_meshes():
-    if not MESHES.is_dir():
-        pytest.skip("shared meshes absent")
+def test_loads_the_shipped_meshes():
     teapot = load_mesh(MESHES / "teapot.ply")  # textured PLY: must load without Pillow
     assert len(teapot.faces) == 1024
     d = diagnose(teapot)
