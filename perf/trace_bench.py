@@ -1,12 +1,14 @@
 """Primary-ray trace of the peers' scene A: clsdf's ``trace`` kernel in several forms against Dr.Jit, one run.
 
-    python -m perf.trace_bench [--quick] [--json PATH] [--rounds N] [--peers DIR] [--peers-python PY]
+    python -m perf.trace_bench [--quick] [--json PATH] [--rounds N] [--device SPEC ...] [--variants A,B]
+                               [--peers DIR] [--peers-python PY]
 
-Scene A of ``../shared/peers`` (20 spheres and 20 boxes from ``common.scene_a()``, each an object, union by
-min), 640x360, eye (28, 20, -34) looking at the origin, 40 degrees vertical FOV, at most 256 steps, hit when
-d < 1e-3 t, miss beyond t = 100, no fallback hit on running out of steps, normals by central differences with
-the peers' step h = 1e-3. Before timing, every variant's hit mask, depth, normals and step counts are compared
-with the peers' numpy reference (``tool_numpy.py``, with ``compare.py``'s tolerances).
+Scene A of the peer benchmark (``perf/peerscene.py``: 20 spheres and 20 boxes from one seeded generator, each
+an object, union by min), 640x360, eye (28, 20, -34) looking at the origin, 40 degrees vertical FOV, at most 256
+steps, hit when d < 1e-3 t, miss beyond t = 100, no fallback hit on running out of steps, normals by central
+differences with the peers' step h = 1e-3. Before timing, every variant's hit mask, depth, normals and step
+counts are compared with the numpy reference (the peers' ``tool_numpy.py`` and ``compare.py`` where the peers'
+folder is given, else ``perf/peerscene.py``'s, which match them bit for bit).
 
 Variants, timed frame by frame in interleaved rounds (the order rotates every round): ``p16_builtins``
 (packet 16, CLSDF_BUILTINS=1), ``p16_portable`` (packet 16, CLSDF_BUILTINS=0), ``p8`` (packet 8, builtins
@@ -15,11 +17,18 @@ deferred (every object at every step, the peers' algorithm); ``p16_culled``: pac
 default level, culled (8x8 tile lists: rays in tiles without objects stop after one step, so its steps are
 not the reference's and its check reads the step ratio, not equality); and ``drjit``: the peers'
 ``tool_drjit.py`` run unchanged in the peers' virtual environment (default ``/tmp/peers-venv``), in a
-subprocess that this process drives one frame at a time.
+subprocess that this process drives one frame at a time. A variant that a device cannot build (the x86
+builtins of p16 need AVX-512) is skipped, with the build error's first line in the JSON (``skipped``).
+
+``--device`` (repeatable, or comma-separated; default: the renderer's own choice) puts every variant on each
+device named, rows ``IMPL/variant`` (``pocl/p8``, ``intel/p8``) in the same interleaved rounds, so that
+implementations are compared on the same machine state. Dr.Jit needs the peers' folder: ``--peers DIR`` or
+``CLSDF_PEERS=DIR`` (a checkout of the peer benchmark, with ``tool_drjit.py``) and ``--peers-python``; without
+it the Dr.Jit row is left out, said in one line, and clsdf's rows run alone.
 
 Per variant: ``ms`` is the median over the timed rounds (clsdf: the trace kernel's time from OpenCL event
-timestamps, ``Frame.timings["trace"]``, plus ``tile_cull`` for p16_culled; Dr.Jit: the wall time of its frame, as the peers' bench measures it;
-``wall_ms`` is clsdf's whole ``render(("depth", "steps"))`` call),
+timestamps, ``Frame.timings["trace"]``, plus ``tile_cull`` for p16_culled; Dr.Jit: the wall time of its frame,
+as the peers' bench measures it; ``wall_ms`` is clsdf's whole ``render(("depth", "steps"))`` call),
 ``mrays_per_s`` = pixels / ms, ``sdf_evals_per_s`` = (sum of the steps AOV + 6 per hit) / ms, and
 ``ratio_to_drjit``: the median over rounds of the variant's time over Dr.Jit's time in the same round.
 Writes JSON (default ``perf/results/trace_bench.json``) and prints a table.
@@ -42,10 +51,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_PEERS = REPO.parent / "shared" / "peers"
 DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
 DEFAULT_JSON = Path(__file__).resolve().parent / "results" / "trace_bench.json"
-LLVM = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
 
 # name -> (packet width, CLSDF_BUILTINS value or None for the device profile's own choice, accel.level).
 # The peers' algorithm evaluates every object at every step: accel.level deferred (the renderer's default,
@@ -59,17 +66,6 @@ VARIANTS = {
     "p16_culled": (16, None, "culled"),
 }
 TRACE_STAGES = ("tile_cull", "trace")  # what a variant's ms sums: the culled row's tile lists count too
-
-
-def _import_peers(peers: Path):
-    """The peers' ``common``, ``compare`` and ``tool_numpy`` modules, imported from their directory."""
-    if str(peers) not in sys.path:
-        sys.path.insert(0, str(peers))
-    import common
-    import compare
-    import tool_numpy
-
-    return common, compare, tool_numpy
 
 
 # -- the clsdf side ------------------------------------------------------------------------------------------
@@ -124,8 +120,12 @@ def _settings(common, packet: int, level: str = "deferred"):
     )
 
 
-def make_renderer(common, packet: int, builtins: str | None, level: str = "deferred"):
-    """A :class:`Renderer` for scene A at one packet width, with the peers' fixed normal step h."""
+def make_renderer(
+    common, packet: int, builtins: str | None, level: str = "deferred", device: str | None = None
+):
+    """A :class:`Renderer` for scene A at one packet width on ``device`` (a spec, None for the renderer's own
+    choice), with the peers' fixed normal step h. Raises ``hostsched.program.BuildError`` where the device
+    cannot build that form."""
     from dataclasses import replace
 
     from clsdf.render import Renderer
@@ -143,7 +143,8 @@ def make_renderer(common, packet: int, builtins: str | None, level: str = "defer
             os.environ.pop("CLSDF_BUILTINS", None)
         else:
             os.environ["CLSDF_BUILTINS"] = builtins
-        return _PeerNormals(scene_a(common), settings=_settings(common, packet, level))  # programs build
+        # programs build here
+        return _PeerNormals(scene_a(common), device=device, settings=_settings(common, packet, level))
     finally:
         if old is None:
             os.environ.pop("CLSDF_BUILTINS", None)
@@ -172,8 +173,17 @@ class DrJit:
     """Drives ``tool_drjit.Tool`` in a subprocess, one frame per :meth:`frame` call."""
 
     def __init__(self, python: Path, peers: Path):
+        from perf.peerscene import llvm_library
+
+        if not Path(python).is_file():
+            raise RuntimeError(f"no peers' Python at {python} (--peers-python; set-up: perf/README.md)")
+        llvm = llvm_library()
+        if llvm is None:
+            raise RuntimeError(
+                "no libLLVM-*.so for Dr.Jit's LLVM backend (apt-get install libllvm15, or later)"
+            )
         env = dict(os.environ)
-        env.setdefault("DRJIT_LIBLLVM_PATH", LLVM)
+        env["DRJIT_LIBLLVM_PATH"] = llvm
         self.proc = subprocess.Popen(
             [str(python), str(Path(__file__).resolve()), "--worker", "--peers", str(peers)],
             stdin=subprocess.PIPE,
@@ -258,8 +268,43 @@ def _agreement(compare, ref: dict, img: dict) -> dict:
     return a
 
 
-def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
-    common, compare, tool_numpy = _import_peers(peers)
+def _device_tags(devices: list[str | None]) -> list[tuple[str | None, str]]:
+    """(spec, row prefix) per device: the implementation's name (``pocl``, ``intel``), or the spec where two
+    devices share one; no prefix when there is one device."""
+    from hostsched.device import shared_device
+
+    impls = [shared_device(d).profile.impl for d in devices]
+    if len(devices) == 1:
+        return [(devices[0], "")]
+    return [(d, f"{i if impls.count(i) == 1 else d}/") for d, i in zip(devices, impls, strict=True)]
+
+
+def _first_line(e: Exception) -> str:
+    """The build error in one line: its first ``error:`` line (the compiler's file path left out), else the
+    message's first line."""
+    import re
+
+    lines = [ln.strip() for ln in str(e).splitlines() if ln.strip()]
+    # PoCL: "error: FILE:L:C: what"; Intel: "L:C: error: what"
+    errs = [ln for ln in lines if re.match(r"^(error: |\S*\d+:\d+: error: )", ln)]
+    if errs:
+        return "build error: " + re.sub(r"^(error: \S+:\d+:\d+: |\S*\d+:\d+: error: )", "", errs[0])
+    return f"{type(e).__name__}: {lines[0] if lines else ''}"
+
+
+def run(
+    rounds: int,
+    warmup: int,
+    peers: Path | None,
+    peers_python: Path,
+    devices: list[str | None] | None = None,
+    variants: tuple[str, ...] = tuple(VARIANTS),
+) -> dict:
+    """Check and time every variant on every device (and Dr.Jit where the peers' folder is given)."""
+    from hostsched.program import BuildError
+    from perf import peerscene
+
+    common, compare, tool_numpy, source = peerscene.load(peers)
     o, dirs = common.camera_rays()
     t0 = time.perf_counter()
     tn = tool_numpy.Tool()
@@ -271,6 +316,7 @@ def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
 
     res: dict = {
         "scene": "A",
+        "scene_source": source,
         "width": int(common.W),
         "height": int(common.H),
         "max_steps": int(common.MAX_STEPS),
@@ -278,49 +324,75 @@ def run(rounds: int, warmup: int, peers: Path, peers_python: Path) -> dict:
         "t_max": float(common.TMAX),
         "rounds": rounds,
         "warmup": warmup,
+        "command": " ".join(["python -m perf.trace_bench", *sys.argv[1:]]),
+        "started": time.strftime("%Y-%m-%d %H:%M:%S"),
         "reference": {
-            "tool": "numpy (peers' tool_numpy.py)",
+            "tool": "numpy (" + ("the peers' tool_numpy.py" if peers else "perf/peerscene.py") + ")",
             "seconds": ref_s,
             "hits": int((ref["depth"] > 0).sum()),
             "evals": evals_of(ref),
         },
+        "devices": {},
         "variants": {},
     }
     runners: dict = {}
-    for name, (packet, builtins, level) in VARIANTS.items():
-        t0 = time.perf_counter()
-        r = make_renderer(common, packet, builtins, level)
-        f = r.render(("depth", "normal", "steps"))
-        img = frame_arrays(f)
-        runners[name] = r
-        res["variants"][name] = {
-            "packet": packet,
-            "builtins": r.features.clsdf_builtins,
-            "accel_level": level,
-            "build_and_first_s": time.perf_counter() - t0,
-            "hits": int((img["depth"] > 0).sum()),
-            "evals": evals_of(img),
-            "agreement": _agreement(compare, ref, img),
-        }
-        res["device"] = f"{r.device.profile.name} ({r.device.profile.platform})"
+    for spec, tag in _device_tags(devices or [None]):
+        for name in variants:
+            packet, builtins, level = VARIANTS[name]
+            key = tag + name
+            t0 = time.perf_counter()
+            try:
+                r = make_renderer(common, packet, builtins, level, spec)
+                f = r.render(("depth", "normal", "steps"))
+            except BuildError as e:
+                # A form this device cannot compile (x86 builtins wider than its registers): a row with the
+                # reason, not an abort.
+                res["variants"][key] = {"packet": packet, "accel_level": level, "skipped": _first_line(e)}
+                print(f"{key}: skipped, {_first_line(e)}", file=sys.stderr)
+                continue
+            img = frame_arrays(f)
+            runners[key] = r
+            p = r.device.profile
+            res["devices"][tag.rstrip("/") or p.impl] = {
+                "spec": spec,
+                "name": p.name,
+                "platform": p.platform,
+                "impl": p.impl,
+                "native_vector_width_float": p.vector_width,
+            }
+            res["variants"][key] = {
+                "device": f"{p.name} ({p.platform})",
+                "packet": packet,
+                "builtins": r.features.clsdf_builtins,
+                "accel_level": level,
+                "build_and_first_s": time.perf_counter() - t0,
+                "hits": int((img["depth"] > 0).sum()),
+                "evals": evals_of(img),
+                "agreement": _agreement(compare, ref, img),
+            }
+    res["device"] = "; ".join(f"{d['name']} ({d['platform']})" for d in res["devices"].values())
     drjit = None
-    try:
-        drjit = DrJit(peers_python, peers)
-        with tempfile.TemporaryDirectory() as tmp:
-            img = drjit.images(Path(tmp) / "drjit_A.npz")
-        res["variants"]["drjit"] = {
-            "version": drjit.info.get("version", ""),
-            "first_s": drjit.info.get("first_s"),
-            "hits": int((img["depth"] > 0).sum()),
-            "evals": evals_of(img),
-            "agreement": _agreement(compare, ref, img),
-        }
-    except (OSError, RuntimeError, ValueError) as e:
-        res["drjit_unavailable"] = f"{type(e).__name__}: {e}"
-        print(f"Dr.Jit unavailable: {e}", file=sys.stderr)
-        drjit = None
+    if peers is None:
+        res["drjit_unavailable"] = f"no peers' folder ({peerscene.HOW})"
+        print(f"Dr.Jit row not run: no peers' folder; give {peerscene.HOW}", file=sys.stderr)
+    else:
+        try:
+            drjit = DrJit(peers_python, peers)
+            with tempfile.TemporaryDirectory() as tmp:
+                img = drjit.images(Path(tmp) / "drjit_A.npz")
+            res["variants"]["drjit"] = {
+                "version": drjit.info.get("version", ""),
+                "first_s": drjit.info.get("first_s"),
+                "hits": int((img["depth"] > 0).sum()),
+                "evals": evals_of(img),
+                "agreement": _agreement(compare, ref, img),
+            }
+        except (OSError, RuntimeError, ValueError) as e:
+            res["drjit_unavailable"] = f"{type(e).__name__}: {e}"
+            print(f"Dr.Jit unavailable: {e}", file=sys.stderr)
+            drjit = None
 
-    names = list(res["variants"])
+    names = [n for n in res["variants"] if n in runners or n == "drjit"]
     times: dict[str, list[float]] = {n: [] for n in names}
     walls: dict[str, list[float]] = {n: [] for n in names}
     # Not "normal": decoding it is host work (render.oct_decode), not tracing; the kernel writes it anyway.
@@ -372,6 +444,9 @@ def table(res: dict) -> str:
         "|" + "---|" * 10,
     ]
     for name, v in res["variants"].items():
+        if "skipped" in v:
+            lines.append(f"| {name} | skipped: {v['skipped']} |" + " |" * 8)
+            continue
         a = v["agreement"]
         ratio = "-"
         if "ratio_to_drjit" in v:
@@ -384,8 +459,6 @@ def table(res: dict) -> str:
         )
     if "drjit_unavailable" in res:
         lines.append(f"Dr.Jit not run: {res['drjit_unavailable']}")
-        # Not the same run: the host's speed moves 20-40 % over minutes (peers/README.md).
-        lines.append("compare instead with ../shared/peers/README.md (not this run): Dr.Jit 31 ms on scene A")
     return "\n".join(lines)
 
 
@@ -397,11 +470,28 @@ def _write_json(path: Path, res: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m perf.trace_bench",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--quick", action="store_true", help="5 timed rounds, 1 warm-up (default 21, 3)")
     ap.add_argument("--rounds", type=int, default=None, help="timed rounds (overrides --quick)")
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"output (default {DEFAULT_JSON})")
-    ap.add_argument("--peers", type=Path, default=DEFAULT_PEERS, help="the peers' directory (common.py, ...)")
+    ap.add_argument(
+        "--device",
+        action="append",
+        default=None,
+        metavar="SPEC",
+        help="device(s) to run every variant on, e.g. --device pocl --device intel (default: automatic)",
+    )
+    ap.add_argument("--variants", default=None, help=f"comma-separated subset of {','.join(VARIANTS)}")
+    ap.add_argument(
+        "--peers",
+        type=Path,
+        default=None,
+        help="the peer benchmark's folder, for the Dr.Jit row (default: $CLSDF_PEERS; none: no Dr.Jit row)",
+    )
     ap.add_argument(
         "--peers-python",
         type=Path,
@@ -413,18 +503,34 @@ def main(argv: list[str] | None = None) -> int:
     if a.worker:
         worker(a.peers)
         return 0
-    if not (a.peers / "common.py").is_file():
-        print(
-            f"--peers: {a.peers} has no common.py; expected the peers' directory (../shared/peers)",
-            file=sys.stderr,
-        )
-        return 2
+    from hostsched.device import DeviceError, shared_device
+    from perf.peerscene import PeersError, peers_dir
+
     rounds = a.rounds if a.rounds is not None else (5 if a.quick else 21)
     warmup = 1 if a.quick else 3
     if rounds < 1:
-        print(f"--rounds: {rounds}; expected at least 1", file=sys.stderr)
+        print(f"perf.trace_bench: --rounds: {rounds}; expected at least 1", file=sys.stderr)
         return 2
-    res = run(rounds, warmup, a.peers.resolve(), a.peers_python)
+    variants = tuple(VARIANTS)
+    if a.variants:
+        variants = tuple(v.strip() for v in a.variants.split(",") if v.strip())
+        bad = [v for v in variants if v not in VARIANTS]
+        if bad or not variants:
+            print(
+                f"perf.trace_bench: --variants: unknown '{bad[0] if bad else ''}'; expected some of "
+                f"{', '.join(VARIANTS)}",
+                file=sys.stderr,
+            )
+            return 2
+    devices = [d.strip() for spec in a.device for d in spec.split(",") if d.strip()] if a.device else [None]
+    try:
+        peers = peers_dir(a.peers)
+        for d in devices:
+            shared_device(d)  # a spec that matches nothing: one line before any work
+    except (PeersError, DeviceError) as e:
+        print(f"perf.trace_bench: {e}", file=sys.stderr)
+        return 2
+    res = run(rounds, warmup, peers, a.peers_python, devices, variants)
     _write_json(a.json, res)
     print(table(res))
     return 0
