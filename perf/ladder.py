@@ -1,7 +1,7 @@
 """The optimization ladder (issue 5): ms per frame at each acceleration level against the number of objects.
 
     python -m perf.ladder [--quick] [--json PATH] [--frames N] [--objects 5,20] [--levels naive,tight]
-                          [--size WxH] [--stages-n N] [--plot-only]
+                          [--size WxH] [--stages-n N] [--device SPEC ...] [--plot-only]
 
 Renders ``clsdf.scenegen.family(n)`` (the room with n mesh objects) at each level of ``accel.level`` on the
 talk's chart (naive, deferred, culled, undersampled, world, tight), and the per-box levels outside the chart
@@ -16,14 +16,17 @@ shader; from ``culled`` up mesh unions skip the fields whose box bound cannot be
 (``accel.bound_skip``), and the row ``naive_skip`` (naive with that skip) shows that acceleration alone. Reports the median over the rounds of the frame's device time (sum of the OpenCL
 event times of its stages, readback excluded), after a warm-up frame per renderer, and the per-stage medians.
 ``--quick``: N = 5, 20 at 160x90, 2 rounds (about a minute); otherwise N = 5, 10, 15, 20, 40, 60, 100 at
-640x360 (``--objects`` and ``--levels`` take subsets, ``--size`` another image size).
+640x360 (``--objects`` and ``--levels`` take subsets, ``--size`` another image size). ``--device`` (repeatable,
+or comma-separated; default: the renderer's own choice) runs every level on each device named, in the same
+interleaved rounds, as rows ``IMPL/level`` (``pocl/tight``, ``intel/tight``); a level that a device cannot
+build is a row with ``skipped`` (the build error's first line) and no times.
 
 ``samples_per_pixel`` counts the primary trace's field samples only (marching steps plus normal samples,
 times the mesh objects evaluated: all of them, or the tile's list when culled); the effects' samples are not
 counted yet. With the world field a step in empty space is one world-field read, but the steps AOV does not
 say which steps those were, so the world levels' count is an upper bound (``samples_upper_bound``); so is the
 per-box levels', whose steps AOV sums every box's steps (one object each) and the environment pass's.
-JSON (default ``perf/ladder.json``): the device name and rows ``{level, objects, ms, samples_per_pixel,
+JSON (default ``perf/results/ladder.json``): the device name and rows ``{level, objects, ms, samples_per_pixel,
 samples_upper_bound, stages}``. Where matplotlib is installed, two PNGs beside it: ms against N per level
 (``<stem>.png``) and, at one N (``--stages-n``, default 20 or else the largest N run), one bar per level
 stacked by stage (``<stem>_stages.png``, readback left out as in ``ms``); the same per-stage figures are
@@ -94,36 +97,53 @@ def _mesh_objects_per_pixel(r) -> np.ndarray:
     return np.repeat(np.repeat(per_tile, 8, 0), 8, 1)[: r.height, : r.width]
 
 
-def run(ns: tuple[int, ...], width: int, height: int, frames: int, levels: tuple[str, ...] = LEVELS) -> dict:
+def run(
+    ns: tuple[int, ...],
+    width: int,
+    height: int,
+    frames: int,
+    levels: tuple[str, ...] = LEVELS,
+    devices: list[str | None] | None = None,
+) -> dict:
     from clsdf import scenegen
     from clsdf.reference import scene_with_fields
     from clsdf.render import Renderer
     from clsdf.settings import Settings
-    from hostsched.device import shared_device
+    from hostsched.program import BuildError
+    from perf.trace_bench import _device_tags, _first_line
 
-    dev = shared_device()
+    tags = _device_tags(devices or [None])
     rows = []
+    seen: dict[str, dict] = {}
     for n in ns:
         sc = scenegen.family(n, width=width, height=height)
         sc_float = scene_with_fields(sc, precision="float")
         rs = {}
-        for lvl in levels:
-            over: dict[str, object] = dict(VARIANTS.get(lvl, {"accel.level": lvl}))
-            if lvl in FULL_RES_EFFECTS:
-                over.update({"shadow.divisor": 1, "ao.divisor": 1})
-            s = Settings.build(overrides=over)
-            rs[lvl] = Renderer(sc_float if lvl in FLOAT_FIELDS else sc, device=dev, settings=s)
-        for r in rs.values():
-            r.render(("color",))  # warm-up: first-use allocations
-        ms: dict[str, list[float]] = {lvl: [] for lvl in levels}
-        stages: dict[str, dict[str, list[float]]] = {lvl: {} for lvl in levels}
+        for spec, tag in tags:
+            for lvl in levels:
+                over: dict[str, object] = dict(VARIANTS.get(lvl, {"accel.level": lvl}))
+                if lvl in FULL_RES_EFFECTS:
+                    over.update({"shadow.divisor": 1, "ao.divisor": 1})
+                s = Settings.build(overrides=over)
+                try:
+                    r = Renderer(sc_float if lvl in FLOAT_FIELDS else sc, device=spec, settings=s)
+                    r.render(("color",))  # warm-up: builds, first-use allocations
+                except BuildError as e:
+                    rows.append({"level": tag + lvl, "objects": n, "skipped": _first_line(e)})
+                    print(f"N={n:3d} {tag + lvl:9s} skipped: {_first_line(e)}", flush=True)
+                    continue
+                rs[tag + lvl] = r
+                p = r.device.profile
+                seen[tag.rstrip("/") or p.impl] = {"spec": spec, "name": p.name, "platform": p.platform}
+        ms: dict[str, list[float]] = {k: [] for k in rs}
+        stages: dict[str, dict[str, list[float]]] = {k: {} for k in rs}
         for _ in range(frames):
-            for lvl, r in rs.items():
+            for key, r in rs.items():
                 f = r.render(("color",))
-                ms[lvl].append(_frame_ms(f))
+                ms[key].append(_frame_ms(f))
                 for k, v in f.timings.items():
-                    stages[lvl].setdefault(k, []).append(v)
-        for lvl, r in rs.items():
+                    stages[key].setdefault(k, []).append(v)
+        for key, r in rs.items():
             g = r.render(("steps", "depth"))
             hit = g.aovs["depth"] >= 0
             samples = g.aovs["steps"] + N_NORMAL * hit
@@ -131,41 +151,48 @@ def run(ns: tuple[int, ...], width: int, height: int, frames: int, levels: tuple
                 samples = samples * _mesh_objects_per_pixel(r)
             rows.append(
                 {
-                    "level": lvl,
+                    "level": key,
                     "objects": n,
-                    "ms": float(np.median(ms[lvl])),
+                    "ms": float(np.median(ms[key])),
                     "samples_per_pixel": float(samples.mean()),
                     # per box, the steps AOV holds the environment pass's (analytic) steps too; with the
                     # bound skip, the skipped instances are counted but not sampled
                     "samples_upper_bound": bool(
                         r.world is not None or r.perbox is not None or r.features.bound_skip
                     ),
-                    "stages": {k: float(np.median(v)) for k, v in stages[lvl].items()},
+                    "stages": {k: float(np.median(v)) for k, v in stages[key].items()},
                 }
             )
             print(
-                f"N={n:3d} {lvl:9s} {rows[-1]['ms']:9.1f} ms {rows[-1]['samples_per_pixel']:8.1f} samples/px",
+                f"N={n:3d} {key:9s} {rows[-1]['ms']:9.1f} ms {rows[-1]['samples_per_pixel']:8.1f} samples/px",
                 flush=True,
             )
-    p = dev.profile
     return {
-        "device": f"{p.name} ({p.platform})",
+        "device": "; ".join(f"{d['name']} ({d['platform']})" for d in seen.values()),
+        "devices": seen,
         "width": width,
         "height": height,
         "frames": frames,
+        "command": " ".join(["python -m perf.ladder", *sys.argv[1:]]),
         "rows": rows,
     }
+
+
+def timed(result: dict) -> list[dict]:
+    """The rows that ran (not those skipped because their device could not build them)."""
+    return [r for r in result["rows"] if "skipped" not in r]
 
 
 def speedups(result: dict) -> list[str]:
     """naive ms / level ms at each N, and each level's growth from its smallest N (ms ratio against N ratio:
     1 is linear), one line per level."""
-    ms = {(r["level"], r["objects"]): r["ms"] for r in result["rows"]}
+    ms = {(r["level"], r["objects"]): r["ms"] for r in timed(result)}
     ns = sorted({n for _, n in ms})
     lines = []
-    for lvl in dict.fromkeys(r["level"] for r in result["rows"]):
+    for lvl in dict.fromkeys(r["level"] for r in timed(result)):
+        naive = lvl.rpartition("/")[0] + ("/" if "/" in lvl else "") + "naive"  # the same device's naive
         have = [n for n in ns if (lvl, n) in ms]
-        x = [f"N={n}: {ms[('naive', n)] / ms[(lvl, n)]:.1f}x" for n in have if ("naive", n) in ms]
+        x = [f"N={n}: {ms[(naive, n)] / ms[(lvl, n)]:.1f}x" for n in have if (naive, n) in ms]
         n0 = have[0]
         g = [f"{ms[(lvl, n)] / ms[(lvl, n0)]:.2f}/{n / n0:.0f}" for n in have[1:]]
         grow = f"; ms/ms(N={n0}) against N/{n0}: {' '.join(g)}" if g else ""
@@ -182,11 +209,10 @@ def _plot(result: dict, path: Path) -> None:
     except ImportError:
         return
     fig, ax = plt.subplots(figsize=(6, 4))
-    for lvl in LEVELS:
-        pts = [(r["objects"], r["ms"]) for r in result["rows"] if r["level"] == lvl]
-        if not pts:
-            continue
-        ax.plot(*zip(*pts, strict=True), marker="o", label=lvl, linestyle="-" if lvl in CHART else "--")
+    for lvl in dict.fromkeys(r["level"] for r in timed(result)):
+        pts = [(r["objects"], r["ms"]) for r in timed(result) if r["level"] == lvl]
+        dash = lvl.rpartition("/")[2] not in CHART
+        ax.plot(*zip(*pts, strict=True), marker="o", label=lvl, linestyle="--" if dash else "-")
     ax.set_xlabel("objects")
     ax.set_ylabel("ms per frame")
     ax.set_yscale("log")
@@ -218,7 +244,7 @@ STAGE_ORDER = (  # frame order (DESIGN.md section 2), so that the stacks read bo
 def stage_table(result: dict, n: int) -> tuple[list[str], list[str], list[list[float]]]:
     """Per-stage median ms at N = n: (levels, stages, ms) with ``ms[i][j]`` level i, stage j (0 where the
     level has no such stage); stages in frame order, readback left out, as in the rows' ``ms``."""
-    rows = [r for r in result["rows"] if r["objects"] == n]
+    rows = [r for r in timed(result) if r["objects"] == n]
     levels = [r["level"] for r in rows]
     seen = {k for r in rows for k in r["stages"] if k != "readback"}
     stages = [s for s in STAGE_ORDER if s in seen] + sorted(seen - set(STAGE_ORDER))
@@ -241,7 +267,7 @@ def markdown_stages(result: dict, n: int) -> str:
     """The stage table at N = n as Markdown: one row per level, one column per stage, then the sum of the
     stage medians (the bar's height) and the row's ``ms`` (the median of the frames' sums)."""
     levels, stages, ms = stage_table(result, n)
-    frame = {r["level"]: r["ms"] for r in result["rows"] if r["objects"] == n}
+    frame = {r["level"]: r["ms"] for r in timed(result) if r["objects"] == n}
     head = "| level | " + " | ".join(stages) + " | sum | frame ms |"
     lines = [head, "| --- " * (len(stages) + 3) + "|"]
     for lvl, vals in zip(levels, ms, strict=True):
@@ -292,7 +318,9 @@ def _save(fig, path: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m perf.ladder", description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="N = 5, 20 at 160x90, 2 rounds")
-    ap.add_argument("--json", default="perf/ladder.json", help="output JSON (a PNG is written beside it)")
+    ap.add_argument(
+        "--json", default="perf/results/ladder.json", help="output JSON (a PNG is written beside it)"
+    )
     ap.add_argument("--frames", type=int, help="timed rounds (default 3 quick, 7 otherwise)")
     ap.add_argument("--objects", help="comma-separated N (default: the sweep's)")
     ap.add_argument(
@@ -300,6 +328,13 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--size", help="WxH (default 160x90 quick, 640x360 otherwise)")
     ap.add_argument("--stages-n", type=int, help="N of the per-stage bars (default 20, else the largest N)")
+    ap.add_argument(
+        "--device",
+        action="append",
+        default=None,
+        metavar="SPEC",
+        help="device(s) to run every level on, e.g. --device pocl --device intel (default: automatic)",
+    )
     ap.add_argument("--plot-only", action="store_true", help="redraw the plots of an existing --json, no run")
     a = ap.parse_args(argv)
     out = Path(a.json)
@@ -334,7 +369,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--levels {bad[0]}: unknown level; expected one of: {', '.join(known)}")
     if a.stages_n is not None and a.stages_n not in ns:
         ap.error(f"--stages-n {a.stages_n}: not among the N run; expected one of: {', '.join(map(str, ns))}")
-    result = run(ns, w, h, a.frames or frames, levels)
+    from hostsched.device import DeviceError, shared_device
+
+    devices = [d.strip() for spec in a.device for d in spec.split(",") if d.strip()] if a.device else [None]
+    for d in devices:
+        try:
+            shared_device(d)
+        except DeviceError as e:
+            ap.error(str(e))
+    result = run(ns, w, h, a.frames or frames, levels, devices)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_suffix(out.suffix + ".tmp")
     tmp.write_text(json.dumps(result, indent=1))
