@@ -1,10 +1,12 @@
 """Measuring commands: error against references, per-stage profiles, and a search for the fastest settings.
 
-clsdf compare A B [--heatmap OUT.png] [--json]
+clsdf compare A B [--max-error METRIC=VALUE ...] [--heatmap OUT.png] [--json] [--footprint RAD]
     A is the reference, B the test: two images of one size (PNG, JPEG, TIFF or EXR). Prints PSNR and FLIP
-    (on sRGB values: EXR colour is encoded first) and, when both are EXRs with AOV channels, depth (relative
-    error), normal angle, ID mismatch and silhouette; writes FLIP's per-pixel error as a heat map
-    (default: B's name with ``_err.png``).
+    (on sRGB values: EXR colour is encoded first) and, when both are EXRs with AOV channels, depth (relative,
+    and in pixel footprints where the EXR carries ``clsdf:footprint``), normal angle, ID mismatch and
+    silhouette; writes FLIP's per-pixel error as a heat map (default: B's name with ``_err.png``). With
+    budgets (clsdf/gate.py) it exits 1 when one is exceeded, naming each on one line; ``--json`` gives the
+    metrics and the verdict as data.
 clsdf render SCENE ... --compare-reference
     also renders the reference (the ``reference`` preset with float fields at twice the resolution) and the
     exact ray-intersection G-buffer, and prints the frame's error against both.
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from . import metrics
-from .errors import UserError, choices
+from .errors import UserError
 
 # ---- measuring one setting ---------------------------------------------------------------------------------
 
@@ -104,56 +106,37 @@ def within(m: dict, budget: dict[str, float]) -> bool:
 # ---- the commands ------------------------------------------------------------------------------------------
 
 
-def _color_of(img: np.ndarray, names: list[str], path: Path) -> np.ndarray:
-    idx = [names.index(c) for c in ("R", "G", "B") if c in names]
-    if len(idx) != 3:
-        idx = list(range(min(3, img.shape[2])))
-    c = img[..., idx]
-    if c.shape[2] == 1:
-        c = np.repeat(c, 3, axis=2)
-    return _srgb(c) if path.suffix.lower() == ".exr" else c
-
-
-def _aovs_of(img: np.ndarray, names: list[str]) -> dict[str, np.ndarray]:
-    out = {}
-    if "depth" in names:
-        out["depth"] = img[..., names.index("depth")]
-    if all(f"normal.{c}" in names for c in "XYZ"):
-        out["normal"] = np.stack([img[..., names.index(f"normal.{c}")] for c in "XYZ"], -1)
-    if "id" in names:
-        out["id"] = np.rint(img[..., names.index("id")]).astype(np.int64)
-    return out
-
-
 def _cmd_compare(args) -> int:
-    from .image import check_output_path, read_image, write_image
+    from . import gate
+    from .image import check_output_path, write_image
 
     a_path, b_path = Path(args.reference), Path(args.test)
-    a, an = read_image(a_path)
-    b, bn = read_image(b_path)
-    if a.shape[:2] != b.shape[:2]:
+    budgets = gate.parse_budgets(args.max_error or [])
+    if args.footprint is not None and not (math.isfinite(args.footprint) and args.footprint > 0):
+        raise UserError(f"--footprint {args.footprint}: expected radians per pixel, a number above 0")
+    a = gate.read_images(a_path)
+    b = gate.read_images(b_path)
+    if a.color.shape[:2] != b.color.shape[:2]:
         raise UserError(
-            f"{b_path}: {b.shape[1]}x{b.shape[0]} pixels but {a_path} has {a.shape[1]}x{a.shape[0]}; "
-            "expected images of one size"
+            f"{b_path}: {b.color.shape[1]}x{b.color.shape[0]} pixels but {a_path} has "
+            f"{a.color.shape[1]}x{a.color.shape[0]}; expected images of one size"
         )
+    if args.footprint is not None:
+        b.footprint = args.footprint
     heat = check_output_path(args.heatmap or b_path.with_name(b_path.stem + "_err.png"))
-    ca, cb = _color_of(a, an, a_path), _color_of(b, bn, b_path)
-    m: dict = {"psnr": metrics.psnr(cb, ca)}
-    fmean, fmap = metrics.flip(cb, ca)
-    m["flip"] = fmean
-    ga, gb = _aovs_of(a, an), _aovs_of(b, bn)
-    if "depth" in ga and "depth" in gb:
-        # No camera in an image file: depth error relative to the reference depth (footprint 1 per unit t).
-        g = metrics.geometry_metrics(gb, ga, footprint=1.0)
-        m.update({k.replace("depth_px", "depth_rel"): v for k, v in g.items()})
+    m, fmap = gate.measure(b, a)
+    checks = gate.check_budgets(m, budgets, where="--max-error ")
     write_image(heat, metrics.heatmap(fmap, vmax=1.0))
     if args.json:
-        print(json.dumps(m, indent=2))
+        rep = gate.report(m, checks, reference=str(a_path), test=str(b_path), heatmap=str(heat))
+        print(json.dumps(rep, indent=2))
     else:
         print(f"{b_path} against {a_path}:")
         print(metrics.format_metrics(m))
         print(f"wrote {heat} (FLIP error, black 0 to white 1)")
-    return 0
+        if checks:
+            print(gate.verdict_line(checks))
+    return 0 if all(c.ok for c in checks) else 1
 
 
 def _compare_reference(args, render_cmd) -> int:
@@ -274,18 +257,9 @@ TUNE_SPACE: dict[str, list] = {
 
 
 def _budget(items: list[str]) -> dict[str, float]:
-    out = {}
-    for it in items:
-        if "=" not in it:
-            raise UserError(f"--max-error {it!r}: expected METRIC=VALUE, e.g. --max-error depth_px_p99=2")
-        k, v = (s.strip() for s in it.split("=", 1))
-        if k not in metrics.METRICS:
-            raise UserError(f"--max-error {k}: unknown metric; expected one of: {choices(metrics.METRICS)}")
-        try:
-            out[k] = float(v)
-        except ValueError:
-            raise UserError(f"--max-error {k}={v!r}: expected a number") from None
-    return out
+    from .gate import parse_budgets
+
+    return parse_budgets(items)
 
 
 def tune(
@@ -390,7 +364,19 @@ def register(sub) -> None:
     p.add_argument("reference", help="the reference image (PNG, JPEG, TIFF, EXR)")
     p.add_argument("test", help="the image to measure")
     p.add_argument("--heatmap", help="where to write the error heat map (default: TEST_err.png beside TEST)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--max-error",
+        action="append",
+        metavar="METRIC=VALUE",
+        help="a budget (repeatable): exit 1 when it is exceeded (psnr: when below it); metrics: "
+        f"{', '.join(metrics.METRICS)}",
+    )
+    p.add_argument(
+        "--footprint",
+        type=float,
+        help="radians per pixel, for depth_px_* between EXRs that lack the clsdf:footprint attribute",
+    )
+    p.add_argument("--json", action="store_true", help="print the metrics and the verdict as JSON")
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("profile", help="per-stage times, field samples per pixel, memory per buffer")
@@ -423,8 +409,13 @@ def register(sub) -> None:
             action="store_true",
             help="also render the reference and print this frame's error against it",
         )
+        from . import check_cmd
+
+        check_cmd.register_render(render)
         inner = render.get_default("func")
-        render.set_defaults(func=lambda args: _compare_reference(args, inner))
+        render.set_defaults(
+            func=lambda args: check_cmd.check_render(args, lambda a: _compare_reference(a, inner))
+        )
 
 
 __all__ = ["Refs", "TUNE_SPACE", "measure", "references", "register", "tune", "within"]

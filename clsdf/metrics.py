@@ -7,7 +7,9 @@ ray missed. Depth errors are reported in two units:
 - *pixel footprints*: ``|t - t_ref| / (footprint x t_ref)``, where ``footprint`` is the angle one pixel
   subtends (``CameraFrame.footprint``, radians per unit of t): 1 means the hit moved by one pixel's width at
   that distance, the scale the renderer's hit epsilon is given in;
-- *field cells*: ``|t - t_ref| / cell`` where a mesh field's cell size (world units) is known.
+- *field cells*: ``|t - t_ref| / cell`` where a mesh field's cell size (world units) is known;
+- *relative*: ``|t - t_ref| / t_ref``, the footprint unit without the camera (what two image files give;
+  ``depth_px = depth_rel / footprint``).
 
 Every statistic (``median``, ``p99``, ``max``) is over the pixels where both frames hit; with no such pixel
 they are NaN. Rates (ID mismatch, silhouette) are fractions in [0, 1].
@@ -24,6 +26,9 @@ METRICS: dict[str, tuple[str, bool]] = {
     "depth_px_median": ("median depth error, pixel footprints", True),
     "depth_px_p99": ("99th percentile depth error, pixel footprints", True),
     "depth_px_max": ("largest depth error, pixel footprints", True),
+    "depth_rel_median": ("median relative depth error |t - t_ref| / t_ref", True),
+    "depth_rel_p99": ("99th percentile relative depth error |t - t_ref| / t_ref", True),
+    "depth_rel_max": ("largest relative depth error |t - t_ref| / t_ref", True),
     "depth_cell_p99": ("99th percentile depth error, mesh field cells", True),
     "normal_deg_median": ("median normal angle error, degrees", True),
     "normal_deg_p99": ("99th percentile normal angle error, degrees", True),
@@ -63,14 +68,17 @@ def depth_error(
 
     Returns
     -------
-    ``depth_abs_*`` (world units), ``depth_px_*`` (pixel footprints), ``depth_cell_*``: each median, p99, max.
+    ``depth_abs_*`` (world units), ``depth_rel_*`` (relative), ``depth_px_*`` (pixel footprints),
+    ``depth_cell_*``: each median, p99, max.
     """
     both = hits(depth) & hits(ref)
     t = np.asarray(depth, np.float64)[both]
     tr = np.asarray(ref, np.float64)[both]
     err = np.abs(t - tr)
     out = _stats(err, "depth_abs")
-    out.update(_stats(err / (float(footprint) * np.maximum(tr, 1e-300)), "depth_px"))
+    rel = err / np.maximum(tr, 1e-300)
+    out.update(_stats(rel, "depth_rel"))
+    out.update(_stats(rel / float(footprint), "depth_px"))
     if cell is not None:
         out.update(_stats(err / float(cell), "depth_cell"))
     return out

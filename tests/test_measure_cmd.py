@@ -47,7 +47,9 @@ def test_compare_images(tmp_path, capsys):
     write_image(tmp_path / "a.exr", a, {"depth": np.ones((12, 16)), "id": np.zeros((12, 16))})
     write_image(tmp_path / "b.exr", b, {"depth": np.full((12, 16), 1.5), "id": np.zeros((12, 16))})
     assert main(["compare", str(tmp_path / "a.exr"), str(tmp_path / "b.exr"), "--json"]) == 0
-    m = json.loads(capsys.readouterr().out)
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["ok"] and rep["budgets"] == [] and rep["heatmap"] == str(tmp_path / "b_err.png")
+    m = rep["metrics"]
     sa, sb = (measure_cmd._srgb(x) for x in (a, b))
     assert m["psnr"] == pytest.approx(metrics.psnr(sb, sa), rel=1e-6)
     assert 0 < m["flip"] < 1
