@@ -6,6 +6,7 @@
     clsdf info SCENE [--device D]       what the scene needs: primitives, stages, build options, buffers
     clsdf devices [--device D]          platforms and devices; '*' marks the one that would be used
     clsdf bake MESH -o FIELD.npz ...    bake a mesh into a distance field (see clsdf bake --help)
+    clsdf view SCENE [--port P] [--host H] ...   an interactive view in the browser (prints the URL)
 
 User mistakes print one line, ``clsdf: error: ...``, and exit with status 2; nothing is written.
 """
@@ -154,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="render frames A to B (inclusive) of an animated scene to "
         "-o out_####.png|exr (# is the frame number; finished frames are skipped) or out.mp4",
     )
+    from .sequence import add_distributed_arguments  # --workers, --scheduler, --chunk, ...: clsdf/dist/
+
+    add_distributed_arguments(p)
     _add_common(p)
     p.set_defaults(func=_cmd_render)
     p = sub.add_parser("info", help="what a scene needs: primitives, stages, build options, buffers")
@@ -164,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("devices", help="list OpenCL platforms and devices")
     p.add_argument("--device", help="mark the device this spec selects")
     p.set_defaults(func=_cmd_devices)
-    for mod in ("clsdf.bake_cmd", "clsdf.measure_cmd"):
+    for mod in ("clsdf.bake_cmd", "clsdf.measure_cmd", "clsdf.view.cli"):
         try:
             m = importlib.import_module(mod)
         except ImportError:
