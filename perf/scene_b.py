@@ -1,9 +1,10 @@
 """Primary rays of the peers' scene B (N distinct 64^3 grids): clsdf's accel levels against Mitsuba 3, one run.
 
     python -m perf.scene_b [--quick] [--json PATH] [--objects 20,60] [--rounds N] [--peers DIR]
-                           [--peers-python PY] [--no-drjit] [--rows NAME,...]
+                           [--peers-python PY] [--no-drjit] [--rows NAME,...] [--device SPEC ...]
 
-Scene B of ``../shared/peers`` (``common.scene_b(n)``: n distinct 64^3 float32 torus grids, grid-local
+Scene B of the peer benchmark (``perf/peerscene.py``, equal to the peers' ``common.scene_b(n)``: n distinct
+64^3 float32 torus grids, grid-local
 [-1, 1]^3 placed at world ``c + s [-1, 1]^3``), 640x360 (``--quick``: 320x180), eye (28, 20, -34) looking at the
 origin, 40 degrees vertical FOV, at most 256 steps, hit when d < 1e-3 t, miss beyond t = 100, normals by central
 differences with h = 1e-3. Each grid is a clsdf mesh object whose field is the peers' array itself, handed to
@@ -25,8 +26,9 @@ culled and world levels evaluate fewer objects per step, so the union (and the s
 surfaces; perbox traces each object in its own box (at most 256 steps per box) and takes the winning
 object's normal alone.
 
-Check before timing: every row's first frame is compared with the peers' numpy reference (``tool_numpy.py``,
-the same rays) by the peers' ``compare.py``: depth agrees where |dd| <= 1e-2 + 2e-3 t, normals where the
+Check before timing: every row's first frame is compared with the numpy reference (the peers' ``tool_numpy.py``
+and ``compare.py`` where their folder is given, else ``perf/peerscene.py``'s, bit-identical to them), the same
+rays: depth agrees where |dd| <= 1e-2 + 2e-3 t, normals where the
 cosine > 0.99. A clsdf row passes when the hit masks agree on >= 99.9 % of pixels, depth on >= 99.9 % and
 normals on >= 97 % of common hits (a trilinear field's gradient jumps across cell faces, and cells are
 0.03-0.1 world units, as wide as the hit band: a hit point moved within the band by another step sequence can
@@ -34,8 +36,13 @@ land in the next cell; perbox's normals are the winning object's alone); a row t
 never chosen as "best". Dr.Jit is held to the same thresholds. Mitsuba intersects the exact surface (the sphere
 tracers stop up to 1e-3 t before it, on silhouettes dilated by as much) with the trilinear cell's analytic
 normal: it passes with >= 99 % of hit masks and >= 98 % of depths agreeing, normals not compared (a sanity
-check that it renders the same scene; ../shared/peers/validate_mitsuba.py compares it with a tight-epsilon
+check that it renders the same scene; the peers' ``validate_mitsuba.py`` compares it with a tight-epsilon
 tracer).
+
+The peers' folder (``--peers DIR`` or ``CLSDF_PEERS=DIR``: a checkout of the peer benchmark) is needed only for
+the Mitsuba 3 and Dr.Jit rows; without it they are left out, said in one line, and clsdf's rows run alone.
+``--device`` (repeatable, or comma-separated) runs every clsdf row on each device named, rows ``IMPL/row``, in
+the same interleaved rounds; a row a device cannot build is skipped with the build error in the JSON.
 
 Timing: ``--rounds`` interleaved rounds after warm-up (the order rotates every round, so the host's load hits
 every row alike). clsdf: the sum of the frame's stage times from OpenCL event timestamps (``Frame.timings``:
@@ -78,10 +85,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
-DEFAULT_PEERS = REPO.parent / "shared" / "peers"
 DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
 DEFAULT_JSON = Path(__file__).resolve().parent / "results" / "scene_b.json"
-LLVM = "/usr/lib/x86_64-linux-gnu/libLLVM-19.so"
 N_NORMAL = 6  # central differences
 
 # name -> (accel level, field precision, extra settings)
@@ -109,27 +114,6 @@ MITSUBA_MIN_PIX = 0.98
 
 class BenchInputError(ValueError):
     """A bad option or a missing input of this benchmark (``main`` prints it as one line, exit status 2)."""
-
-
-class PeersMissing(BenchInputError):
-    """The peers' directory lacks what this benchmark imports."""
-
-
-def import_peers(peers: Path):
-    """The peers' ``common``, ``compare`` and ``tool_numpy`` modules, imported from ``peers``."""
-    missing = [f for f in ("common.py", "compare.py", "tool_numpy.py") if not (peers / f).is_file()]
-    if missing:
-        raise PeersMissing(
-            f"--peers: {peers} has no {', '.join(missing)}; expected the peers' directory "
-            f"(../shared/peers, with common.py, compare.py and tool_numpy.py)"
-        )
-    if str(peers) not in sys.path:
-        sys.path.insert(0, str(peers))
-    import common
-    import compare
-    import tool_numpy
-
-    return common, compare, tool_numpy
 
 
 def camera_rays(common, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
@@ -177,7 +161,7 @@ def peer_fields(common, inst: np.ndarray, grids: np.ndarray, precision: str) -> 
             precision=precision,
             mesh_hash=hashlib.sha256(np.ascontiguousarray(g, "<f4").tobytes()).hexdigest(),
             settings={"source": "peers common.scene_b", "n": len(grids), "grid": i, "resolution": res},
-            info={"margin": float(common.GMARGIN), "source": "../shared/peers/common.py scene_b"},
+            info={"margin": float(common.GMARGIN), "source": "the peer benchmark's scene_b"},
         )
     return out
 
@@ -231,8 +215,11 @@ def settings_for(common, level: str, height: int, extra: dict):
     )
 
 
-def make_renderer(common, inst, grids, row: str, width: int, height: int, stub: Path):
-    """A :class:`Renderer` for one row of :data:`ROWS` (programs build here)."""
+def make_renderer(
+    common, inst, grids, row: str, width: int, height: int, stub: Path, device: str | None = None
+):
+    """A :class:`Renderer` for one row of :data:`ROWS` on ``device`` (a spec; None: the renderer's choice).
+    Programs build here: raises ``hostsched.program.BuildError`` where the device cannot build the row."""
     from clsdf.render import Renderer
 
     level, precision, extra = ROWS[row]
@@ -245,7 +232,9 @@ def make_renderer(common, inst, grids, row: str, width: int, height: int, stub: 
 
     scene = build_scene(common, inst, precision, width, height, stub)
     fields = peer_fields(common, inst, grids, precision)
-    return _PeerNormals(scene, settings=settings_for(common, level, height, extra), fields=fields)
+    return _PeerNormals(
+        scene, device=device, settings=settings_for(common, level, height, extra), fields=fields
+    )
 
 
 def frame_arrays(frame) -> dict[str, np.ndarray]:
@@ -297,14 +286,15 @@ class Peer:
     """Drives one peers' tool (``mitsuba`` or ``drjit``) in a subprocess, one frame per :meth:`frame`."""
 
     def __init__(self, tool: str, python: Path, peers: Path):
+        from perf.peerscene import llvm_library
+
         if not Path(python).is_file():
             raise RuntimeError(f"no peers' Python at {python} (see perf/README.md, scene_b, for the set-up)")
-        if not Path(LLVM).exists():
-            raise RuntimeError(
-                f"{LLVM} is missing (apt-get install libllvm19): Dr.Jit's LLVM backend needs it"
-            )
+        llvm = llvm_library()
+        if llvm is None:
+            raise RuntimeError("no libLLVM-*.so for the LLVM backend (apt-get install libllvm15, or later)")
         env = dict(os.environ)
-        env.setdefault("DRJIT_LIBLLVM_PATH", LLVM)
+        env["DRJIT_LIBLLVM_PATH"] = llvm
         self.tool = tool
         self.proc = subprocess.Popen(
             [str(python), str(Path(__file__).resolve()), "--worker", tool, "--peers", str(peers)],
@@ -445,24 +435,34 @@ def run_n(
     out: dict = {
         "objects": n,
         "reference": {
-            "tool": "numpy (peers' tool_numpy.py)",
+            "tool": f"numpy ({ctx['source']})",
             "seconds": ref_s,
             "hits": int((ref["depth"] > 0).sum()),
         },
         "rows": {},
     }
+    from hostsched.program import BuildError
+    from perf.trace_bench import _first_line
+
     renderers = {}
-    for name in rows:
+    for spec, tag, name in [(d, t, nm) for d, t in ctx["tags"] for nm in rows]:
         t0 = time.perf_counter()
-        r = make_renderer(common, inst, grids, name, width, height, ctx["stub"])
-        f = r.render(("depth", "normal", "steps"))
+        key = tag + name
+        try:
+            r = make_renderer(common, inst, grids, name, width, height, ctx["stub"], spec)
+            f = r.render(("depth", "normal", "steps"))
+        except BuildError as e:
+            out["rows"][key] = {"tool": "clsdf", "skipped": _first_line(e)}
+            print(f"  {key:14s} skipped: {_first_line(e)}", file=sys.stderr)
+            continue
         first_s = time.perf_counter() - t0
         img = frame_arrays(f)
         a = compare.compare(ref, img)
         spp, upper = samples_per_pixel(r, img)
         level, precision, extra = ROWS[name]
-        out["rows"][name] = {
+        out["rows"][key] = {
             "tool": "clsdf",
+            "device": f"{r.device.profile.name} ({r.device.profile.platform})",
             "level": level,
             "precision": precision,
             "settings": extra,
@@ -476,10 +476,10 @@ def run_n(
             "agreement": a,
             "check_passed": check(a),
         }
-        renderers[name] = r
-        ctx["device"] = f"{r.device.profile.name} ({r.device.profile.platform}), packet {r.features.pw}"
+        renderers[key] = r
+        ctx["devices"][f"{r.device.profile.name} ({r.device.profile.platform})"] = r.features.pw
         print(
-            f"  {name:14s} first {first_s:5.1f} s  hit {100 * a['hit_agree']:.3f}%  depth "
+            f"  {key:14s} first {first_s:5.1f} s  hit {100 * a['hit_agree']:.3f}%  depth "
             f"{100 * a['pix_agree']:.3f}%  nrm {100 * a.get('nrm_agree', 0):.2f}%  {spp:8.1f} samples/px",
             file=sys.stderr,
         )
@@ -540,7 +540,7 @@ def run_n(
             ratios = np.asarray(times[name]) / np.asarray(times["mitsuba"])
             row["ratio_to_mitsuba"] = float(np.median(ratios))
             row["ratio_iqr"] = [float(np.percentile(ratios, 25)), float(np.percentile(ratios, 75))]
-    ok = [k for k in renderers if out["rows"][k]["check_passed"]]
+    ok = [k for k in renderers if out["rows"][k]["check_passed"]]  # across devices: the best of all
     if ok:
         best = min(ok, key=lambda k: out["rows"][k]["ms"])
         out["best"] = {"row": best, "ms": out["rows"][best]["ms"]}
@@ -557,14 +557,24 @@ def run(
     height: int,
     rounds: int,
     warmup: int,
-    peers: Path,
+    peers: Path | None,
     peers_python: Path,
     drjit: bool,
+    devices: list[str | None] | None = None,
 ) -> dict:
-    ctx: dict = {"peers": import_peers(peers)}
-    common = ctx["peers"][0]
+    from perf import peerscene
+    from perf.trace_bench import _device_tags
+
+    common, compare, tool_numpy, source = peerscene.load(peers)
+    ctx: dict = {
+        "peers": (common, compare, tool_numpy),
+        "source": source,
+        "tags": _device_tags(devices or [None]),
+        "devices": {},
+    }
     res: dict = {
         "scene": "B",
+        "scene_source": source,
         "width": width,
         "height": height,
         "max_steps": int(common.MAX_STEPS),
@@ -585,7 +595,13 @@ def run(
     }
     tools = ("mitsuba", "drjit") if drjit else ("mitsuba",)
     peers_rows: dict = {}
+    if peers is None:
+        print(f"Mitsuba 3 and Dr.Jit rows not run: no peers' folder; give {peerscene.HOW}", file=sys.stderr)
     for tool in tools:
+        if peers is None:
+            peers_rows[tool] = None
+            res[f"{tool}_unavailable"] = f"no peers' folder ({peerscene.HOW})"
+            continue
         try:
             peers_rows[tool] = Peer(tool, peers_python, peers)
         except (OSError, RuntimeError, ValueError) as e:
@@ -606,7 +622,7 @@ def run(
         for tool in tools:
             if peers_rows[tool] is None:
                 n_res["rows"][tool] = {"tool": tool, "unavailable": res[f"{tool}_unavailable"]}
-    res["device"] = ctx.get("device")
+    res["device"] = "; ".join(f"{d}, packet {pw}" for d, pw in ctx["devices"].items())
     bests = [b.get("best", {}) for b in res["by_n"]]
     if all("faster_than_mitsuba" in b for b in bests):
         res["target_met"] = all(b["faster_than_mitsuba"] for b in bests)
@@ -626,8 +642,9 @@ def table(res: dict) -> str:
     ]
     for b in res["by_n"]:
         for name, v in b["rows"].items():
-            if "unavailable" in v:
-                lines.append(f"| {b['objects']} | {name} | not run: {v['unavailable']} |" + " |" * 7)
+            if "unavailable" in v or "skipped" in v:
+                why = v.get("unavailable") or v["skipped"]
+                lines.append(f"| {b['objects']} | {name} | not run: {why} |" + " |" * 7)
                 continue
             a = v["agreement"]
             ratio = "-"
@@ -691,7 +708,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--objects", default="20,60", help="object counts N (default 20,60)")
     ap.add_argument("--rows", default=None, help=f"clsdf rows (default all: {','.join(ROWS)})")
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON, help=f"output (default {DEFAULT_JSON})")
-    ap.add_argument("--peers", type=Path, default=DEFAULT_PEERS, help="the peers' directory (common.py, ...)")
+    ap.add_argument(
+        "--peers",
+        type=Path,
+        default=None,
+        help="the peer benchmark's folder, for the Mitsuba and Dr.Jit rows (default: $CLSDF_PEERS; none: none)",
+    )
+    ap.add_argument(
+        "--device",
+        action="append",
+        default=None,
+        metavar="SPEC",
+        help="device(s) to run every clsdf row on, e.g. --device pocl --device intel (default: automatic)",
+    )
     ap.add_argument(
         "--peers-python",
         type=Path,
@@ -706,6 +735,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     from clsdf import accel
     from clsdf.errors import UserError
+    from hostsched.device import DeviceError, shared_device
+    from perf.peerscene import PeersError, peers_dir
 
     known = tuple(k for k, v in ROWS.items() if v[0] in accel.LEVELS)
     try:
@@ -715,10 +746,13 @@ def main(argv: list[str] | None = None) -> int:
         if rounds < 1:
             raise BenchInputError(f"--rounds: {rounds}; expected at least 1")
         w, h = (320, 180) if a.quick else (640, 360)
-        res = run(
-            ns, rows, w, h, rounds, 1 if a.quick else 2, a.peers.resolve(), a.peers_python, not a.no_drjit
-        )
-    except (BenchInputError, UserError) as e:
+        peers = peers_dir(a.peers)
+        devices = [d.strip() for x in a.device for d in x.split(",") if d.strip()] if a.device else [None]
+        for d in devices:
+            shared_device(d)  # a spec that matches nothing: one line before any work
+        warm = 1 if a.quick else 2
+        res = run(ns, rows, w, h, rounds, warm, peers, a.peers_python, not a.no_drjit, devices)
+    except (BenchInputError, UserError, PeersError, DeviceError) as e:
         print(f"perf.scene_b: {e}", file=sys.stderr)
         return 2
     _write_json(a.json, res)
