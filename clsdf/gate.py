@@ -147,7 +147,8 @@ def read_images(path: str | os.PathLike) -> Images:
     if c.shape[2] == 1:
         c = np.repeat(c, 3, axis=2)
     exr = p.suffix.lower() == ".exr"
-    color = _srgb(c) if exr else c
+    # 8-bit files: the same float32 values as a frame's encoding (k / 255), so equal images compare equal
+    color = _srgb(c) if exr else np.round(c * 255.0).astype(np.uint8).astype(np.float32) / 255.0
     aovs: dict[str, np.ndarray] = {}
     if "depth" in names:
         aovs["depth"] = img[..., names.index("depth")]

@@ -1,6 +1,7 @@
 """Golden image of the default scene, ``scenes/room.toml`` at 160x90, compared by PSNR.
 
-Regenerate after an intended change (look at the image first):
+Checked by :func:`clsdf.testing.assert_frame_matches`. Regenerate after an intended change (look at the
+image first):
 ``./run pytest --regen-golden tests/test_golden.py``.
 
 Threshold: 35 dB is an RMS error of about 4.5/255. The same kernels on the same device reproduce the golden
@@ -17,9 +18,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clsdf.image import read_image, write_image
+from clsdf.image import read_image
 from clsdf.render import Renderer
 from clsdf.scene import Scene
+from clsdf.testing import assert_frame_matches
 from tests.conftest import REPO
 
 GOLDEN = REPO / "tests" / "golden" / "room.png"
@@ -47,27 +49,20 @@ def test_psnr_reference():
     assert psnr(a, b) == pytest.approx(10 * np.log10(48.0))
 
 
-def test_golden_room(device, regen_golden, tmp_path):
+def test_golden_room(device, regen_golden):
+    # clsdf.testing's assertion, as a user's project would gate its own scenes: on failure it names the PSNR
+    # and the budget, and leaves room_actual.png and room_err.png (FLIP) beside the golden for CI to keep.
     frame = render(device)
-    got = frame.rgb8()
-    if regen_golden:
-        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
-        write_image(GOLDEN, frame.color)
-    if not GOLDEN.is_file():
-        pytest.fail(f"{GOLDEN} is missing; write it with: {REGEN}")
-    data, names = read_image(GOLDEN)
-    want = np.round(data * 255.0).astype(np.uint8)
-    assert names == ["R", "G", "B"]
-    if want.shape != got.shape:
-        pytest.fail(f"golden is {want.shape[1]}x{want.shape[0]}, the render {W}x{H}; regenerate: {REGEN}")
-    db = psnr(got, want)
-    if db < THRESHOLD_DB:
-        actual = tmp_path / "room_actual.png"
-        write_image(actual, frame.color)
-        pytest.fail(
-            f"room.toml at {W}x{H}: PSNR {db:.2f} dB < {THRESHOLD_DB} dB against {GOLDEN} "
-            f"(this render: {actual}). If the change is intended, look at both, then regenerate: {REGEN}"
-        )
+    m = assert_frame_matches(
+        frame,
+        GOLDEN,
+        update=regen_golden or None,
+        psnr=THRESHOLD_DB,
+        hint=f"if the change is intended, look at both, then regenerate: {REGEN}",
+    )
+    if m:  # the assertion's PSNR is this file's on 8-bit values
+        want = np.round(read_image(GOLDEN)[0] * 255.0).astype(np.uint8)
+        assert m["psnr"] == pytest.approx(psnr(frame.rgb8(), want), rel=1e-6)
 
 
 def test_kernel_forms_agree(device, scalar_device):
