@@ -16,6 +16,7 @@ const view = {
   aov: "color",
 };
 window.clsdfView = view;
+view.sendRaw = (text) => ws.send(text);  // for the tests' fuzz: bytes the page itself would never send
 
 const canvas = $("frame");
 const ctx2d = canvas.getContext("2d");
