@@ -292,7 +292,9 @@ class Peer:
             raise RuntimeError(f"no peers' Python at {python} (see perf/README.md, scene_b, for the set-up)")
         llvm = llvm_library()
         if llvm is None:
-            raise RuntimeError("no libLLVM-*.so for the LLVM backend (apt-get install libllvm15, or later)")
+            raise RuntimeError(
+                "no libLLVM-*.so for the LLVM backend (apt-get install libllvm19; drjit 1.5 fails on LLVM 15)"
+            )
         env = dict(os.environ)
         env["DRJIT_LIBLLVM_PATH"] = llvm
         self.tool = tool

@@ -180,7 +180,7 @@ class DrJit:
         llvm = llvm_library()
         if llvm is None:
             raise RuntimeError(
-                "no libLLVM-*.so for Dr.Jit's LLVM backend (apt-get install libllvm15, or later)"
+                "no libLLVM-*.so for Dr.Jit's LLVM backend (apt-get install libllvm19; drjit 1.5 fails on LLVM 15)"
             )
         env = dict(os.environ)
         env["DRJIT_LIBLLVM_PATH"] = llvm
