@@ -42,6 +42,8 @@ def _cmd_render(args) -> int:
     from .render import AOVS, Renderer
     from .scene import Scene
 
+    if args.frames is not None and getattr(args, "display_server", None):
+        raise UserError("--display-server: single frames only for now; a sequence (--frames) cannot stream yet")
     if args.frames is not None:  # a sequence: clsdf/sequence.py
         from .sequence import cli_render
 
@@ -60,9 +62,17 @@ def _cmd_render(args) -> int:
         )
     scene = Scene.load(args.scene)
     settings = _settings(args, scene)
+    display = None
+    if args.display_server:  # tev (clsdf/view/tev.py): connect first, so a wrong address costs no render
+        from .view.tev import TevStream
+
+        display = TevStream(args.display_server, scene.path.stem if scene.path else "clsdf")
     r = Renderer(scene, device=args.device, settings=settings, width=args.width, height=args.height)
     frame = r.render(("color", *aovs))
     write_image(out, frame.color, {k: frame.aovs[k] for k in aovs})
+    if display is not None:
+        display.send(frame.color, {k: frame.aovs[k] for k in aovs})
+        display.close()
     if args.profile:
         total = sum(frame.timings.values())
         print(f"device: {r.device.profile.name} ({r.device.profile.platform}), packet {r.features.pw}")
@@ -149,6 +159,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="extra EXR channel (repeatable): depth, normal, id, steps, shadow, ao, thickness, velocity",
     )
     p.add_argument("--profile", action="store_true", help="print per-stage times from OpenCL events")
+    p.add_argument(
+        "--display-server",
+        metavar="HOST:PORT",
+        help="also show the frame (colour and the --aov channels) in the tev viewer listening there",
+    )
     p.add_argument(
         "--frames",
         metavar="A:B",
