@@ -309,16 +309,12 @@ def _device(device):
 
 
 def _program(device) -> cl.Program:
-    from hostsched.program import BuildError, build
+    from hostsched.program import build
 
-    keys = [f"-DPW={device.profile.packet}"]
-    if device.profile.is_pocl:
-        # clang builtins avoid PoCL's out-of-line library calls; they need AVX-512 at PW 16, so fall back
-        try:
-            return build(device.context, "bake", ["-DCLSDF_BUILTINS=1", *keys])
-        except BuildError:
-            pass
-    return build(device.context, "bake", ["-DCLSDF_BUILTINS=0", *keys])
+    # The device profile says whether the x86 builtins that avoid PoCL's out-of-line calls fit the packet
+    # (hostsched.device.decide); a build that fails says why, with its log.
+    opts = [f"-DCLSDF_BUILTINS={device.profile.builtins}", f"-DPW={device.profile.packet}"]
+    return build(device.context, "bake", opts)
 
 
 class _Runner:

@@ -15,7 +15,6 @@ buffers that nothing requested are neither built into the plan nor allocated.
 from __future__ import annotations
 
 import os
-import platform as _platform
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -80,27 +79,11 @@ def oct_decode(packed: np.ndarray) -> np.ndarray:
 
 
 def _use_builtins(dev: Device) -> int:
+    """CLSDF_BUILTINS: the device profile's choice (hostsched.device.decide), or the variable's for experiments."""
     env = os.environ.get("CLSDF_BUILTINS")
     if env is not None:
         return int(env == "1")
-    # The sqrt builtins exist for 16 lanes (AVX-512) and 8 (AVX) on x86 (pocl-packets.md, perf/README.md);
-    # PoCL compiles for the host.
-    p = dev.profile
-    return int(
-        p.is_pocl
-        and p.is_cpu
-        and p.packet in (8, 16)
-        and _platform.machine() in ("x86_64", "AMD64")
-        and _host_has_avx512()
-    )
-
-
-def _host_has_avx512() -> bool:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return " avx512f" in f.read()
-    except OSError:
-        return False
+    return dev.profile.builtins
 
 
 def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:

@@ -1,8 +1,12 @@
 """Choosing the OpenCL device, without ever prompting.
 
-Order (DESIGN.md §4): an explicit spec (``--device``), then ``CLSDF_DEVICE``, then PyOpenCL's ``PYOPENCL_CTX``,
-then the first GPU of any platform (not the Oclgrind simulator, which calls itself a GPU), then PoCL (the embedded default from ``pocl-binary-distribution``), then any
-CPU device.
+Order: an explicit spec (``--device``), then ``CLSDF_DEVICE``, then PyOpenCL's ``PYOPENCL_CTX``, then the
+first GPU of any platform (not the Oclgrind simulator, which calls itself a GPU), then Intel's OpenCL CPU
+runtime where it is installed (``clsdf[intel]``; on the 2-core AVX2 EPYC it rendered the room in 0.67x
+PoCL's time, perf/README.md "CPUs and implementations"), then PoCL (the embedded default from
+``pocl-binary-distribution`` that every install has), then any CPU device.
+
+Intel's runtime is found without an ICD file written by hand (:func:`register_optional_icds`).
 
 A device spec is one of:
 
@@ -14,7 +18,7 @@ A device spec is one of:
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import pyopencl as cl
 
@@ -25,10 +29,12 @@ class DeviceError(ValueError):
 
 @dataclass(frozen=True)
 class DeviceProfile:
-    """What the kernels need to know about a device to pick their form.
+    """What the kernels need to know about a device to pick their form (decided by :func:`decide`).
 
-    ``packet`` is how many rays one work-item traces: 16 on CPU devices (PoCL only vectorizes explicit
-    packets, see shared/notes/pocl-packets.md), 1 on GPUs.
+    ``packet`` is how many rays one work-item traces; ``builtins`` whether x86 clang builtins replace the
+    built-ins that PoCL's wheel calls out of line (platform.h ``CLSDF_BUILTINS``); ``local_packet`` and
+    ``local_scalar`` are the 2-D work-group shapes of the packet and one-ray forms; ``why`` says in words
+    what decided each, for ``clsdf devices --verbose`` and the build log.
     """
 
     name: str
@@ -41,6 +47,196 @@ class DeviceProfile:
     max_work_group: int
     global_mem: int
     max_alloc: int
+    impl: str = "other"
+    builtins: int = 0
+    vector_width: int = 1
+    local_packet: tuple[int, int] = (4, 4)
+    local_scalar: tuple[int, int] = (8, 8)
+    why: str = ""
+
+    def local(self, pw: int) -> tuple[int, int]:
+        """The 2-D work-group shape for a stage built with ``pw`` rays per work-item."""
+        return self.local_packet if pw > 1 else self.local_scalar
+
+
+@dataclass(frozen=True)
+class DeviceInfo:
+    """What a device reports, as far as the profile decisions read it; recordable as JSON.
+
+    Built from a live device (:meth:`from_cl`) or from a recorded description (:meth:`from_dict`, the
+    format of ``tests/data/devices/*.json`` and of ``clsdf devices --json``), so the decisions can be tested
+    for CPUs and implementations that the test machine does not have.
+    """
+
+    platform: str
+    platform_version: str
+    device: str
+    version: str
+    kind: str  # gpu, cpu, accelerator, other
+    vendor: str = ""
+    driver_version: str = ""
+    compute_units: int = 1
+    max_work_group_size: int = 256
+    native_vector_width_float: int = 1
+    preferred_vector_width_float: int = 1
+    extensions: tuple[str, ...] = ()
+    global_mem_size: int = 0
+    max_mem_alloc_size: int = 0
+
+    @classmethod
+    def from_cl(cls, dev: cl.Device) -> DeviceInfo:
+        plat = dev.platform
+        return cls(
+            platform=plat.name.strip(),
+            platform_version=plat.version.strip(),
+            device=dev.name.strip(),
+            version=dev.version.strip(),
+            kind=_kind_name(dev),
+            vendor=plat.vendor.strip(),
+            driver_version=dev.driver_version.strip(),
+            compute_units=int(dev.max_compute_units),
+            max_work_group_size=int(dev.max_work_group_size),
+            native_vector_width_float=int(dev.native_vector_width_float),
+            preferred_vector_width_float=int(dev.preferred_vector_width_float),
+            extensions=tuple(dev.extensions.split()),
+            global_mem_size=int(dev.global_mem_size),
+            max_mem_alloc_size=int(dev.max_mem_alloc_size),
+        )
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DeviceInfo:
+        """A recorded description; ``kind`` may be absent in older recordings (then read from the names)."""
+        kind = d.get("kind") or d.get("type")
+        if not kind:
+            kind = (
+                "cpu"
+                if ("pthread" in d["device"].lower() or "intel(r) opencl" == d["platform"].lower())
+                else "gpu"
+            )
+        return cls(
+            platform=d["platform"],
+            platform_version=d.get("platform_version", ""),
+            device=d["device"],
+            version=d.get("version", ""),
+            kind=str(kind).lower(),
+            vendor=d.get("vendor", ""),
+            driver_version=d.get("driver_version", ""),
+            compute_units=int(d.get("compute_units", 1)),
+            max_work_group_size=int(d.get("max_work_group_size", 256)),
+            native_vector_width_float=int(d.get("native_vector_width_float", 1)),
+            preferred_vector_width_float=int(d.get("preferred_vector_width_float", 1)),
+            extensions=tuple(d.get("extensions", ())),
+            global_mem_size=int(d.get("global_mem_size", 0)),
+            max_mem_alloc_size=int(d.get("max_mem_alloc_size", 0)),
+        )
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["extensions"] = list(self.extensions)
+        return d
+
+
+def implementation(info: DeviceInfo) -> str:
+    """``pocl``, ``intel`` (Intel's OpenCL runtimes), ``oclgrind``, ``nvidia``, ``amd`` or ``other``."""
+    plat = info.platform.lower()
+    if "oclgrind" in plat:
+        return "oclgrind"
+    if "portable computing language" in plat or plat == "pocl":
+        return "pocl"
+    if "intel" in plat:
+        return "intel"
+    if "nvidia" in plat or "nvidia" in info.vendor.lower():
+        return "nvidia"
+    if "amd" in plat or "advanced micro devices" in info.vendor.lower():
+        return "amd"
+    return "other"
+
+
+def _x86(info: DeviceInfo) -> bool:
+    # PoCL's device version carries its target triple (HSTR: pthread-x86_64-unknown-linux-gnu-znver3).
+    return "x86_64" in info.version or "i686" in info.version
+
+
+def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
+    """The device profile: every decision the kernels' form depends on, from what the device reports.
+
+    - Packet width: one ray per work-item on GPUs and on Oclgrind (a simulator, where the scalar form is the
+      one to check). On CPU devices, an explicit packet of ``native_vector_width_float`` rays (clamped to
+      4..16): a packet is one SIMD register of floats, so 8 with AVX2 and 16 with AVX-512. PoCL vectorizes
+      only explicit packets (pocl-packets note in docs/architecture.md); Intel's runtime vectorizes across
+      work-items itself, yet traced fastest with explicit packets too (perf/README.md, "CPUs and
+      implementations": scene A at p8 0.77x Dr.Jit's time against 1.22x at p1, AVX2). A float16 packet on an
+      AVX2 CPU is two registers and every non-inlined call splits it (clang's -Wpsabi note); on AVX2 p8 beat
+      p16 (1.11x against 1.21x on PoCL).
+    - Built-ins (``CLSDF_BUILTINS``): only on PoCL for x86, whose wheel calls sqrt, floor and conversions out
+      of line; the sqrt builtins need a register that holds the packet: AVX (8 floats) for p8, AVX-512
+      (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width.
+    - Local sizes: packets in 4x4 work-groups (16 packets, the tile list's 8x8 pixels at p4 and more),
+      one ray per work-item in 8x8; both clamped to the device's ``max_work_group_size``.
+
+    ``packet`` (or ``CLSDF_PACKET``) overrides the width; the built-in choice then follows the width.
+    """
+    impl = implementation(info)
+    is_cpu = info.kind == "cpu"
+    why = []
+    if packet is None:
+        env = os.environ.get("CLSDF_PACKET")
+        if env:
+            try:
+                packet = int(env)
+            except ValueError:
+                raise DeviceError(
+                    f"CLSDF_PACKET: '{env}' is not a packet width; expected one of 1, 4, 8, 16"
+                ) from None
+            why.append(f"packet {packet} from CLSDF_PACKET")
+    else:
+        why.append(f"packet {packet} asked for")
+    width = max(1, info.native_vector_width_float)
+    if packet is None:
+        if is_cpu and impl != "oclgrind":
+            packet = 16 if width >= 16 else 8 if width >= 8 else 4
+            why.append(f"packet {packet}: CPU with native_vector_width_float {width}")
+        else:
+            packet = 1
+            why.append("packet 1: " + ("a simulator" if impl == "oclgrind" else f"{info.kind} device"))
+    if packet not in (1, 4, 8, 16):
+        raise DeviceError(f"CLSDF_PACKET: {packet} is not a packet width; expected one of 1, 4, 8, 16")
+    builtins = int(impl == "pocl" and is_cpu and _x86(info) and packet in (8, 16) and width >= packet)
+    if impl == "pocl" and is_cpu and packet in (8, 16):
+        why.append(
+            "x86 builtins on"
+            if builtins
+            else f"portable built-ins: {'not x86' if not _x86(info) else f'{packet} lanes exceed the native {width}'}"
+        )
+    wg = max(1, info.max_work_group_size)
+
+    def fit(shape: tuple[int, int]) -> tuple[int, int]:
+        x, y = shape
+        while x * y > wg:
+            if y >= x:
+                y //= 2
+            else:
+                x //= 2
+        return max(1, x), max(1, y)
+
+    return DeviceProfile(
+        name=info.device,
+        platform=info.platform,
+        is_cpu=is_cpu,
+        is_pocl=impl == "pocl",
+        is_oclgrind=impl == "oclgrind",
+        packet=packet,
+        int64_atomics="cl_khr_int64_extended_atomics" in info.extensions,
+        max_work_group=wg,
+        global_mem=info.global_mem_size,
+        max_alloc=info.max_mem_alloc_size,
+        impl=impl,
+        builtins=builtins,
+        vector_width=width,
+        local_packet=fit((4, 4)),
+        local_scalar=fit((8, 8)),
+        why="; ".join(why),
+    )
 
 
 def _kind_name(dev: cl.Device) -> str:
@@ -54,8 +250,72 @@ def _kind_name(dev: cl.Device) -> str:
     return "other"
 
 
+# ------------------------------------------------------------------------------------- optional ICDs
+
+INTEL_FIX = "pip install 'clsdf[intel]' (intel-opencl-rt with intel-cmplr-lib-rt)"
+_icd_state: dict[str, str | None] = {}
+
+
+def intel_library() -> str | None:
+    """Path of Intel's OpenCL CPU runtime (``libintelocl.so``) installed from PyPI, or None.
+
+    The ``intel-opencl-rt`` wheel puts the library in the environment's data folder and ships an ICD file
+    naming a build-machine path, so the ICD loader never finds it by itself. The path comes from the
+    distribution's own file list, so a venv, ``--user`` or ``--prefix`` install are found alike.
+    """
+    from importlib import metadata
+
+    try:
+        dist = metadata.distribution("intel-opencl-rt")
+    except metadata.PackageNotFoundError:
+        return None
+    for f in dist.files or ():
+        if f.name == "libintelocl.so":
+            path = os.path.realpath(str(dist.locate_file(f)))
+            return path if os.path.isfile(path) else None
+    return None
+
+
+def register_optional_icds() -> None:
+    """Let PyOpenCL's ICD loader see Intel's runtime where it is installed; once, before the first listing.
+
+    The loader (ocl-icd) reads ``OCL_ICD_FILENAMES`` on its first use and loads those libraries beside the
+    ICD files of its vendors folder (PoCL's and Oclgrind's, from their wheels). Nothing is written to disk.
+    ``CLSDF_ICD_AUTO=0`` turns this off; a path already in the variable is not added twice.
+    """
+    if "done" in _icd_state:
+        return
+    _icd_state["done"] = "1"
+    if os.environ.get("CLSDF_ICD_AUTO", "1") == "0":
+        return
+    lib = intel_library()
+    _icd_state["intel"] = lib
+    if lib is None:
+        return
+    names = [x for x in os.environ.get("OCL_ICD_FILENAMES", "").split(":") if x]
+    if lib not in names and not any(os.path.basename(x).startswith("libintelocl") for x in names):
+        os.environ["OCL_ICD_FILENAMES"] = ":".join([*names, lib])
+
+
+def intel_problem() -> str | None:
+    """Why Intel's runtime, though installed, lists no platform: the dynamic loader's own words, or None."""
+    lib = _icd_state.get("intel") or intel_library()
+    if lib is None:
+        return f"Intel's OpenCL runtime is not installed: {INTEL_FIX}"
+    import ctypes
+
+    try:
+        ctypes.CDLL(lib)
+    except OSError as exc:
+        return f"Intel's OpenCL runtime at {lib} does not load ({exc}); reinstall it: {INTEL_FIX}"
+    if os.environ.get("CLSDF_ICD_AUTO", "1") == "0":
+        return "CLSDF_ICD_AUTO=0 keeps Intel's OpenCL runtime out of the device list; unset it"
+    return f"Intel's OpenCL runtime at {lib} loads but lists no device (was PyOpenCL used before clsdf?)"
+
+
 def list_devices() -> list[tuple[int, int, cl.Platform, cl.Device]]:
     """All (platform index, device index, platform, device) tuples; empty when no ICD is installed."""
+    register_optional_icds()
     out = []
     try:
         platforms = cl.get_platforms()
@@ -95,11 +355,13 @@ def _match(spec: str, entries, source: str) -> cl.Device:
             if _kind_name(dev) == low:
                 return dev
         raise DeviceError(f"{source}: no {low} device; available: {_describe(entries)}")
-    names = {"pocl": "portable computing language"}
+    names = {"pocl": "portable computing language", "intel": "intel(r) opencl"}
     needle = names.get(low, low)
     for _pi, _di, plat, dev in entries:
         if needle in plat.name.lower() or needle in dev.name.lower() or low in plat.vendor.lower():
             return dev
+    if low == "intel":
+        raise DeviceError(f"{source}: no Intel OpenCL device: {intel_problem()}")
     raise DeviceError(
         f"{source}: device '{s}' matches nothing; expected PLATFORM:DEVICE, gpu, cpu or a name; "
         f"available: {_describe(entries)}"
@@ -123,9 +385,10 @@ def select_device(spec: str | None = None) -> cl.Device:
     for _pi, _di, plat, dev in entries:
         if dev.type & cl.device_type.GPU and not _is_simulator(plat):
             return dev
-    for _pi, _di, plat, dev in entries:
-        if "portable computing language" in plat.name.lower():
-            return dev
+    for pref in ("intel(r) opencl", "portable computing language"):
+        for _pi, _di, plat, dev in entries:
+            if plat.name.strip().lower() == pref and dev.type & cl.device_type.CPU:
+                return dev
     for _pi, _di, plat, dev in entries:
         if dev.type & cl.device_type.CPU and not _is_simulator(plat):
             return dev
@@ -137,28 +400,8 @@ def _is_simulator(plat: cl.Platform) -> bool:
 
 
 def profile_of(dev: cl.Device, packet: int | None = None) -> DeviceProfile:
-    """The device profile; ``packet`` overrides the rays-per-work-item choice (1 or 16)."""
-    plat = dev.platform.name.strip()
-    is_cpu = bool(dev.type & cl.device_type.CPU)
-    is_oclgrind = "oclgrind" in plat.lower()
-    exts = dev.extensions.split()
-    if packet is None:
-        env = os.environ.get("CLSDF_PACKET")
-        packet = int(env) if env else (16 if is_cpu and not is_oclgrind else 1)
-    if packet not in (1, 4, 8, 16):
-        raise DeviceError(f"CLSDF_PACKET: {packet} is not a packet width; expected one of 1, 4, 8, 16")
-    return DeviceProfile(
-        name=dev.name.strip(),
-        platform=plat,
-        is_cpu=is_cpu,
-        is_pocl="portable computing language" in plat.lower(),
-        is_oclgrind=is_oclgrind,
-        packet=packet,
-        int64_atomics="cl_khr_int64_extended_atomics" in exts,
-        max_work_group=int(dev.max_work_group_size),
-        global_mem=int(dev.global_mem_size),
-        max_alloc=int(dev.max_mem_alloc_size),
-    )
+    """The profile of a live device (:func:`decide` on what it reports); ``packet`` overrides the width."""
+    return decide(DeviceInfo.from_cl(dev), packet)
 
 
 class Device:
@@ -192,7 +435,7 @@ def shared_device(spec: str | None = None, packet: int | None = None) -> Device:
     return dev
 
 
-def devices_table(spec: str | None = None) -> str:
+def devices_table(spec: str | None = None, verbose: bool = False) -> str:
     """Human-readable list of every platform and device, the one :func:`select_device` picks marked ``*``."""
     entries = list_devices()
     try:
@@ -207,6 +450,12 @@ def devices_table(spec: str | None = None) -> str:
             f"{mark} {pi}:{di}  {_kind_name(dev):4s}  {dev.name.strip()}  [{plat.name.strip()}, "
             f"{plat.version.strip()}]  {dev.max_compute_units} CU, {mem:.1f} GiB"
         )
+        if verbose:
+            p = profile_of(dev)
+            lines.append(
+                f"      profile: {p.impl}, packet {p.packet}, builtins {p.builtins}, local {p.local(p.packet)}"
+                f" ({p.why})"
+            )
     if not entries:
         lines.append(_describe(entries))
     return "\n".join(lines)

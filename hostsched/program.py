@@ -8,7 +8,13 @@ cache key is the full text that was compiled.
 from __future__ import annotations
 
 import hashlib
+import os
 import re
+import tempfile
+import threading
+import warnings
+from collections import deque
+from dataclasses import dataclass
 from importlib import resources
 
 import pyopencl as cl
@@ -50,35 +56,126 @@ def expand_includes(src: str, extra: dict[str, str] | None = None, _seen: set[st
     return _INCLUDE.sub(sub, src)
 
 
+@dataclass(frozen=True)
+class BuildLog:
+    """What the compiler said while building one program: its build log and what it printed itself.
+
+    ``log`` is the implementation's build log (``CL_PROGRAM_BUILD_LOG``, per device); ``printed`` is what
+    the implementation wrote to the process's stderr during the build (PoCL's clang prints its "N warnings
+    generated." summary there, outside the log). ``notes`` explain the diagnostics that are a choice made on
+    purpose (:func:`explain`).
+    """
+
+    name: str
+    device: str
+    options: tuple[str, ...]
+    log: str
+    printed: str
+    notes: tuple[str, ...]
+
+    @property
+    def empty(self) -> bool:
+        return not (self.log.strip() or self.printed.strip())
+
+    def warning_count(self) -> int:
+        text = self.log + "\n" + self.printed
+        return len(re.findall(r"\bwarning:", text))
+
+    def format(self, full: bool = True) -> str:
+        head = f"{self.name} on {self.device} ({' '.join(self.options)})"
+        if self.empty:
+            return f"{head}: no compiler output"
+        lines = [f"{head}: {self.warning_count()} warnings"]
+        lines += [f"  note: {n}" for n in self.notes]
+        if full:
+            body = "\n".join(x for x in (self.log.strip(), self.printed.strip()) if x)
+            lines += ["  | " + ln for ln in body.splitlines()]
+        return "\n".join(lines)
+
+
+# Diagnostics that follow from a choice made on purpose, and why they are harmless: (pattern, note).
+KNOWN = (
+    (
+        re.compile(r"without '(avx512f|avx)' enabled changes the ABI"),
+        "-Wpsabi: the packet is wider than the CPU's vector registers (trace.packet forced above the device's"
+        " native_vector_width_float), so clang notes that such vectors pass in memory between functions it"
+        " does not inline. A program is one compilation unit with no external callers, so no ABI is crossed;"
+        " the cost is the spills, which is why the device profile picks the native width.",
+    ),
+)
+
+
+def explain(text: str) -> tuple[str, ...]:
+    """The notes of :data:`KNOWN` whose diagnostic appears in ``text``."""
+    return tuple(note for pat, note in KNOWN if pat.search(text))
+
+
+_stderr_lock = threading.Lock()
+
+
+def _build_quietly(prg: cl.Program, options: list[str]) -> tuple[str, Exception | None]:
+    """Build ``prg``, keeping what the implementation prints to fd 2 and PyOpenCL's warning out of sight.
+
+    Returns (what was printed, the build error or None). Builds hold a lock, so two threads never swap fd 2
+    under each other; what another thread writes to stderr during a build lands in that build's record.
+    """
+    with _stderr_lock, tempfile.TemporaryFile(mode="w+b") as tmp, warnings.catch_warnings():
+        # PyOpenCL warns "Non-empty compiler output encountered" on every build with a log; the log is kept.
+        warnings.filterwarnings("ignore", category=cl.CompilerWarning)
+        saved = os.dup(2)
+        err = None
+        try:
+            os.dup2(tmp.fileno(), 2)
+            try:
+                prg.build(options=options)
+            except cl.Error as exc:
+                err = exc
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        tmp.seek(0)
+        return tmp.read().decode("utf-8", "replace"), err
+
+
+def _logs(prg: cl.Program, ctx: cl.Context) -> str:
+    logs = []
+    for dev in ctx.devices:
+        try:
+            logs.append(prg.get_build_info(dev, cl.program_build_info.LOG))
+        except cl.Error:
+            pass
+    return "\n".join(x.strip() for x in logs if x and x.strip())
+
+
 class ProgramCache:
     """Built programs and their kernels, keyed by context, source text and options.
 
     Kernels are created once per program and handed out from here: each ``prg.name`` lookup in PyOpenCL
-    builds a new ``cl.Kernel``.
+    builds a new ``cl.Kernel``. Every build is silent: what the compiler said is kept in :attr:`logs`
+    (``clsdf info SCENE --build-log`` shows it) and put in full into the :class:`BuildError` of a failed
+    build.
     """
 
     def __init__(self) -> None:
         self._programs: dict[tuple, cl.Program] = {}
         self._kernels: dict[tuple, cl.Kernel] = {}
         self.builds = 0
+        self.logs: deque[BuildLog] = deque(maxlen=256)  # the latest builds; a viewer builds without end
 
-    def program(self, ctx: cl.Context, src: str, options: list[str]) -> cl.Program:
+    def program(self, ctx: cl.Context, src: str, options: list[str], name: str = "program") -> cl.Program:
         digest = hashlib.sha256(src.encode()).hexdigest()
         key = (ctx.int_ptr, digest, tuple(options))
         prg = self._programs.get(key)
         if prg is None:
             prg = cl.Program(ctx, src)
-            try:
-                prg.build(options=options)
-            except cl.Error as exc:
-                logs = []
-                for dev in ctx.devices:
-                    try:
-                        logs.append(prg.get_build_info(dev, cl.program_build_info.LOG))
-                    except cl.Error:
-                        pass
-                log = "\n".join(x for x in logs if x) or str(exc)
-                raise BuildError(f"OpenCL build failed ({' '.join(options)}):\n{log}") from None
+            printed, err = _build_quietly(prg, options)
+            log = _logs(prg, ctx)
+            if err is not None:
+                text = "\n".join(x for x in (log, printed.strip()) if x) or str(err)
+                raise BuildError(f"OpenCL build of {name} failed ({' '.join(options)}):\n{text}") from None
+            dev = ", ".join(d.name.strip() for d in ctx.devices)
+            rec = BuildLog(name, dev, tuple(options), log, printed, explain(log + printed))
+            self.logs.append(rec)
             self._programs[key] = prg
             self.builds += 1
         return prg
@@ -99,4 +196,4 @@ def build(
 ) -> cl.Program:
     """Build ``kernels/<stage>.cl`` with its includes expanded, through the process-wide cache."""
     src = expand_includes(kernel_text(f"{stage}.cl"), generated)
-    return CACHE.program(ctx, src, options)
+    return CACHE.program(ctx, src, options, name=f"{stage}.cl")

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from types import SimpleNamespace
 
 import pyopencl as cl
 import pytest
 
 from hostsched import device as hd
-from hostsched.device import DeviceError, devices_table, list_devices, profile_of, select_device
+from hostsched.device import DeviceError, DeviceInfo, devices_table, list_devices, profile_of, select_device
 from tests.conftest import REPO
 
 ENTRIES = list_devices()
@@ -108,7 +110,9 @@ def test_automatic_choice_never_oclgrind(clean_env):
     if POCL is not None and not any(
         d.type & cl.device_type.GPU and "oclgrind" not in p.name.lower() for _, _, p, d in ENTRIES
     ):
-        assert _same(dev, POCL[2])  # no real GPU: the embedded PoCL
+        intel = _find(lambda p, d: p.name.strip() == "Intel(R) OpenCL")
+        # no real GPU: Intel's CPU runtime where installed, else the embedded PoCL
+        assert _same(dev, intel[2] if intel else POCL[2])
 
 
 def _fake(plat: str, name: str, kind: int, vendor: str = "") -> tuple:
@@ -130,8 +134,12 @@ def test_automatic_order_on_fake_platforms(clean_env):
         return select_device().name
 
     assert pick(og, intel_cpu, pocl, nv) == "H100"
-    assert pick(og, intel_cpu, pocl) == "pthread-cpu"
+    assert pick(og, pocl, intel_cpu) == "Xeon"  # Intel's CPU runtime, where installed, before PoCL
+    assert pick(og, pocl) == "pthread-cpu"
     assert pick(og, intel_cpu) == "Xeon"
+    other_cpu = _fake("Other CL", "cpu0", cpu)
+    assert pick(og, other_cpu, pocl) == "pthread-cpu"  # PoCL before an unknown CPU implementation
+    assert pick(og, other_cpu) == "cpu0"
     assert pick(og) == "Oclgrind Simulator"  # the only device: better than none
     clean_env.setattr(hd, "list_devices", lambda: [])
     with pytest.raises(DeviceError, match="no OpenCL devices found.*pocl"):
@@ -143,7 +151,10 @@ def test_automatic_order_on_fake_platforms(clean_env):
 @needs_pocl
 def test_profile_packets(clean_env):
     p = profile_of(POCL[2])
-    assert p.is_pocl and p.is_cpu and not p.is_oclgrind and p.packet == 16
+    native = POCL[2].native_vector_width_float
+    assert p.is_pocl and p.is_cpu and not p.is_oclgrind and p.impl == "pocl"
+    assert p.packet == (16 if native >= 16 else 8 if native >= 8 else 4)  # the device's vector width
+    assert p == hd.decide(DeviceInfo.from_cl(POCL[2]))  # the live profile is the pure decision
     assert profile_of(POCL[2], 1).packet == 1
     clean_env.setenv("CLSDF_PACKET", "8")
     assert profile_of(POCL[2]).packet == 8
@@ -151,9 +162,121 @@ def test_profile_packets(clean_env):
     clean_env.setenv("CLSDF_PACKET", "3")
     with pytest.raises(DeviceError, match="CLSDF_PACKET"):
         profile_of(POCL[2])
+    clean_env.setenv("CLSDF_PACKET", "x")
+    with pytest.raises(DeviceError, match="CLSDF_PACKET: 'x'"):
+        profile_of(POCL[2])
     with pytest.raises(DeviceError):
         profile_of(POCL[2], 2)
     assert p.max_work_group >= 1 and p.global_mem > 0 and p.max_alloc > 0
+
+
+DEVICE_FILES = sorted((REPO / "tests" / "data" / "devices").glob("*.json"))
+
+
+def _recorded(file_stem: str, platform_word: str) -> DeviceInfo:
+    data = json.loads((REPO / "tests" / "data" / "devices" / f"{file_stem}.json").read_text())
+    (d,) = [d for d in data["devices"] if platform_word in d["platform"]]
+    return DeviceInfo.from_dict(d)
+
+
+# (recording, platform, expected packet, builtins, implementation): the decisions for CPUs unlike this one.
+RECORDED = [
+    ("avx2-epyc", "Portable", 8, 1, "pocl"),  # AVX2: one ymm of floats, sqrt builtin for 8 lanes
+    ("avx2-epyc", "Intel", 8, 0, "intel"),  # Intel vectorizes itself; no PoCL workarounds
+    ("avx2-epyc", "Oclgrind", 1, 0, "oclgrind"),
+    ("avx512-xeon-derived", "Portable", 16, 1, "pocl"),
+    ("avx512-xeon-derived", "Intel", 16, 0, "intel"),
+]
+
+
+@pytest.mark.parametrize("stem, plat, packet, builtins, impl", RECORDED)
+def test_decide_from_recorded_descriptions(clean_env, stem, plat, packet, builtins, impl):
+    info = _recorded(stem, plat)
+    p = hd.decide(info)
+    assert (p.packet, p.builtins, p.impl) == (packet, builtins, impl), p.why
+    assert p.local(p.packet) == ((4, 4) if packet > 1 else (8, 8))
+    assert p.why  # says what decided it
+    # An explicit width beats the device; the builtins follow the width, never the host running the test.
+    p16 = hd.decide(info, 16)
+    assert p16.packet == 16
+    assert p16.builtins == int(impl == "pocl" and info.native_vector_width_float >= 16)
+    assert hd.decide(info, 1).builtins == 0
+
+
+def test_recorded_files_cover_avx2_and_round_trip():
+    assert DEVICE_FILES, "tests/data/devices is empty"
+    for f in DEVICE_FILES:
+        for d in json.loads(f.read_text())["devices"]:
+            info = DeviceInfo.from_dict(d)
+            assert DeviceInfo.from_dict(info.as_dict()) == info
+    avx2 = _recorded("avx2-epyc", "Portable")
+    assert "znver3" in avx2.version and avx2.native_vector_width_float == 8
+
+
+def test_decide_gpu_and_tiny_work_groups(clean_env):
+    gpu = DeviceInfo(
+        platform="NVIDIA CUDA",
+        platform_version="OpenCL 3.0 CUDA",
+        device="H100",
+        version="OpenCL 3.0 CUDA",
+        kind="gpu",
+        vendor="NVIDIA Corporation",
+        max_work_group_size=1024,
+        native_vector_width_float=1,
+        extensions=("cl_khr_int64_base_atomics", "cl_khr_int64_extended_atomics"),
+    )
+    p = hd.decide(gpu)
+    assert (p.packet, p.builtins, p.impl, p.int64_atomics) == (1, 0, "nvidia", True)
+    small = hd.decide(replace(gpu, max_work_group_size=32))
+    assert small.local_scalar[0] * small.local_scalar[1] <= 32 and small.local_packet == (4, 4)
+    # A CPU that reports 4 floats (SSE, NEON): packets of 4, no x86 builtins at that width.
+    sse = replace(_recorded("avx2-epyc", "Portable"), native_vector_width_float=4)
+    assert (hd.decide(sse).packet, hd.decide(sse).builtins) == (4, 0)
+    arm = replace(
+        _recorded("avx2-epyc", "Portable"), version="OpenCL 3.0 PoCL HSTR: pthread-aarch64-linux-gnu-a64fx"
+    )
+    assert hd.decide(arm).builtins == 0  # the builtins are x86's
+
+
+def test_intel_runtime_found_without_an_icd_file():
+    """With intel-opencl-rt installed, `clsdf devices` lists it; with discovery off, --device intel is one line."""
+    lib = hd.intel_library()
+    if lib is None:
+        pytest.skip("Intel's OpenCL runtime is not installed (pip install 'clsdf[intel]')")
+    env = {k: v for k, v in os.environ.items() if k not in ("OCL_ICD_FILENAMES", "OCL_ICD_VENDORS")}
+    r = subprocess.run(
+        [sys.executable, "-m", "clsdf.cli", "devices", "--device", "intel"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    (mark,) = _marked(r.stdout)
+    assert "Intel(R) OpenCL" in mark
+    env["CLSDF_ICD_AUTO"] = "0"
+    r = subprocess.run(
+        [sys.executable, "-m", "clsdf.cli", "devices", "--device", "intel"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.count("\n") == 1 and "no Intel OpenCL device" in r.stderr and "CLSDF_ICD_AUTO" in r.stderr
+
+
+def test_intel_problem_names_the_fix(monkeypatch, tmp_path):
+    monkeypatch.setattr(hd, "intel_library", lambda: None)
+    monkeypatch.setitem(hd._icd_state, "intel", None)
+    assert "pip install 'clsdf[intel]'" in hd.intel_problem()
+    broken = tmp_path / "libintelocl.so"
+    broken.write_bytes(b"not a library")
+    monkeypatch.setitem(hd._icd_state, "intel", str(broken))
+    msg = hd.intel_problem()
+    assert "does not load" in msg and str(broken) in msg and "clsdf[intel]" in msg and "\n" not in msg
 
 
 @needs_oclgrind
