@@ -384,3 +384,61 @@ def test_command_bad_input_one_line_exit_2(tmp_path, args, words):
     p = _start(args, tmp_path)
     out, err = p.communicate(timeout=120)
     assert p.returncode == 2 and out == "" and len(err.strip().splitlines()) == 1 and words in err, err
+
+
+def test_measure_reports_errors_and_flip_map(tmp_path):
+    async def body(viewer, client, path):
+        page, _ = await open_page(viewer, client, tmp_path)
+        await page.next_frame()
+        await page.ws.send_json({"type": "measure"})
+        msg = await page.next_text("measure", timeout=300)
+        m = msg["metrics"]
+        assert {"depth_px_p99", "normal_deg_p99", "psnr", "flip"} <= set(m)
+        assert 0.0 <= m["flip"] < 0.5 and m["psnr"] > 15
+        while True:  # then the FLIP map, as an image
+            data = (await asyncio.wait_for(page.ws.receive(), 60)).data
+            if isinstance(data, bytes) and unpack_frame(data)[0]["kind"] == "flip":
+                break
+        fmap = decode_jpeg(unpack_frame(data)[1], tmp_path)
+        assert fmap.shape == (54, 96, 3)
+
+    run_viewer(tmp_path, body)
+
+
+ANIMATED = (
+    SCENE.replace(
+        "shape = { sphere = { radius = 1.0 } }",
+        "shape = { sphere = { radius = 1.0 } }\n"
+        "animation = [{ frame = 0, position = [-1.5, 1.0, 0.0] }, { frame = 10, position = [1.5, 1.0, 0.0] }]",
+    )
+    + "\n[timeline]\nfps = 10\nframes = [0, 10]\n"
+)
+
+
+def test_animation_scrub_and_play(tmp_path):
+    from clsdf.animation import scene_at
+
+    async def body(viewer, client, path):
+        page, hello = await open_page(viewer, client, tmp_path)
+        assert hello["timeline"] == {"fps": 10.0, "first": 0, "last": 10}
+        await page.next_frame()
+        await page.ws.send_json({"type": "scrub", "frame": 10})
+        header, img = await page.next_frame()
+        assert header["frame"] == 10.0
+        ref = Renderer(scene_at(Scene.load(path), 10.0)).render(("color",)).rgb8()
+        assert close_to(img, ref)
+        await page.ws.send_json({"type": "scrub", "frame": 11})
+        assert "outside the timeline" in (await page.next_text("error"))["message"]
+        await page.ws.send_json({"type": "play", "playing": True})
+        frames = [(await page.next_frame())[0]["frame"] for _ in range(4)]
+        assert len(set(frames)) == 4  # it plays: each frame at a later time (modulo the loop)
+        await page.ws.send_json({"type": "play", "playing": False})
+
+    write_scene(tmp_path, ANIMATED)
+    viewer = Viewer(tmp_path / "scene.toml", Options())
+
+    async def main():
+        async with TestClient(TestServer(viewer.app())) as client:
+            await body(viewer, client, tmp_path / "scene.toml")
+
+    asyncio.run(main())
