@@ -17,6 +17,7 @@ import argparse
 import importlib
 import json
 import sys
+from dataclasses import asdict
 
 from .errors import UserError
 
@@ -43,7 +44,9 @@ def _cmd_render(args) -> int:
     from .scene import Scene
 
     if args.frames is not None and getattr(args, "display_server", None):
-        raise UserError("--display-server: single frames only for now; a sequence (--frames) cannot stream yet")
+        raise UserError(
+            "--display-server: single frames only for now; a sequence (--frames) cannot stream yet"
+        )
     if args.frames is not None:  # a sequence: clsdf/sequence.py
         from .sequence import cli_render
 
@@ -92,6 +95,17 @@ def _cmd_info(args) -> int:
         scene, device=args.device, settings=_settings(args, scene), width=args.width, height=args.height
     )
     info = r.info()
+    if args.build_log:
+        from hostsched.program import CACHE
+
+        logs = list(CACHE.logs)
+        if args.json:
+            print(json.dumps([{**asdict(x), "warnings": x.warning_count()} for x in logs], indent=2))
+            return 0
+        print(f"{len(logs)} programs built on {info['device']} (packet {info['packet']}); compiler output:")
+        for rec in logs:
+            print(rec.format(full=True))
+        return 0
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -121,11 +135,19 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_devices(args) -> int:
-    from hostsched.device import devices_table, select_device
+    from hostsched.device import DeviceInfo, decide, devices_table, list_devices, select_device
 
     if args.device:
         select_device(args.device)  # a spec that matches nothing is an error (exit 2), not an unmarked table
-    print(devices_table(args.device))
+    if args.json:  # the recorded-description format that hostsched.device.DeviceInfo.from_dict reads
+        out = []
+        for pi, di, _plat, dev in list_devices():
+            info = DeviceInfo.from_cl(dev)
+            prof = decide(info)
+            out.append({"index": f"{pi}:{di}", **info.as_dict(), "profile": asdict(prof)})
+        print(json.dumps({"devices": out}, indent=2))
+        return 0
+    print(devices_table(args.device, verbose=args.verbose))
     return 0
 
 
@@ -175,10 +197,17 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("info", help="what a scene needs: primitives, stages, build options, buffers")
     p.add_argument("scene")
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--build-log",
+        action="store_true",
+        help="build the scene's programs and show what the compiler said for each (builds print nothing)",
+    )
     _add_common(p)
     p.set_defaults(func=_cmd_info)
     p = sub.add_parser("devices", help="list OpenCL platforms and devices")
     p.add_argument("--device", help="mark the device this spec selects")
+    p.add_argument("--verbose", "-v", action="store_true", help="add each device's profile and its reasons")
+    p.add_argument("--json", action="store_true", help="what each device reports, and its profile, as JSON")
     p.set_defaults(func=_cmd_devices)
     for mod in ("clsdf.bake_cmd", "clsdf.measure_cmd", "clsdf.view.cli"):
         try:
