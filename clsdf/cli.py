@@ -192,6 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="render frames A to B (inclusive) of an animated scene to "
         "-o out_####.png|exr (# is the frame number; finished frames are skipped) or out.mp4",
     )
+    from .sequence import add_distributed_arguments  # --workers, --scheduler, --chunk, ...: clsdf/dist/
+
+    add_distributed_arguments(p)
     _add_common(p)
     p.set_defaults(func=_cmd_render)
     p = sub.add_parser("info", help="what a scene needs: primitives, stages, build options, buffers")

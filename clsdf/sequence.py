@@ -10,14 +10,16 @@ blend of all of them).
 
 An ``.mp4`` output (the ``imageio-ffmpeg`` package) encodes the frames as H.264 in one go and is not
 resumable.
-A progress bar goes to stderr.
+A progress bar (tqdm) goes to stderr when it is a terminal.
+
+With ``--workers N`` or ``--scheduler ADDR`` the frames are rendered in chunks on Dask workers
+(:mod:`clsdf.dist.sequence`).
 """
 
 from __future__ import annotations
 
 import re
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -51,25 +53,19 @@ def frame_path(pattern: str | Path, frame: int) -> Path:
     return p.with_name(p.name[: r.start()] + num + p.name[r.end() :])
 
 
-class Progress:
-    """A one-line progress bar on a stream (stderr), redrawn in place."""
+def progress_bar(total: int, desc: str, unit: str, stream=None):
+    """A tqdm bar on ``stream`` (stderr when None: shown only on a terminal); ``stream=False``: none."""
+    from tqdm import tqdm
 
-    def __init__(self, total: int, stream=None, width: int = 30):
-        self.total, self.stream, self.width = max(1, total), stream or sys.stderr, width
-        self.t0 = time.perf_counter()
-        self.done = 0
-
-    def step(self, label: str) -> None:
-        self.done += 1
-        f = self.done / self.total
-        bar = "#" * round(f * self.width)
-        per = (time.perf_counter() - self.t0) / self.done
-        self.stream.write(f"\r[{bar:<{self.width}}] {self.done}/{self.total} {label} ({per:.2f} s/frame)")
-        self.stream.flush()
-
-    def close(self) -> None:
-        self.stream.write("\n")
-        self.stream.flush()
+    return tqdm(
+        total=total,
+        desc=desc,
+        unit=unit,
+        file=sys.stderr if stream in (None, False) else stream,
+        disable=True if stream is False else (None if stream is None else False),
+        dynamic_ncols=True,
+        leave=True,
+    )
 
 
 def place(renderer, scene, frame: float) -> None:
@@ -122,7 +118,7 @@ def render_sequence(
     for i in range(len(frames)):
         if done[i] and (taa and i < last_todo or i + 1 < len(frames) and not done[i + 1]):
             need[i] = True
-    bar = None if progress is False else Progress(sum(need), progress)
+    bar = progress_bar(sum(need), "frames", "frame", progress)
     try:
         for i, f in enumerate(frames):
             if not need[i]:
@@ -133,11 +129,9 @@ def render_sequence(
                 write_image(paths[i], fr.color, {k: fr.aovs[k] for k in aovs})
                 if on_frame is not None:
                     on_frame(f, paths[i])
-            if bar is not None:
-                bar.step(f"frame {f}" + (" (again, for the next)" if done[i] else ""))
+            bar.update(1)
     finally:
-        if bar is not None:
-            bar.close()
+        bar.close()
     return paths
 
 
@@ -152,7 +146,7 @@ def _render_mp4(renderer, scene, frames: range, out: Path, progress) -> Path:
     from .atomic import atomic_path
 
     fps = scene.timeline.fps if scene.timeline is not None else 24.0
-    bar = None if progress is False else Progress(len(frames), progress)
+    bar = progress_bar(len(frames), "frames", "frame", progress)
     with atomic_path(out) as tmp:
         w = imageio_ffmpeg.write_frames(
             str(tmp), (renderer.width, renderer.height), fps=fps, macro_block_size=1
@@ -162,12 +156,10 @@ def _render_mp4(renderer, scene, frames: range, out: Path, progress) -> Path:
             for f in frames:
                 place(renderer, scene, f)
                 w.send(renderer.render(("color",)).rgb8().tobytes())
-                if bar is not None:
-                    bar.step(f"frame {f}")
+                bar.update(1)
         finally:
             w.close()
-            if bar is not None:
-                bar.close()
+            bar.close()
     return out
 
 
@@ -195,9 +187,12 @@ def cli_render(args, settings_of) -> int:
     elif aovs:
         raise UserError(f"{out}: AOVs ({', '.join(aovs)}) need .exr frames; a video holds colour only")
     scene = Scene.load(args.scene)
-    r = Renderer(
-        scene, device=args.device, settings=settings_of(args, scene), width=args.width, height=args.height
-    )
+    settings = settings_of(args, scene)
+    if getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
+        from .dist.sequence import cli_sequence
+
+        return cli_sequence(args, scene, settings, frames, out, aovs)
+    r = Renderer(scene, device=args.device, settings=settings, width=args.width, height=args.height)
     paths = render_sequence(r, scene, frames, out, aovs)
     print(
         f"wrote {len(frames)} frames: {paths[0]} .. {paths[-1]} ({r.width}x{r.height})"
@@ -205,3 +200,44 @@ def cli_render(args, settings_of) -> int:
         else f"wrote {paths[0]} ({r.width}x{r.height})"
     )
     return 0
+
+
+def _count(s: str) -> int:
+    import argparse
+
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} must be >= 0")
+    return v
+
+
+def add_distributed_arguments(p) -> None:
+    """``clsdf render``'s options for sequences on Dask workers (clsdf/dist/)."""
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--workers",
+        type=_count,
+        metavar="N",
+        help="with --frames: render on a local Dask cluster of N worker processes, each with its share "
+        "of the CPU's cores (or one GPU each)",
+    )
+    g.add_argument(
+        "--scheduler", metavar="ADDR", help="with --frames: render on the Dask cluster at tcp://HOST:PORT"
+    )
+    p.add_argument("--chunk", type=_count, metavar="N", help="frames per task (default: ~4 tasks per worker)")
+    p.add_argument(
+        "--warmup",
+        type=_count,
+        metavar="N",
+        help="frames rendered, not written, before each chunk (default: from TAA and motion blur)",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="finished frames are always skipped; with an .mp4 and workers, also reuse the frames an "
+        "interrupted job left",
+    )
+    p.add_argument("--summary", metavar="FILE.json", help="with workers: write the job's summary (JSON)")
