@@ -14,9 +14,8 @@ chromium and chromium-driver, as the tests), then
 
 Each frame's header carries the server's render and encode times; the page adds transfer (server send to
 receive, wall clocks of one machine) and page time (receive to drawn). The viewer's share of a frame is
-(encode + transfer + page + the pick AOVs' readback) / the frame interval, where the pick AOVs' cost is the
-same renderer's frame with them minus without them, timed in this process before the server starts (median of
-``--frames`` each, interleaved). The page's screenshot goes to ``perf/results/view_LEVEL.png``.
+(encode + transfer + page) / the frame interval, medians over the moving run; encode includes the AOV's false
+colour or the sRGB conversion. The page's screenshot goes to ``perf/results/view_LEVEL.png``.
 """
 
 from __future__ import annotations
@@ -39,35 +38,10 @@ def _pct(xs, q):
     return float(np.percentile(np.asarray(xs, np.float64), q)) if xs else float("nan")
 
 
-def pick_cost(scene_path: str, w: int, h: int, level: str, frames: int) -> dict:
-    """Median wall ms of the renderer's frame with colour only and with the viewer's pick AOVs."""
-    from clsdf.render import Renderer
-    from clsdf.scene import Scene
-    from clsdf.settings import Settings
-    from clsdf.view.session import PICK_AOVS
-
-    sc = Scene.load(scene_path)
-    r = Renderer(
-        sc,
-        settings=Settings.build(scene_settings=sc.settings, overrides={"accel.level": level}),
-        width=w,
-        height=h,
-    )
-    r.render()
-    plain, picked = [], []
-    for _ in range(frames):
-        for aovs, out in ((("color",), plain), (("color", *PICK_AOVS), picked)):
-            t = time.perf_counter()
-            r.render(aovs)
-            out.append(1e3 * (time.perf_counter() - t))
-    return {"color_ms": statistics.median(plain), "with_pick_ms": statistics.median(picked)}
-
-
 def run_level(args, level: str, out_dir: Path) -> dict:
     from selenium import webdriver
 
     w, h = (int(v) for v in args.size.split("x"))
-    cost = pick_cost(args.scene, w, h, level, args.frames)
     cmd = [
         sys.executable,
         "-m",
@@ -141,7 +115,6 @@ def run_level(args, level: str, out_dir: Path) -> dict:
     tra = statistics.median(r["transfer_ms"] for r in recs)
     page = statistics.median(r["page_ms"] for r in recs)
     rend = statistics.median(r["render_ms"] for r in recs)
-    pick = max(0.0, cost["with_pick_ms"] - cost["color_ms"])
     return {
         "level": level,
         "frames": len(recs),
@@ -155,9 +128,7 @@ def run_level(args, level: str, out_dir: Path) -> dict:
         "encode_ms": enc,
         "transfer_ms": tra,
         "page_ms": page,
-        "pick_aovs_ms": pick,
-        "viewer_share": (enc + tra + page + pick) / interval,
-        **cost,
+        "viewer_share": (enc + tra + page) / interval,
     }
 
 
@@ -168,12 +139,11 @@ def main(argv=None) -> int:
     ap.add_argument("--levels", default="culled,tight")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--shots", type=int, default=15)
-    ap.add_argument("--frames", type=int, default=9, help="frames per variant of the pick-AOV timing")
     ap.add_argument("--quick", action="store_true", help="3 s of motion, 5 shots, 160x90")
     ap.add_argument("--json", default="perf/results/view_bench.json")
     args = ap.parse_args(argv)
     if args.quick:
-        args.seconds, args.shots, args.size, args.frames = 3.0, 5, "160x90", 3
+        args.seconds, args.shots, args.size = 3.0, 5, "160x90"
     if not (shutil.which("chromium") and shutil.which("chromedriver")):
         print(
             "view_bench: needs Debian's chromium and chromium-driver (apt-get install chromium chromium-driver)"
@@ -188,13 +158,13 @@ def main(argv=None) -> int:
         f"{args.scene} at {args.size}, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()})"
     )
     print(
-        "level     fps   moving p50/p95 ms   shot p50/p95 ms   render  encode  transfer  page  pick   viewer share"
+        "level     fps   moving p50/p95 ms   shot p50/p95 ms   render  encode  transfer  page   viewer share"
     )
     for r in rows:
         print(
             f"{r['level']:8s} {r['fps']:5.1f}   {r['moving_latency_p50_ms']:6.0f} /{r['moving_latency_p95_ms']:6.0f}"
             f"     {r['shot_latency_p50_ms']:6.0f} /{r['shot_latency_p95_ms']:5.0f}   {r['render_ms']:6.1f}"
-            f"  {r['encode_ms']:5.1f}  {r['transfer_ms']:7.1f}  {r['page_ms']:5.1f} {r['pick_aovs_ms']:5.1f}"
+            f"  {r['encode_ms']:5.1f}  {r['transfer_ms']:7.1f}  {r['page_ms']:5.1f}"
             f"   {100 * r['viewer_share']:5.1f} %"
         )
     tmp = out.with_suffix(".json.tmp")

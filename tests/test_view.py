@@ -442,3 +442,14 @@ def test_animation_scrub_and_play(tmp_path):
             await body(viewer, client, tmp_path / "scene.toml")
 
     asyncio.run(main())
+
+
+def test_srgb_table_within_one_level_of_the_formula():
+    from clsdf.image import linear_to_srgb8
+    from clsdf.view.colorize import srgb8
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.random(200000), rng.random(20000) * 0.01, [-1.0, 0.0, 1.0, 2.0, np.nan, np.inf]])
+    x = x.astype(np.float32).reshape(-1, 1, 1).repeat(3, 2)
+    d = np.abs(srgb8(x).astype(int) - linear_to_srgb8(x).astype(int))
+    assert d.max() <= 1 and (d == 0).mean() > 0.99

@@ -13,6 +13,26 @@ import numpy as np
 _HEAT = np.array([[0, 0, 40], [20, 90, 200], [40, 210, 200], [250, 220, 40], [220, 30, 20]], np.float32)
 
 
+# Linear to 8-bit sRGB through a table: clsdf.image.linear_to_srgb8 (np.power per channel) took 71 ms of a
+# 640x360 frame on the loaded 2-core machine, the table 4-6 ms; within one level of it (tests/test_view.py).
+_LUT_N = 1 << 14
+_SRGB_LUT = None
+
+
+def srgb8(rgb: np.ndarray) -> np.ndarray:
+    """(..., 3) linear float -> uint8 sRGB, clamped to [0, 1] (NaN as 0), by a 16384-entry table."""
+    global _SRGB_LUT
+    if _SRGB_LUT is None:
+        from clsdf.image import linear_to_srgb8
+
+        _SRGB_LUT = linear_to_srgb8(np.arange(_LUT_N, dtype=np.float64) / (_LUT_N - 1))
+    c = np.nan_to_num(np.asarray(rgb, np.float32), nan=0.0, posinf=1.0, neginf=0.0)
+    np.clip(c, 0.0, 1.0, out=c)
+    c *= np.float32(_LUT_N - 1)
+    c += np.float32(0.5)
+    return _SRGB_LUT[c.astype(np.uint16)]
+
+
 def heat(x: np.ndarray) -> np.ndarray:
     """(H, W) values in [0, 1] -> (H, W, 3) uint8 along the heat ramp."""
     u = np.clip(np.nan_to_num(x), 0.0, 1.0) * (len(_HEAT) - 1)
@@ -36,7 +56,7 @@ def id_colors(ids: np.ndarray) -> np.ndarray:
 def colorize(name: str, frame, settings) -> np.ndarray:
     """The image the page shows for AOV ``name`` of ``frame`` (a :class:`clsdf.render.Frame`)."""
     if name == "color":
-        return frame.rgb8()
+        return srgb8(frame.color[..., :3])
     a = frame.aovs[name]
     depth = frame.aovs.get("depth")
     miss = depth < 0 if depth is not None else np.zeros(a.shape[:2], bool)

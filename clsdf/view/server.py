@@ -179,7 +179,17 @@ class Viewer:
             await self._send(session, r)
         if msg["type"] == "measure":
             asyncio.create_task(self._measure(session))
+        elif msg["type"] == "pick":
+            asyncio.create_task(self._pick(session, msg["x"], msg["y"]))
         session.wake.set()
+
+    async def _pick(self, session: Session, x: float, y: float) -> None:
+        loop = asyncio.get_running_loop()
+        try:
+            reply = await loop.run_in_executor(self.executor, session.pick, x, y)
+        except (ProtocolError, UserError) as exc:
+            reply = {"type": "error", "message": one_line(exc)}
+        await self._send(session, reply)
 
     async def _measure(self, session: Session) -> None:
         loop = asyncio.get_running_loop()

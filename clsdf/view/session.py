@@ -98,7 +98,7 @@ class Session:
         if renderer is not None:
             self.renderers[False] = renderer
         self.built_for: dict[bool, tuple] = {False: (scene, self.settings)} if renderer else {}
-        self.pick_data: dict | None = None
+        self.shown_renderer: Renderer | None = None
         self._last_play = time.perf_counter()
 
     # -- on the event loop ------------------------------------------------------------------------------------
@@ -182,8 +182,8 @@ class Session:
             self.camera = self.framing()
             self._changed()
             return [{"type": "camera", **self.camera}]
-        if t == "pick":
-            return [self.pick(msg["x"], msg["y"])]
+        if t == "pick":  # the server runs it on the render thread (it renders the pick AOVs)
+            return []
         if t == "ack":
             self.acked = max(self.acked, msg["seq"])
             return []
@@ -316,14 +316,16 @@ class Session:
         if cam != r._viewer_cam:
             r.set_camera(cam["position"], cam["target"], cam["up"], cam["fov"])
             r._viewer_cam = cam
-        aovs = tuple(dict.fromkeys((snap.aov, *PICK_AOVS)))
+        # The shown AOV only (and depth, which masks the sky in false colour): the pick AOVs are rendered
+        # when a pixel is picked, not read back with every frame (81 ms of a 640x360 frame when they were).
+        aovs = (snap.aov,) if snap.aov == "color" else tuple(dict.fromkeys((snap.aov, "depth")))
         t1 = time.perf_counter()
         f = r.render(aovs)
         t2 = time.perf_counter()
         img = colorize(snap.aov, f, snap.settings)
         data = jpeg(img)
         t3 = time.perf_counter()
-        self.pick_data = {k: f.aovs[k] for k in PICK_AOVS} | {"scene": snap.scene}
+        self.shown_renderer = r
         header = {
             "kind": "frame",
             "aov": snap.aov,
@@ -339,10 +341,13 @@ class Session:
         return header, data
 
     def pick(self, x: float, y: float) -> dict:
-        """What the last frame shows at (x, y) in [0, 1] of the image."""
-        p = self.pick_data
-        if p is None:
+        """What the view shows at (x, y) in [0, 1] of the image: the renderer of the last frame renders the
+        G-buffer again there, without jitter (render thread)."""
+        r = getattr(self, "shown_renderer", None)
+        if r is None:
             raise ProtocolError("pick: no frame has been rendered yet")
+        f = r.render(PICK_AOVS, jitter=(0.0, 0.0))
+        p = {k: f.aovs[k] for k in PICK_AOVS} | {"scene": r.scene}
         h, w = p["depth"].shape
         i, j = min(int(y * h), h - 1), min(int(x * w), w - 1)
         depth = float(p["depth"][i, j])
@@ -374,4 +379,4 @@ class Session:
         """Free the renderers (their device buffers go with them)."""
         self.renderers.clear()
         self.built_for.clear()
-        self.pick_data = None
+        self.shown_renderer = None
