@@ -110,7 +110,7 @@ def run(
     from clsdf.render import Renderer
     from clsdf.settings import Settings
     from hostsched.program import BuildError
-    from perf.trace_bench import _device_tags, _first_line
+    from perf.trace_bench import _device_tags, _first_line, git_state
 
     tags = _device_tags(devices or [None])
     rows = []
@@ -174,6 +174,7 @@ def run(
         "height": height,
         "frames": frames,
         "command": " ".join(["python -m perf.ladder", *sys.argv[1:]]),
+        "commit": git_state(),
         "rows": rows,
     }
 

@@ -565,7 +565,7 @@ def run(
     devices: list[str | None] | None = None,
 ) -> dict:
     from perf import peerscene
-    from perf.trace_bench import _device_tags
+    from perf.trace_bench import _device_tags, git_state
 
     common, compare, tool_numpy, source = peerscene.load(peers)
     ctx: dict = {
@@ -593,6 +593,7 @@ def run(
         },
         "command": " ".join(["python -m perf.scene_b", *sys.argv[1:]]),
         "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "commit": git_state(),
         "by_n": [],
     }
     tools = ("mitsuba", "drjit") if drjit else ("mitsuba",)

@@ -279,6 +279,24 @@ def _device_tags(devices: list[str | None]) -> list[tuple[str | None, str]]:
     return [(d, f"{i if impls.count(i) == 1 else d}/") for d, i in zip(devices, impls, strict=True)]
 
 
+def git_state() -> str:
+    """The commit the benchmark ran at, ``+changes`` when the working tree differs from it (for the JSON)."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "kernels", "hostsched", "clsdf"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + (" +changes in kernels/hostsched/clsdf" if dirty else "")
+
+
 def _first_line(e: Exception) -> str:
     """The build error in one line: its first ``error:`` line (the compiler's file path left out), else the
     message's first line."""
@@ -326,6 +344,7 @@ def run(
         "warmup": warmup,
         "command": " ".join(["python -m perf.trace_bench", *sys.argv[1:]]),
         "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "commit": git_state(),
         "reference": {
             "tool": "numpy (" + ("the peers' tool_numpy.py" if peers else "perf/peerscene.py") + ")",
             "seconds": ref_s,
