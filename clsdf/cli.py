@@ -104,7 +104,7 @@ def _cmd_info(args) -> int:
             return 0
         print(f"{len(logs)} programs built on {info['device']} (packet {info['packet']}); compiler output:")
         for rec in logs:
-            print(rec.format(full=True))
+            print(rec.format(full=args.verbose))
         return 0
     if args.json:
         print(json.dumps(info, indent=2))
@@ -205,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="build the scene's programs and show what the compiler said for each (builds print nothing)",
     )
+    p.add_argument("--verbose", "-v", action="store_true", help="with --build-log: every program's whole log")
     _add_common(p)
     p.set_defaults(func=_cmd_info)
     p = sub.add_parser("devices", help="list OpenCL platforms and devices")

@@ -81,13 +81,15 @@ class BuildLog:
         text = self.log + "\n" + self.printed
         return len(re.findall(r"\bwarning:", text))
 
-    def format(self, full: bool = True) -> str:
+    def format(self, full: bool = False) -> str:
+        """A summary line, the notes, and the output itself where it holds a diagnostic (always if ``full``)."""
         head = f"{self.name} on {self.device} ({' '.join(self.options)})"
         if self.empty:
             return f"{head}: no compiler output"
-        lines = [f"{head}: {self.warning_count()} warnings"]
-        lines += [f"  note: {n}" for n in self.notes]
-        if full:
+        n = self.warning_count()
+        lines = [f"{head}: {n} warnings"]
+        lines += [f"  note: {x}" for x in self.notes]
+        if full or n or re.search(r"\berror\b", self.log + self.printed):
             body = "\n".join(x for x in (self.log.strip(), self.printed.strip()) if x)
             lines += ["  | " + ln for ln in body.splitlines()]
         return "\n".join(lines)
