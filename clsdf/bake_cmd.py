@@ -1,6 +1,7 @@
 """CLI: ``clsdf bake`` (mesh -> field file) and ``clsdf field-info`` (what a field file holds).
 
     clsdf bake MESH -o FIELD.npz [--resolution N | --cell SIZE] [--border CELLS] [--precision half|float]
+    clsdf bake MESH_OR_FOLDER ... [--workers N | --scheduler ADDR] [...]   into the field cache
     clsdf field-info FIELD.npz
 
 ``register(subparsers)`` adds both to the main parser; each sets ``func`` to a handler that returns an exit
@@ -13,7 +14,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from pathlib import Path
 
 from clsdf.errors import UserError
@@ -21,22 +21,18 @@ from clsdf.errors import UserError
 PROGRESS_MIN_NODES = 1 << 20  # smaller bakes finish before a bar would be worth drawing
 
 
-class _Bar:
-    """A one-line progress bar on stderr, redrawn in place."""
+def _bar(label: str, total: int):
+    """A tqdm bar over ``total`` field nodes on stderr (shown only on a terminal), as a bake() callback."""
+    from clsdf.sequence import progress_bar
 
-    def __init__(self, label: str, stream=None):
-        self.label = label
-        self.stream = stream or sys.stderr
-        self.t0 = time.perf_counter()
+    bar = progress_bar(total, label, "node")
 
-    def __call__(self, done: int, total: int) -> None:
-        frac = done / max(total, 1)
-        n = int(30 * frac)
-        el = time.perf_counter() - self.t0
-        self.stream.write(f"\r{self.label} [{'#' * n}{'.' * (30 - n)}] {100 * frac:5.1f}% {el:5.1f} s")
-        if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
+    def update(done: int, total_: int) -> None:
+        bar.update(done - bar.n)
+        if done >= total_:
+            bar.close()
+
+    return update
 
 
 def _positive_int(s: str) -> int:
@@ -62,8 +58,18 @@ def _positive_float(s: str) -> float:
 def register(subparsers) -> None:
     """Add the ``bake`` and ``field-info`` subcommands to an argparse ``subparsers`` object."""
     p = subparsers.add_parser("bake", help="bake a triangle mesh into a signed distance field (.npz)")
-    p.add_argument("mesh", help="mesh file (glb, gltf, obj, off, ply, stl)")
-    p.add_argument("-o", "--output", required=True, help="field file to write (.npz)")
+    p.add_argument(
+        "mesh",
+        nargs="+",
+        help="mesh file (glb, gltf, obj, off, ply, stl); several, or folders of them, bake into the field "
+        "cache ($CLSDF_CACHE or ~/.cache/clsdf), where scenes find them",
+    )
+    p.add_argument("-o", "--output", help="field file to write (.npz), for one mesh; without it: the cache")
+    w = p.add_mutually_exclusive_group()
+    w.add_argument(
+        "--workers", type=_positive_int, metavar="N", help="bake on a local Dask cluster of N workers"
+    )
+    w.add_argument("--scheduler", metavar="ADDR", help="bake on the Dask cluster at tcp://HOST:PORT")
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--resolution",
@@ -89,6 +95,16 @@ def bake_main(args: argparse.Namespace) -> int:
     from clsdf.fieldcache import save_field
     from clsdf.mesh import diagnose, load_mesh
 
+    if args.output is None or len(args.mesh) > 1 or args.workers or args.scheduler:
+        if args.output is not None:
+            raise UserError(
+                f"-o {args.output}: names one field file, for one mesh without --workers/--scheduler; "
+                "leave it out to bake several meshes into the field cache"
+            )
+        from clsdf.dist.bake import cli_bake_many
+
+        return cli_bake_many(args)
+    args.mesh = args.mesh[0]
     out = Path(args.output)
     if out.suffix != ".npz":
         raise UserError(f"{out}: the output must be a .npz field file")
@@ -109,7 +125,7 @@ def bake_main(args: argparse.Namespace) -> int:
     lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
     _, _, dims = grid_for(lo, hi, resolution=resolution, cell=args.cell, border=args.border)
     nodes = dims[0] * dims[1] * dims[2]
-    bar = _Bar(f"bake {Path(args.mesh).name}") if nodes >= PROGRESS_MIN_NODES else None
+    bar = _bar(f"bake {Path(args.mesh).name}", nodes) if nodes >= PROGRESS_MIN_NODES else None
     f = bake(
         mesh,
         resolution=resolution,

@@ -159,10 +159,11 @@ def _settings(resolution, cell, border, precision) -> dict:
     }
 
 
-def cache_path(mesh_content_hash: str, settings: dict) -> Path:
-    """Where the entry for this mesh content and these settings lives."""
+def cache_path(mesh_content_hash: str, settings: dict, cache: str | os.PathLike | None = None) -> Path:
+    """Where the entry for this mesh content and these settings lives (in ``cache``, default
+    :func:`cache_dir`)."""
     key = hashlib.sha256((mesh_content_hash + json.dumps(settings, sort_keys=True)).encode()).hexdigest()
-    return cache_dir() / f"{key[:40]}.npz"
+    return (cache_dir() if cache is None else Path(cache)) / f"{key[:40]}.npz"
 
 
 def get_field(
@@ -174,18 +175,31 @@ def get_field(
     precision: str = "half",
     device=None,
     progress=None,
+    cache: str | os.PathLike | None = None,
+    report: dict | None = None,
 ) -> Field:
     """The field of the mesh at ``mesh_path`` with these bake settings: from the cache, or baked and cached.
 
     A cached entry is used only if it validates and records this mesh content and these settings; otherwise
     a :class:`CacheWarning` says why, and the field is rebaked and the entry replaced.
+
+    Processes may bake the same entry at once (workers of one bake job, two renders): each writes its own
+    temporary file and renames it onto the entry, so the entry always holds one whole, valid field (the
+    last rename wins; bakes of the same mesh and settings are identical).
+
+    Parameters
+    ----------
+    cache : the cache folder (default :func:`cache_dir`)
+    report : filled with ``entry`` (its path) and ``baked`` (False: read from the cache)
     """
     from clsdf.mesh import load_mesh
 
     mesh = load_mesh(mesh_path)
     mhash = mesh_hash(mesh.vertices, mesh.faces)
     settings = _settings(resolution, cell, border, precision)
-    entry = cache_path(mhash, settings)
+    entry = cache_path(mhash, settings, cache)
+    if report is not None:
+        report.update(entry=str(entry), baked=False)
     if entry.exists():
         try:
             f = load_field(entry)
@@ -211,4 +225,6 @@ def get_field(
     )
     entry.parent.mkdir(parents=True, exist_ok=True)
     save_field(entry, f)
+    if report is not None:
+        report["baked"] = True
     return f
