@@ -57,6 +57,8 @@ def run_level(args, level: str, out_dir: Path) -> dict:
         "--height",
         str(h),
     ]
+    if args.device:
+        cmd += ["--device", args.device]
     p = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
@@ -83,7 +85,11 @@ def run_level(args, level: str, out_dir: Path) -> dict:
             if time.time() - t0 > 300:
                 raise SystemExit("view_bench: no first frame in 300 s")
             time.sleep(0.05)
-        js_move = "window.__bench = setInterval(() => { orbit(2, 0); cameraChanged(); }, 16);"
+        # Back and forth over 40 degrees about the scene camera's target (the room's camera stays inside the hall).
+        js_move = (
+            "let k = 15; window.__bench = setInterval(() => {"
+            " orbit((Math.floor(k / 30) % 2 ? -2 : 2), 0); k++; cameraChanged(); }, 16);"
+        )
         drv.execute_script(js_move)
         time.sleep(1.0)  # warm-up
         drv.execute_script("window.clsdfView.records = []; window.clsdfView.latencies = [];")
@@ -94,7 +100,7 @@ def run_level(args, level: str, out_dir: Path) -> dict:
         shots = []
         for _ in range(args.shots):
             n = drv.execute_script("return window.clsdfView.latencies.length")
-            drv.execute_script("orbit(8, 0); sendCamera();")
+            drv.execute_script("orbit(arguments[0], 0); sendCamera();", 8 if len(shots) % 2 else -8)
             t1 = time.time()
             while (
                 drv.execute_script("return window.clsdfView.latencies.length") == n and time.time() - t1 < 30
@@ -139,6 +145,7 @@ def main(argv=None) -> int:
     ap.add_argument("--levels", default="culled,tight")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--shots", type=int, default=15)
+    ap.add_argument("--device", help="the device spec for clsdf view (default: its default choice)")
     ap.add_argument("--quick", action="store_true", help="3 s of motion, 5 shots, 160x90")
     ap.add_argument("--json", default="perf/results/view_bench.json")
     args = ap.parse_args(argv)
@@ -153,10 +160,15 @@ def main(argv=None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     import platform
 
-    rows = [run_level(args, lv, out.parent) for lv in args.levels.split(",")]
-    print(
-        f"{args.scene} at {args.size}, {os.cpu_count()} CPUs ({platform.processor() or platform.machine()})"
+    from hostsched.device import shared_device
+
+    dev = shared_device(args.device).profile
+    cpu = next(
+        (ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo") if ln.startswith("model name")), ""
     )
+    where = f"{dev.name} ({dev.platform}); host {cpu or platform.machine()}, {os.cpu_count()} CPUs"
+    rows = [run_level(args, lv, out.parent) for lv in args.levels.split(",")]
+    print(f"{args.scene} at {args.size} on {where}")
     print(
         "level     fps   moving p50/p95 ms   shot p50/p95 ms   render  encode  transfer  page   viewer share"
     )
@@ -168,7 +180,9 @@ def main(argv=None) -> int:
             f"   {100 * r['viewer_share']:5.1f} %"
         )
     tmp = out.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"scene": args.scene, "size": args.size, "rows": rows}, indent=2))
+    tmp.write_text(
+        json.dumps({"scene": args.scene, "size": args.size, "device": where, "rows": rows}, indent=2)
+    )
     tmp.replace(out)
     print(f"wrote {out}")
     return 0
