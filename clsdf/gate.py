@@ -107,7 +107,10 @@ def measure(test: Images, ref: Images) -> tuple[dict[str, float], np.ndarray]:
     if test.color.shape[:2] != ref.color.shape[:2]:
         raise ValueError(f"image sizes differ: {test.color.shape[:2]} and {ref.color.shape[:2]}")
     m: dict[str, float] = {"psnr": metrics.psnr(test.color, ref.color)}
-    fmean, fmap = metrics.flip(test.color, ref.color)
+    try:
+        fmean, fmap = metrics.flip(test.color, ref.color)
+    except ImportError as exc:  # flip-evaluator is the perf extra's
+        raise UserError(str(exc)) from None
     m["flip"] = fmean
     if "depth" in test.aovs and "depth" in ref.aovs:
         fp = test.footprint if test.footprint is not None else ref.footprint

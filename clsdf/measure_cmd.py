@@ -10,9 +10,13 @@ clsdf compare A B [--max-error METRIC=VALUE ...] [--heatmap OUT.png] [--json] [-
 clsdf render SCENE ... --compare-reference
     also renders the reference (the ``reference`` preset with float fields at twice the resolution) and the
     exact ray-intersection G-buffer, and prints the frame's error against both.
-clsdf profile SCENE [--frames N] [--trace OUT.json] [--json]
+clsdf profile SCENE [--frames N] [--trace OUT.json] [--json [FILE.json]] [--baseline BASE.json]
+              [--max-slowdown 1.10] [--ab OTHER_CHECKOUT]
     per-stage device times (median over N frames, from OpenCL event timestamps), field samples per pixel
-    and memory per buffer; ``--trace`` writes every enqueue as a Chrome/Perfetto trace.
+    and memory per buffer; ``--trace`` writes every enqueue as a Chrome/Perfetto trace; ``--json FILE``
+    records every frame's stage times, ``--baseline`` gates on such a record and ``--ab`` on another
+    checkout run now, interleaved (exit 1 when a stage is slower beyond the threshold and the noise:
+    clsdf/perfgate.py states the statistic).
 clsdf tune SCENE --max-error METRIC=VALUE [...] [--evals N]
     the fastest settings found whose error on this scene stays within every budget, printed as ``--set``
     options. Metrics: see ``clsdf.metrics.METRICS`` (``psnr`` is a lower bound, in dB; the rest upper).
@@ -28,8 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import metrics
+from . import metrics, perfgate
 from .errors import UserError
+
+DEFAULT_SLOWDOWN = 1.10
 
 # ---- measuring one setting ---------------------------------------------------------------------------------
 
@@ -187,6 +193,15 @@ def _cmd_profile(args) -> int:
             raise UserError(f"--trace {trace}: directory '{parent}' does not exist")
     if args.frames < 1:
         raise UserError(f"--frames {args.frames}: expected at least 1")
+    if args.ab:
+        from .ab import cmd_profile_ab
+
+        return cmd_profile_ab(args)
+    json_file = perfgate.check_json_path(args.json) if args.json not in (None, "-") else None
+    base = perfgate.load_profile(args.baseline) if args.baseline else None
+    slowdown = perfgate.check_slowdown(args.max_slowdown)
+    if args.max_slowdown != DEFAULT_SLOWDOWN and base is None:
+        raise UserError("--max-slowdown: only with --baseline BASE.json or --ab OTHER_CHECKOUT")
     scene = Scene.load(args.scene)
     r = Renderer(
         scene, device=args.device, settings=_settings(args, scene), width=args.width, height=args.height
@@ -217,12 +232,23 @@ def _cmd_profile(args) -> int:
         "objects": n,
         "field_samples_per_pixel_estimate": spp,
         "buffers": buffers,
+        "format": perfgate.FORMAT,
+        "scene": str(scene.path),
+        "frame_ms": r.profiler.frames(),
     }
+    rows = []
+    if base is not None:
+        perfgate.check_comparable(base, result, args.baseline)
+        rows = perfgate.compare(base["frame_ms"], result["frame_ms"], slowdown)
+        result["gate"] = perfgate.gate_json(rows, slowdown)
+    status = 1 if any(x.slower for x in rows) else 0
     if trace is not None:
         r.profiler.write_chrome_trace(trace)
-    if args.json:
+    if json_file is not None:
+        perfgate.write_json(json_file, result)
+    if args.json == "-":
         print(json.dumps(result, indent=2))
-        return 0
+        return status
     print(
         f"{scene.path}: {r.width}x{r.height}, {info['device']}, packet {info['packet']}, "
         f"accel {r.accel_level}"
@@ -240,7 +266,13 @@ def _cmd_profile(args) -> int:
     print(f"  {'total':12s} {total / 1024:10.1f} KiB (after aliasing)")
     if trace is not None:
         print(f"wrote {trace} (open in https://ui.perfetto.dev or chrome://tracing)")
-    return 0
+    if json_file is not None:
+        print(f"wrote {json_file} ({args.frames} frames; compare a later run with --baseline {json_file})")
+    if base is not None:
+        print(f"against {args.baseline} (ratio of medians, {perfgate.LEVEL:.0%} bootstrap interval):")
+        print(perfgate.table(rows, "base", "this"))
+        print(perfgate.verdict_line(rows, slowdown))
+    return status
 
 
 # The knobs tune walks, each from its most accurate value to its cheapest; the defaults are in the lists.
@@ -383,7 +415,26 @@ def register(sub) -> None:
     p.add_argument("scene")
     p.add_argument("--frames", type=int, default=10, help="frames to time after one warm-up (default 10)")
     p.add_argument("--trace", help="write a Chrome/Perfetto trace of every enqueue to this .json file")
-    p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--json",
+        nargs="?",
+        const="-",
+        metavar="FILE",
+        help="write the profile (with every frame's stage times) to FILE.json, or print it when no FILE",
+    )
+    p.add_argument("--baseline", metavar="BASE.json", help="gate on a profile recorded with --json BASE.json")
+    p.add_argument(
+        "--max-slowdown",
+        type=float,
+        default=DEFAULT_SLOWDOWN,
+        help="with --baseline or --ab: exit 1 when a stage's median ratio and its whole 95%% bootstrap "
+        f"interval exceed this (default {DEFAULT_SLOWDOWN})",
+    )
+    p.add_argument(
+        "--ab",
+        metavar="CHECKOUT",
+        help="time another checkout's build (A) and this one (B) interleaved frame by frame on one device",
+    )
     _add_common(p)
     p.set_defaults(func=_cmd_profile)
 

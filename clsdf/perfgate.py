@@ -1,0 +1,213 @@
+"""Performance gates: per-stage frame times of two runs, their ratio, and whether it is beyond the noise.
+
+The statistic. For each stage (and ``frame``, the sum of the stages of one frame) the ratio of medians
+``r = median(test ms) / median(base ms)`` over the timed frames of each run, and its 95 % bootstrap percentile
+interval: each run's frames are resampled with replacement (10,000 times, a fixed seed, so one pair of runs
+always gets one verdict) and the ratio of the resampled medians taken each time; the interval is its 2.5th to
+97.5th percentile. A stage is *slower* when the whole interval lies above ``max_slowdown``: the ratio is beyond
+the threshold and beyond what the frames' own spread explains. Frames are treated as independent draws, which
+load that drifts between the runs breaks; ``clsdf profile --ab`` interleaves the two builds frame by frame so
+that such drift falls on both alike.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import statistics
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UserError
+
+RESAMPLES = 10_000
+LEVEL = 0.95
+FORMAT = "clsdf-profile/1"  # the "format" of a profile JSON that --baseline reads
+
+
+@dataclass(frozen=True)
+class StageRatio:
+    """One stage of two runs: medians in ms, the ratio of medians, its bootstrap interval, the verdict."""
+
+    stage: str
+    base_ms: float
+    test_ms: float
+    ratio: float
+    lo: float
+    hi: float
+    slower: bool
+
+
+def stage_samples(frames: list[dict[str, float]]) -> dict[str, np.ndarray]:
+    """Per-stage ms over ``frames`` (``[{stage: ms}, ...]``, as ``Profiler.frames()``) plus ``frame``, the
+    per-frame sum; a stage is sampled over the frames in which it ran."""
+    stages = list(dict.fromkeys(s for f in frames for s in f))
+    out = {s: np.array([f[s] for f in frames if s in f], np.float64) for s in stages}
+    out["frame"] = np.array([sum(f.values()) for f in frames], np.float64)
+    return out
+
+
+def ratio_interval(
+    base: np.ndarray,
+    test: np.ndarray,
+    resamples: int = RESAMPLES,
+    level: float = LEVEL,
+    seed: int = 0,
+    quantile: float = 0.5,
+    paired: bool = False,
+) -> tuple[float, float, float]:
+    """``Q(test) / Q(base)`` for ``Q`` the ``quantile`` over frames (0.5: the median) and its bootstrap
+    percentile interval at ``level`` (see the module).
+
+    ``paired``: frames ``base[i]`` and ``test[i]`` were timed together (``--ab``); the statistic is then
+    ``Q(test[i] / base[i])`` and the bootstrap resamples pairs.
+    """
+    b = np.asarray(base, np.float64)
+    t = np.asarray(test, np.float64)
+    rng = np.random.default_rng(seed)
+    q = (1.0 - level) / 2.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if paired:
+            r = t / b
+            boot = np.quantile(r[rng.integers(0, r.size, (resamples, r.size))], quantile, axis=1)
+            point = float(np.quantile(r, quantile))
+        else:
+            mb = np.quantile(b[rng.integers(0, b.size, (resamples, b.size))], quantile, axis=1)
+            mt = np.quantile(t[rng.integers(0, t.size, (resamples, t.size))], quantile, axis=1)
+            boot = mt / mb
+            point = float(np.quantile(t, quantile) / np.quantile(b, quantile))
+    lo, hi = np.quantile(boot, [q, 1.0 - q])
+    return point, float(lo), float(hi)
+
+
+def compare(
+    base_frames: list[dict[str, float]], test_frames: list[dict[str, float]], max_slowdown: float
+) -> list[StageRatio]:
+    """Every stage timed in both runs, in the test run's order, ``frame`` last."""
+    b, t = stage_samples(base_frames), stage_samples(test_frames)
+    rows = []
+    for s in [*(s for s in t if s != "frame"), "frame"]:
+        if s not in b or b[s].size == 0 or t[s].size == 0:
+            continue
+        r, lo, hi = ratio_interval(b[s], t[s])
+        rows.append(
+            StageRatio(s, float(np.median(b[s])), float(np.median(t[s])), r, lo, hi, lo > max_slowdown)
+        )
+    return rows
+
+
+def table(rows: list[StageRatio], base: str = "base", test: str = "test") -> str:
+    """Aligned text: stage, the two medians, the ratio with its 95 % interval, and ``SLOWER`` marks."""
+    w = max([5, *(len(r.stage) for r in rows)])
+    lines = [f"{'stage':<{w}}  {base + ' ms':>10}  {test + ' ms':>10}  {'ratio':>6}  {'95% interval':>15}"]
+    for r in rows:
+        mark = "  SLOWER" if r.slower else ""
+        lines.append(
+            f"{r.stage:<{w}}  {r.base_ms:>10.3f}  {r.test_ms:>10.3f}  {r.ratio:>6.3f}  "
+            f"[{r.lo:>6.3f}, {r.hi:>6.3f}]{mark}"
+        )
+    return "\n".join(lines)
+
+
+def verdict_line(rows: list[StageRatio], max_slowdown: float) -> str:
+    """One line: ``FAIL: trace 1.42x [1.38, 1.47] > 1.1, ...`` for each slower stage, or ``ok: ...``."""
+    bad = [r for r in rows if r.slower]
+    if bad:
+        return "FAIL: slower beyond --max-slowdown and the noise: " + ", ".join(
+            f"{r.stage} {r.ratio:.3f}x [{r.lo:.3f}, {r.hi:.3f}] > {max_slowdown:g}" for r in bad
+        )
+    worst = max(rows, key=lambda r: r.lo, default=None)
+    tail = f"; highest interval start {worst.stage} {worst.lo:.3f}" if worst else ""
+    return f"ok: no stage slower than {max_slowdown:g}x beyond the noise ({len(rows)} compared{tail})"
+
+
+def gate_json(rows: list[StageRatio], max_slowdown: float) -> dict:
+    """The verdict as data."""
+    return {
+        "ok": not any(r.slower for r in rows),
+        "max_slowdown": max_slowdown,
+        "statistic": f"ratio of medians, {LEVEL:.0%} bootstrap percentile interval ({RESAMPLES} resamples)",
+        "slower": [r.stage for r in rows if r.slower],
+        "stages": [asdict(r) for r in rows],
+    }
+
+
+def check_slowdown(x: float) -> float:
+    """``--max-slowdown``: a finite ratio of at least 1."""
+    if not (math.isfinite(x) and x >= 1.0):
+        raise UserError(f"--max-slowdown {x}: expected a ratio of at least 1, e.g. 1.10 for 10 % slower")
+    return x
+
+
+def load_profile(path: str | os.PathLike) -> dict:
+    """A ``clsdf profile --json FILE`` record, checked enough to compare with; UserError names what is wrong."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"--baseline {p}: no such file; record one with: clsdf profile SCENE --json {p}")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise UserError(f"--baseline {p}: not JSON ({exc})") from None
+    frames = data.get("frame_ms") if isinstance(data, dict) else None
+    ok = (
+        isinstance(frames, list)
+        and frames
+        and all(isinstance(f, dict) and all(isinstance(v, int | float) for v in f.values()) for f in frames)
+    )
+    if data.get("format") != FORMAT or not ok:
+        raise UserError(
+            f"--baseline {p}: not a clsdf profile record (format {FORMAT} with frame_ms); "
+            "record one with: clsdf profile SCENE --json FILE"
+        )
+    return data
+
+
+def check_comparable(base: dict, run: dict, path: str) -> None:
+    """The baseline must come from the same device and image size (a UserError names the difference)."""
+    for key, what in (("device", "device"), ("width", "width"), ("height", "height")):
+        if base.get(key) != run.get(key):
+            raise UserError(
+                f"--baseline {path}: recorded with {what} {base.get(key)!r}, this run has {run.get(key)!r}; "
+                "compare like with like, or run both builds now with --ab OTHER_CHECKOUT"
+            )
+
+
+def write_json(path: str | os.PathLike, data: dict) -> None:
+    """Write ``data`` as JSON to ``path`` atomically."""
+    from .atomic import write_bytes
+
+    write_bytes(path, (json.dumps(data, indent=2) + "\n").encode())
+
+
+def check_json_path(path: str) -> Path:
+    """``--json FILE``: a .json name in an existing directory."""
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if p.suffix.lower() != ".json":
+        raise UserError(f"--json {p}: expected a .json file name (or --json alone for standard output)")
+    if not parent.is_dir():
+        raise UserError(f"--json {p}: directory '{parent}' does not exist")
+    return p
+
+
+def medians(frames: list[dict[str, float]]) -> dict[str, float]:
+    """Per-stage medians of ``frames``."""
+    return {s: statistics.median(v.tolist()) for s, v in stage_samples(frames).items()}
+
+
+__all__ = [
+    "FORMAT",
+    "StageRatio",
+    "check_comparable",
+    "compare",
+    "gate_json",
+    "load_profile",
+    "ratio_interval",
+    "stage_samples",
+    "table",
+    "verdict_line",
+    "write_json",
+]

@@ -1,0 +1,186 @@
+"""The performance gate: the bootstrap statistic of clsdf/perfgate.py, ``clsdf profile --json/--baseline`` and
+``--ab`` on the real device.
+
+The scene looks along a wide floor at a grazing angle, where sphere tracing takes many steps: with
+``trace.max_steps=4000 trace.hit_epsilon=0.002`` the trace stage costs 2.3x the defaults' (measured
+interleaved, 10 frames, PoCL on the 2-core host), far beyond the gate's 1.10, while the other stages do
+not change.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from clsdf import perfgate
+from clsdf.cli import main
+from tests.conftest import REPO
+
+GRAZING = """
+[camera]
+position = [0.0, -0.7, 6.0]
+target = [0.0, -0.5, 0.0]
+fov = 40.0
+resolution = [128, 96]
+[[lights]]
+position = [2.0, 4.0, 3.0]
+[materials.m]
+color = [0.8, 0.7, 0.6]
+[[objects]]
+material = "m"
+shape = { sphere = { radius = 1.0 } }
+[[objects]]
+material = "m"
+position = [0.0, -1.1, 0.0]
+shape = { box = { size = [40.0, 0.2, 40.0] } }
+"""
+SLOW = ["--set", "trace.max_steps=4000", "--set", "trace.hit_epsilon=0.002"]
+
+
+@pytest.fixture
+def grazing(tmp_path):
+    p = tmp_path / "grazing.toml"
+    p.write_text(GRAZING)
+    return p
+
+
+def test_ratio_interval_exact_cases():
+    b = np.array([1.0, 2.0, 3.0, 4.0, 100.0])
+    r, lo, hi = perfgate.ratio_interval(b, 2 * b, paired=True)
+    assert (r, lo, hi) == (2.0, 2.0, 2.0)  # every pair's ratio is 2
+    r, lo, hi = perfgate.ratio_interval(b, 2 * b)
+    assert r == pytest.approx(np.median(2 * b) / np.median(b)) == pytest.approx(2.0)
+    assert lo < 2.0 < hi  # resampled medians of each run vary on their own
+    r, lo, hi = perfgate.ratio_interval(np.full(7, 3.0), np.full(9, 3.3))
+    assert (r, lo, hi) == pytest.approx((1.1, 1.1, 1.1))
+
+
+def test_interval_false_alarm_rate_on_synthetic_runs():
+    """Two runs drawn from one skewed distribution: the interval lies wholly above 1 in about 2.5 % of trials
+    (the upper tail of a 95 % interval), and a true 1.3x slowdown is seen beyond 1.10 in most."""
+    rng = np.random.default_rng(7)
+    trials = 400
+    above = sum(
+        perfgate.ratio_interval(rng.lognormal(0, 0.3, 20), rng.lognormal(0, 0.3, 20), resamples=1000)[1] > 1.0
+        for _ in range(trials)
+    )
+    assert above / trials < 0.05
+    seen = sum(
+        perfgate.ratio_interval(rng.lognormal(0, 0.1, 20), 1.3 * rng.lognormal(0, 0.1, 20), resamples=1000)[1]
+        > 1.10
+        for _ in range(100)
+    )
+    assert seen >= 90
+
+
+def test_profile_records_frames(grazing, tmp_path, capsys):
+    base = tmp_path / "base.json"
+    assert main(["profile", str(grazing), "--frames", "5", "--json", str(base)]) == 0
+    assert f"wrote {base}" in capsys.readouterr().out
+    rec = json.loads(base.read_text())
+    assert rec["format"] == perfgate.FORMAT and len(rec["frame_ms"]) == 5
+    assert all(f["trace"] > 0 for f in rec["frame_ms"])
+    # the stage medians are the medians of the recorded frames
+    med = perfgate.medians(rec["frame_ms"])
+    assert rec["stages"]["trace"]["median_ms"] == pytest.approx(med["trace"])
+
+
+def test_same_build_passes_and_slowed_trace_fails(grazing, tmp_path, capsys):
+    base = tmp_path / "base.json"
+    assert main(["profile", str(grazing), "--frames", "20", "--json", str(base)]) == 0
+    capsys.readouterr()
+    # Two runs of one build, repeated: false alarms must stay rare on this shared machine (perf/gate_noise.py
+    # measures the rate over many trials; here at most one of eight).
+    alarms = []
+    for _ in range(8):
+        rc = main(["profile", str(grazing), "--frames", "20", "--baseline", str(base), "--json"])
+        rep = json.loads(capsys.readouterr().out)["gate"]
+        assert rc == (1 if rep["slower"] else 0)
+        alarms += [rep["slower"]] if rep["slower"] else []
+    assert len(alarms) <= 1, alarms
+    # ...and slowed on purpose: the trace stage is named
+    assert main(["profile", str(grazing), "--frames", "20", "--baseline", str(base), *SLOW]) == 1
+    verdict = capsys.readouterr().out.strip().splitlines()[-1]
+    assert verdict.startswith("FAIL: ") and re.search(r"\btrace \d+\.\d+x \[", verdict), verdict
+
+
+def test_baseline_mistakes(grazing, tmp_path, capsys):
+    base = tmp_path / "base.json"
+    assert main(["profile", str(grazing), "--frames", "2", "--json", str(base)]) == 0
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"frames": 3}')
+    notjson = tmp_path / "x.json"
+    notjson.write_text("{")
+    capsys.readouterr()
+    cases = [
+        (["--baseline", str(tmp_path / "none.json")], "no such file"),
+        (["--baseline", str(bad)], "not a clsdf profile record"),
+        (["--baseline", str(notjson)], "not JSON"),
+        (["--baseline", str(base), "--width", "64"], "recorded with width 128, this run has 64"),
+        (["--baseline", str(base), "--max-slowdown", "0.9"], "at least 1"),
+        (["--max-slowdown", "1.2"], "only with --baseline"),
+        (["--json", str(tmp_path / "p.txt")], "expected a .json file name"),
+        (["--ab", str(tmp_path)], "not a clsdf checkout"),
+    ]
+    for extra, text in cases:
+        assert main(["profile", str(grazing), "--frames", "2", *extra]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and text in err, (extra, err)
+
+
+def _checkout(dest, slow: bool = False):
+    """A copy of this working tree's code (what --ab runs), optionally with slow trace defaults."""
+    for d in ("clsdf", "hostsched", "kernels"):
+        shutil.copytree(REPO / d, dest / d, ignore=shutil.ignore_patterns("__pycache__"))
+    if slow:
+        s = dest / "clsdf" / "settings.py"
+        text, n1 = re.subn(r'("trace\.max_steps": Knob\(int, )250,', r"\g<1>4000,", s.read_text())
+        text, n2 = re.subn(r'("trace\.hit_epsilon": Knob\(float, )0\.5,', r"\g<1>0.002,", text)
+        assert n1 == n2 == 1, "the trace defaults moved in clsdf/settings.py; update this test's pattern"
+        s.write_text(text)
+    return dest
+
+
+def test_ab_interleaves_two_checkouts(grazing, tmp_path):
+    a = _checkout(tmp_path / "a")
+    b = _checkout(tmp_path / "b", slow=True)
+    out = tmp_path / "ab.json"
+
+    def ab(runner, other, *extra):
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+        cmd = [
+            sys.executable,
+            "-m",
+            "clsdf.cli",
+            "profile",
+            str(grazing),
+            "--frames",
+            "12",
+            "--ab",
+            str(other),
+        ]
+        return subprocess.run(
+            [*cmd, *extra], cwd=runner, env=env, capture_output=True, text=True, timeout=600
+        )
+
+    # B (the checkout run from) with 16x the steps and 1/250 of the hit epsilon: the trace stage fails
+    p = ab(b, a, "--json", str(out))
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert re.search(r"^FAIL: .*\btrace \d", p.stdout, re.M), p.stdout
+    rep = json.loads(out.read_text())
+    assert rep["a"]["clsdf"].startswith(str(a)) and rep["b"]["clsdf"].startswith(str(b))
+    assert len(rep["a"]["frame_ms"]) == len(rep["b"]["frame_ms"]) == 12
+    assert "trace" in rep["gate"]["slower"]
+    # the other way round B is faster: it passes (a ratio below 1 is never a failure)
+    p = ab(a, b)
+    assert p.returncode == 0, p.stdout + p.stderr
+    trace = next(ln for ln in p.stdout.splitlines() if ln.startswith("trace "))
+    assert float(trace.split()[3]) < 1.0 and not math.isnan(float(trace.split()[3]))
