@@ -75,8 +75,8 @@ def _check(args) -> int:
         if not budgets:
             raise UserError("--check: give at least one budget, e.g. --max-error flip=0.02")
     artifacts = Path(args.artifacts) if args.artifacts else None
-    if artifacts is not None and not artifacts.is_dir():
-        raise UserError(f"--artifacts {artifacts}: no such directory")
+    if artifacts is not None and artifacts.exists() and not artifacts.is_dir():
+        raise UserError(f"--artifacts {artifacts}: not a directory")
     out = check_output_path(args.output) if args.output else None
     aovs = tuple(args.aov or ())
     for a in aovs:
@@ -107,6 +107,7 @@ def _check(args) -> int:
     actual, heat = gate.artifact_paths(golden, artifacts)
     h, w = want.color.shape[:2]
     if (h, w) != (frame.height, frame.width):
+        _mkdir(artifacts)
         gate.write_golden(actual, frame, footprint)
         msg = (
             f"FAIL: {golden} is {w}x{h}, this render {frame.width}x{frame.height} (wrote {actual}); "
@@ -121,6 +122,7 @@ def _check(args) -> int:
     checks = gate.check_budgets(m, budgets, where=f"--check {golden}: --max-error ")
     ok = all(c.ok for c in checks)
     if not ok:
+        _mkdir(artifacts)
         gate.write_golden(actual, frame, footprint)
         write_image(heat, metrics.heatmap(fmap, vmax=1.0))
     if args.json:
@@ -137,6 +139,11 @@ def _check(args) -> int:
             )
     sys.stdout.flush()
     return 0 if ok else 1
+
+
+def _mkdir(d: Path | None) -> None:
+    if d is not None:  # a CI job names a fresh folder to upload; it exists only once there is something in it
+        d.mkdir(parents=True, exist_ok=True)
 
 
 def register_render(render) -> None:
@@ -156,7 +163,7 @@ def register_render(render) -> None:
     render.add_argument(
         "--artifacts",
         metavar="DIR",
-        help="with --check: where a failed check leaves the render and heat map (default: beside the golden)",
+        help="with --check: where a failed check leaves the render and heat map (made if missing; default: beside the golden)",
     )
     render.add_argument("--json", action="store_true", help="with --check: print the verdict as JSON")
     # -o is written only when given: a check renders for the verdict, not for a file in the working directory.

@@ -178,6 +178,12 @@ def test_shifted_camera_fails_flip_and_depth(tmp_path, capsys):
     # artifacts for CI, beside the golden: the render (a complete golden-format file) and the heat map
     assert channels(rep["actual"])["depth"].shape == (24, 32)
     assert read_image(rep["heatmap"])[0].shape == (24, 32, 3)
+    # or in --artifacts DIR, made when there is something to leave there
+    ci = tmp_path / "ci" / "out"
+    argv = ["render", str(tmp_path / "b.toml"), "--check", str(golden), *budgets, "--artifacts", str(ci)]
+    assert main(argv) == 1
+    assert "FAIL: flip = " in capsys.readouterr().out
+    assert sorted(p.name for p in ci.iterdir()) == ["g_actual.exr", "g_err.png"]
 
 
 def test_check_user_mistakes(tmp_path, capsys):
