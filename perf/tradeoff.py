@@ -1,6 +1,7 @@
 """Speed versus accuracy: every lossy setting swept one at a time, and the presets, on two scenes.
 
     ./run python -m perf.tradeoff [--quick] [--json PATH] [--frames N] [--size WxH] [--only KNOB,...]
+                                  [--workers N | --scheduler tcp://HOST:PORT]
 
 Scenes: ``scenes/room.toml`` (the talk's room, which the presets were looked at on) and
 ``clsdf.scenegen.family(10)`` (ten meshes in the hall: not tuned for). Each point renders the scene with one
@@ -20,6 +21,7 @@ preset is seen on (or off) the same front. ``--only`` restricts the run to some 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import statistics
 import time
@@ -182,6 +184,7 @@ def run_scene(
     dev,
     only: set[str] | None = None,
     world_resolutions: tuple[int, ...] = WORLD_RESOLUTIONS,
+    client=None,
 ) -> dict:
     """Measure every point of the study on one scene.
 
@@ -196,10 +199,21 @@ def run_scene(
     base_r = Renderer(scene, device=dev, settings=base, width=width, height=height)
     base_r.render(("color",))
 
+    pending: list = []  # with a Dask client: measured on its workers after the loop (clsdf/dist/sweep.py)
+
     def point(label: str, sc: Scene, settings: Settings, knob: str | None, value) -> None:
+        if client is not None:
+            from clsdf.dist.sweep import PointSpec
+
+            pending.append(PointSpec(label, sc, settings, knob, value))
+            return
         m = measure_paired(sc, settings, width, height, refs, dev, frames, base_r)
         m.update(label=label, knob=knob, value=value)
         points.append(m)
+        show(m)
+
+    def show(m: dict) -> None:
+        label = m["label"]
         print(
             f"  {label:30s} {m['ms']:7.1f} ms x{m['x_default']:5.2f}  steps {m['steps']['mean']:5.2f}  "
             f"depth p99 {m['depth_px_p99']:7.3f} px  normal p99 {m.get('normal_deg_p99', float('nan')):6.2f}  "
@@ -226,6 +240,13 @@ def run_scene(
         for s in FIELD_SCALES:
             point(f"field x{s}", scene_with_fields(scene, s), base, "field.resolution_scale", s)
         point("field float", scene_with_fields(scene, 1.0, "float"), base, "field.precision", "float")
+    if pending:
+        from clsdf.dist.sweep import map_points
+
+        key = f"{name}-{width}x{height}"
+        for m in map_points(client, measure_paired, key, scene, base, width, height, frames, refs, pending):
+            points.append(m)
+            show(m)
     return {
         "width": width,
         "height": height,
@@ -291,6 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--scenes", default="room,family10", help="comma-separated: room, family10 (default both)"
     )
+    w_ = ap.add_mutually_exclusive_group()
+    w_.add_argument("--workers", type=int, default=None, help="measure on a local Dask cluster of N workers")
+    w_.add_argument("--scheduler", default=None, help="measure on the Dask cluster at tcp://HOST:PORT")
     args = ap.parse_args(argv)
     quick = args.quick
     w, h = args.size or ((160, 90) if quick else (320, 180))
@@ -318,8 +342,16 @@ def main(argv: list[str] | None = None) -> int:
         "scenes": {},
     }
     sweeps = QUICK if quick else SWEEPS
-    for name in names:
-        result["scenes"][name] = run_scene(name, makers[name](), w, h, sweeps, frames, dev, only)
+    with contextlib.ExitStack() as stack:
+        client = None
+        if args.workers is not None or args.scheduler is not None:
+            from clsdf.dist.cluster import open_client
+
+            client = stack.enter_context(open_client(args.workers, args.scheduler))
+        for name in names:
+            result["scenes"][name] = run_scene(
+                name, makers[name](), w, h, sweeps, frames, dev, only, client=client
+            )
     args.json.parent.mkdir(parents=True, exist_ok=True)
     write_bytes(args.json, json.dumps(result, indent=1).encode())
     print(f"wrote {args.json}")

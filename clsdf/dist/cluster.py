@@ -38,6 +38,7 @@ class WorkerState:
     info: dict
     scenes: dict = field(default_factory=dict)
     fields: dict = field(default_factory=dict)
+    renderers: dict = field(default_factory=dict)
 
 
 def _pick_device(spec: str | None, index: int):

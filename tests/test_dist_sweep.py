@@ -1,0 +1,67 @@
+"""The trade study on Dask workers (perf.tradeoff's --workers hook): every error metric of every point
+equals the local run's, the points come back in the local order, and time is a ratio to the defaults
+measured on the same worker."""
+
+from __future__ import annotations
+
+import pytest
+
+pytest.importorskip("distributed", reason="the dist extra (dask[distributed]) is not installed")
+
+from clsdf.scene import Scene  # noqa: E402
+
+SCENE = """
+[camera]
+position = [0, 1.5, 6]
+target = [0, 0.5, 0]
+resolution = [32, 24]
+
+[[lights]]
+position = [2, 5, 3]
+
+[materials.m]
+color = [0.8, 0.5, 0.3]
+
+[[objects]]
+name = "floor"
+material = "m"
+shape = { box = { size = [8, 0.2, 8] } }
+position = [0, -0.1, 0]
+
+[[objects]]
+name = "ball"
+material = "m"
+shape = { sphere = { radius = 1.0 } }
+position = [0, 1, 0]
+
+[[objects]]
+name = "ring"
+material = "m"
+shape = { torus = { major = 0.9, minor = 0.2 } }
+position = [1.8, 0.5, 0.5]
+"""
+SWEEPS = {"trace.max_steps": [8, 250], "ao.taps": [2, 8]}
+TIMING = {"ms", "base_ms", "x_default", "stages", "worker", "device"}
+
+
+def test_sweep_on_workers_equals_local():
+    tradeoff = pytest.importorskip("perf.tradeoff", reason="perf.tradeoff needs the perf extra")
+    from clsdf.dist.cluster import open_client
+    from hostsched.device import shared_device
+
+    scene = Scene.loads(SCENE)
+    dev = shared_device("pocl")
+    only = set(SWEEPS)
+    local = tradeoff.run_scene("t", scene, 32, 24, SWEEPS, 1, dev, only)
+    with open_client(workers=2, device="pocl") as client:
+        dist = tradeoff.run_scene("t", scene, 32, 24, SWEEPS, 1, dev, only, client=client)
+    assert [p["label"] for p in dist["points"]] == [p["label"] for p in local["points"]]
+    assert len(local["points"]) == 4
+    for a, b in zip(local["points"], dist["points"], strict=True):
+        assert {k: v for k, v in a.items() if k not in TIMING} == {
+            k: v for k, v in b.items() if k not in TIMING
+        }, a["label"]
+        assert b["x_default"] > 0 and "Portable Computing Language" in b["device"]
+    # Two points with 8 steps versus 250 differ in depth error: the study measured something.
+    steps = {p["value"]: p for p in dist["points"] if p["knob"] == "trace.max_steps"}
+    assert steps[8]["depth_px_p99"] > steps[250]["depth_px_p99"]
