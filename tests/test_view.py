@@ -453,3 +453,45 @@ def test_srgb_table_within_one_level_of_the_formula():
     x = x.astype(np.float32).reshape(-1, 1, 1).repeat(3, 2)
     d = np.abs(srgb8(x).astype(int) - linear_to_srgb8(x).astype(int))
     assert d.max() <= 1 and (d == 0).mean() > 0.99
+
+
+def test_taa_converges_when_still_then_stops(tmp_path):
+    async def body(viewer, client, path):
+        page, _ = await open_page(viewer, client, tmp_path)
+        await page.next_frame()
+        await page.ws.send_json({"type": "set", "key": "taa.samples", "value": 4})
+        await page.ws.send_json({"type": "set", "key": "taa.enabled", "value": 1})
+        await page.ws.send_json(CAM | {"stamp": 9.0})
+        stills = []
+        while len(stills) < 4:
+            header, _ = await page.next_frame()
+            if header["stamp"] == 9.0:
+                stills.append(header["still"])
+        assert stills == [1, 2, 3, 4]  # the history fills over taa.samples frames ...
+        n = viewer.frames_sent
+        await asyncio.sleep(1.5)
+        assert viewer.frames_sent == n  # ... and then the viewer stops rendering
+
+    run_viewer(tmp_path, body)
+
+
+def test_moving_lowers_resolution_and_frame_scene(tmp_path):
+    async def body(viewer, client, path):
+        page, _ = await open_page(viewer, client, tmp_path)
+        await page.next_frame()
+        await page.ws.send_json(CAM | {"stamp": 1.0, "moving": True})
+        header, img = await page.next_frame()
+        assert header["low"] and (header["width"], header["height"]) == (48, 27) and img.shape == (27, 48, 3)
+        await page.ws.send_json(CAM | {"stamp": 2.0, "moving": False})
+        header, _ = await page.next_frame()
+        assert not header["low"] and header["width"] == 96
+        await page.ws.send_json({"type": "frame"})
+        cam = await page.next_text("camera")
+        d = np.subtract(cam["target"], cam["position"])
+        want = np.subtract(CAM["target"], CAM["position"])  # the view direction is kept
+        assert np.allclose(d / np.linalg.norm(d), want / np.linalg.norm(want), atol=1e-9)
+        await page.ws.send_json({"type": "reset"})
+        cam = await page.next_text("camera")
+        assert cam["position"] == list(Scene.load(path).camera.position)
+
+    run_viewer(tmp_path, body, moving_divisor=2)

@@ -282,3 +282,31 @@ def test_fuzz_from_the_page(driver, server):
     driver.execute_script("window.clsdfView.sendRaw(JSON.stringify({type: 'aov', name: 'color'}))")
     wait(driver, lambda d: state(d, "view.frames") > frames, what="a frame after the fuzz")
     assert mean_err(canvas_pixels(driver), before) < 0.5
+
+
+def test_fly_keys_and_copy_camera(driver, server):
+    import tomllib
+
+    open_page(driver, server)
+    Select(driver.find_element(By.ID, "mode")).select_by_value("fly")
+    cam0 = state(driver, "view.camera")
+    canvas = driver.find_element(By.ID, "frame")
+    canvas.click()
+    ActionChains(driver).key_down("w").pause(0.5).key_up("w").perform()
+    wait(driver, lambda d: state(d, "view.camera") != cam0, what="the fly move")
+    cam1 = state(driver, "view.camera")
+    fwd = np.subtract(cam0["target"], cam0["position"])
+    step = np.subtract(cam1["position"], cam0["position"])
+    assert np.dot(step, fwd) > 0 and np.allclose(np.cross(step, fwd), 0, atol=1e-6 * np.dot(fwd, fwd))
+    driver.find_element(By.ID, "btn-copy").click()
+    text = driver.find_element(By.ID, "camera-toml").get_attribute("value")
+    cam = tomllib.loads(text)["camera"]
+    assert np.allclose(cam["position"], cam1["position"], atol=1e-4) and cam["resolution"] == [W, H]
+    # The pasted camera is a scene file's camera: the scene loads with it.
+    sc = Scene.loads(
+        SCENE.split("[[lights]]")[0].split("[camera]")[0]
+        + text
+        + "[[lights]]"
+        + SCENE.split("[[lights]]", 1)[1]
+    )
+    assert np.allclose(sc.camera.position, cam1["position"], atol=1e-4)
