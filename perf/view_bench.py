@@ -118,6 +118,7 @@ def run_level(args, level: str, out_dir: Path) -> dict:
     shown = [r["shown"] for r in recs]
     interval = statistics.median(np.diff(shown)) if len(shown) > 2 else float("nan")
     enc = statistics.median(r["encode_ms"] for r in recs)
+    colorize = statistics.median(r["colorize_ms"] for r in recs)
     tra = statistics.median(r["transfer_ms"] for r in recs)
     page = statistics.median(r["page_ms"] for r in recs)
     rend = statistics.median(r["render_ms"] for r in recs)
@@ -132,6 +133,7 @@ def run_level(args, level: str, out_dir: Path) -> dict:
         "interval_ms": interval,
         "render_ms": rend,
         "encode_ms": enc,
+        "colorize_ms": colorize,
         "transfer_ms": tra,
         "page_ms": page,
         "viewer_share": (enc + tra + page) / interval,

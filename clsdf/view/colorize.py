@@ -14,7 +14,7 @@ _HEAT = np.array([[0, 0, 40], [20, 90, 200], [40, 210, 200], [250, 220, 40], [22
 
 
 # Linear to 8-bit sRGB through a table: clsdf.image.linear_to_srgb8 (np.power per channel) took 71 ms of a
-# 640x360 frame on the loaded 2-core machine, the table 4-6 ms; within one level of it (tests/test_view.py).
+# 640x360 frame on the loaded 2-core machine, this table 13 ms; within one level of it (tests/test_view.py).
 _LUT_N = 1 << 14
 _SRGB_LUT = None
 
@@ -26,9 +26,10 @@ def srgb8(rgb: np.ndarray) -> np.ndarray:
         from clsdf.image import linear_to_srgb8
 
         _SRGB_LUT = linear_to_srgb8(np.arange(_LUT_N, dtype=np.float64) / (_LUT_N - 1))
-    c = np.nan_to_num(np.asarray(rgb, np.float32), nan=0.0, posinf=1.0, neginf=0.0)
-    np.clip(c, 0.0, 1.0, out=c)
-    c *= np.float32(_LUT_N - 1)
+    top = np.float32(_LUT_N - 1)
+    c = np.multiply(rgb, top, dtype=np.float32)  # one pass to a new array; fmax/fmin send NaN to 0
+    np.fmax(c, np.float32(0.0), out=c)
+    np.fmin(c, top, out=c)
     c += np.float32(0.5)
     return _SRGB_LUT[c.astype(np.uint16)]
 

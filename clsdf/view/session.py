@@ -323,6 +323,7 @@ class Session:
         f = r.render(aovs)
         t2 = time.perf_counter()
         img = colorize(snap.aov, f, snap.settings)
+        t_img = time.perf_counter()
         data = jpeg(img)
         t3 = time.perf_counter()
         self.shown_renderer = r
@@ -334,7 +335,8 @@ class Session:
             "timings": {k: round(v, 3) for k, v in f.timings.items()},
             "setup_ms": round(1e3 * (t1 - t0), 3),
             "render_ms": round(1e3 * (t2 - t1), 3),
-            "encode_ms": round(1e3 * (t3 - t2), 3),
+            "encode_ms": round(1e3 * (t3 - t2), 3),  # colorize_ms (false colour or sRGB) + the JPEG
+            "colorize_ms": round(1e3 * (t_img - t2), 3),
             "frame": snap.frame,
             "low": snap.low,
         }

@@ -349,6 +349,7 @@ async function onFrame(buf, received) {
   view.frames += 1;
   view.lastHeader = header;
   const rec = { seq: header.seq, render_ms: header.render_ms + header.setup_ms, encode_ms: header.encode_ms,
+    colorize_ms: header.colorize_ms,
     transfer_ms: Math.max(0, received.wall - header.sent), page_ms: shown - t0 + (t0 - received.perf),
     timings: header.timings, stamp: header.stamp, shown, aov: header.aov };
   if (header.stamp > latencyStamp) {  // the first frame that reflects this camera message
