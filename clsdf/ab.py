@@ -4,8 +4,8 @@ For machines where yesterday's baseline means nothing (a shared CI runner, a lap
 checkout's build (A) and this one (B) each render in a worker process of their own (``clsdf/ab_worker.py``)
 on the same device, one frame at a time, never both at once, in the order A B, B A, A B, ... so that load
 that drifts over the run falls on both alike (the same-run ratio of the project's ``perf/`` benchmarks).
-The verdict is ``clsdf/perfgate.py``'s: B fails where a stage's ratio of medians B / A and its whole 95 %
-bootstrap interval exceed ``--max-slowdown``.
+The verdict is ``clsdf/perfgate.py``'s: B fails where a stage's median of per-pair ratios B / A and its
+whole 95 % bootstrap interval exceed ``--max-slowdown``.
 """
 
 from __future__ import annotations
@@ -74,11 +74,7 @@ def run_ab(other: Path, cfg: dict, frames: int) -> tuple[list[dict], list[dict],
     a, b = Worker(other, cfg, "A"), Worker(THIS, cfg, "B")
     try:
         ia, ib = a.ready(), b.ready()  # both build at once; timing starts when both are ready
-        fa: list[dict] = []
-        fb: list[dict] = []
-        for i in range(frames):
-            for w in (a, b) if i % 2 == 0 else (b, a):
-                (fa if w is a else fb).append(w.frame())
+        fa, fb = perfgate.interleave(a.frame, b.frame, frames)
         return fa, fb, ia, ib
     finally:
         a.close()
@@ -108,14 +104,14 @@ def cmd_profile_ab(args) -> int:
         "accel": args.accel,
     }
     fa, fb, ia, ib = run_ab(other, cfg, args.frames)
-    rows = perfgate.compare(fa, fb, slowdown)
+    rows = perfgate.compare(fa, fb, slowdown, paired=True)
     result = {
         "format": "clsdf-profile-ab/1",
         "scene": str(scene.path),
         "frames": args.frames,
         "a": {**ia, "root": str(other), "frame_ms": fa},
         "b": {**ib, "root": str(THIS), "frame_ms": fb},
-        "gate": perfgate.gate_json(rows, slowdown),
+        "gate": perfgate.gate_json(rows, slowdown, paired=True),
     }
     if json_file is not None:
         perfgate.write_json(json_file, result)
@@ -127,6 +123,7 @@ def cmd_profile_ab(args) -> int:
         )
         print(f"  A: {other}")
         print(f"  B: {THIS} (this checkout)")
+        print(f"B / A: {perfgate.statistic(True)}")
         print(perfgate.table(rows, "A", "B"))
         if json_file is not None:
             print(f"wrote {json_file}")

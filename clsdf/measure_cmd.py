@@ -269,7 +269,7 @@ def _cmd_profile(args) -> int:
     if json_file is not None:
         print(f"wrote {json_file} ({args.frames} frames; compare a later run with --baseline {json_file})")
     if base is not None:
-        print(f"against {args.baseline} (ratio of medians, {perfgate.LEVEL:.0%} bootstrap interval):")
+        print(f"against {args.baseline} ({perfgate.statistic(False)}):")
         print(perfgate.table(rows, "base", "this"))
         print(perfgate.verdict_line(rows, slowdown))
     return status

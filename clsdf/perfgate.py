@@ -1,13 +1,20 @@
 """Performance gates: per-stage frame times of two runs, their ratio, and whether it is beyond the noise.
 
-The statistic. For each stage (and ``frame``, the sum of the stages of one frame) the ratio of medians
-``r = median(test ms) / median(base ms)`` over the timed frames of each run, and its 95 % bootstrap percentile
-interval: each run's frames are resampled with replacement (10,000 times, a fixed seed, so one pair of runs
-always gets one verdict) and the ratio of the resampled medians taken each time; the interval is its 2.5th to
-97.5th percentile. A stage is *slower* when the whole interval lies above ``max_slowdown``: the ratio is beyond
-the threshold and beyond what the frames' own spread explains. Frames are treated as independent draws, which
-load that drifts between the runs breaks; ``clsdf profile --ab`` interleaves the two builds frame by frame so
-that such drift falls on both alike.
+The statistics, per stage (and ``frame``, the sum of the stages of one frame), both with a 95 % bootstrap
+percentile interval (10,000 resamples, a fixed seed, so one pair of runs always gets one verdict):
+
+- ``--baseline`` (two runs at different times): the ratio of medians ``median(test) / median(base)`` over
+  each run's timed frames; each run's frames are resampled with replacement on their own.
+- ``--ab`` (two builds interleaved frame by frame): the median of the per-pair ratios ``test[i] / base[i]``
+  of frames timed next to each other; the pairs are resampled. Load that changes over the run falls on both
+  frames of a pair and cancels in their ratio.
+
+A stage is *slower* when the whole interval lies above ``max_slowdown``: the ratio is beyond the threshold
+and beyond what the frames' own spread explains. Measured with ``python -m perf.gate_noise`` (room 160x90,
+PoCL on the shared 2-core EPYC at load average 7-9, 20 frames a run, threshold 1.10): two runs of one build
+give a false alarm in 1 of 80 trials interleaved (the paired statistic), in 11 of 60 one after the other:
+there the load moved the whole frame by 0.29x to 1.82x between runs a second apart, which no statistic over
+the frames of one run can see. On a shared machine gate with ``--ab``; keep ``--baseline`` for a quiet one.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import json
 import math
 import os
 import statistics
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -39,6 +47,23 @@ class StageRatio:
     lo: float
     hi: float
     slower: bool
+
+
+def interleave(
+    a: Callable[[], dict[str, float]], b: Callable[[], dict[str, float]], frames: int
+) -> tuple[list[dict[str, float]], list[dict[str, float]]]:
+    """``frames`` frames of each of two renderers (each a call returning one frame's stage ms), one at a time
+    in the order A B, B A, A B, ...: pair ``i`` is timed next to each other, and neither side always first."""
+    fa: list[dict[str, float]] = []
+    fb: list[dict[str, float]] = []
+    for i in range(frames):
+        if i % 2 == 0:
+            fa.append(a())
+            fb.append(b())
+        else:
+            fb.append(b())
+            fa.append(a())
+    return fa, fb
 
 
 def stage_samples(frames: list[dict[str, float]]) -> dict[str, np.ndarray]:
@@ -84,15 +109,33 @@ def ratio_interval(
 
 
 def compare(
-    base_frames: list[dict[str, float]], test_frames: list[dict[str, float]], max_slowdown: float
+    base_frames: list[dict[str, float]],
+    test_frames: list[dict[str, float]],
+    max_slowdown: float,
+    paired: bool = False,
 ) -> list[StageRatio]:
-    """Every stage timed in both runs, in the test run's order, ``frame`` last."""
-    b, t = stage_samples(base_frames), stage_samples(test_frames)
+    """Every stage timed in both runs, in the test run's order, ``frame`` last.
+
+    ``paired``: frame ``i`` of each run were timed next to each other (``--ab``); a stage's pairs are the
+    frames in which it ran in both.
+    """
+    if paired:
+        pairs = list(zip(base_frames, test_frames, strict=True))
+        b: dict[str, np.ndarray] = {}
+        t: dict[str, np.ndarray] = {}
+        for s in dict.fromkeys(k for _, f in pairs for k in f):
+            both = [(x[s], y[s]) for x, y in pairs if s in x and s in y]
+            b[s] = np.array([x for x, _ in both], np.float64)
+            t[s] = np.array([y for _, y in both], np.float64)
+        b["frame"] = np.array([sum(x.values()) for x, _ in pairs], np.float64)
+        t["frame"] = np.array([sum(y.values()) for _, y in pairs], np.float64)
+    else:
+        b, t = stage_samples(base_frames), stage_samples(test_frames)
     rows = []
     for s in [*(s for s in t if s != "frame"), "frame"]:
         if s not in b or b[s].size == 0 or t[s].size == 0:
             continue
-        r, lo, hi = ratio_interval(b[s], t[s])
+        r, lo, hi = ratio_interval(b[s], t[s], paired=paired)
         rows.append(
             StageRatio(s, float(np.median(b[s])), float(np.median(t[s])), r, lo, hi, lo > max_slowdown)
         )
@@ -124,12 +167,18 @@ def verdict_line(rows: list[StageRatio], max_slowdown: float) -> str:
     return f"ok: no stage slower than {max_slowdown:g}x beyond the noise ({len(rows)} compared{tail})"
 
 
-def gate_json(rows: list[StageRatio], max_slowdown: float) -> dict:
+def statistic(paired: bool) -> str:
+    """What the ratio and its interval are, in words."""
+    what = "median of per-pair ratios" if paired else "ratio of medians"
+    return f"{what}, {LEVEL:.0%} bootstrap percentile interval ({RESAMPLES} resamples)"
+
+
+def gate_json(rows: list[StageRatio], max_slowdown: float, paired: bool = False) -> dict:
     """The verdict as data."""
     return {
         "ok": not any(r.slower for r in rows),
         "max_slowdown": max_slowdown,
-        "statistic": f"ratio of medians, {LEVEL:.0%} bootstrap percentile interval ({RESAMPLES} resamples)",
+        "statistic": statistic(paired),
         "slower": [r.stage for r in rows if r.slower],
         "stages": [asdict(r) for r in rows],
     }
@@ -204,6 +253,7 @@ __all__ = [
     "check_comparable",
     "compare",
     "gate_json",
+    "interleave",
     "load_profile",
     "ratio_interval",
     "stage_samples",

@@ -48,11 +48,7 @@ def frames(r: Renderer, n: int) -> list[dict[str, float]]:
 
 
 def interleaved(a: Renderer, b: Renderer, n: int) -> tuple[list[dict], list[dict]]:
-    fa, fb = [], []
-    for i in range(n):
-        for w in (a, b) if i % 2 == 0 else (b, a):
-            (fa if w is a else fb).append(w.render(("color",)).timings)
-    return fa, fb
+    return perfgate.interleave(lambda: a.render(("color",)).timings, lambda: b.render(("color",)).timings, n)
 
 
 def verdicts(fa: list[dict], fb: list[dict], t: float, stats: list[str]) -> dict:

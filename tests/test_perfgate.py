@@ -2,9 +2,9 @@
 ``--ab`` on the real device.
 
 The scene looks along a wide floor at a grazing angle, where sphere tracing takes many steps: with
-``trace.max_steps=4000 trace.hit_epsilon=0.002`` the trace stage costs 2.3x the defaults' (measured
-interleaved, 10 frames, PoCL on the 2-core host), far beyond the gate's 1.10, while the other stages do
-not change.
+``trace.max_steps=4000 trace.hit_epsilon=0.002`` the trace stage costs 1.7-2.3x the defaults' (measured
+interleaved, 10 frames, PoCL on the 2-core host, at two states of kernels/trace.cl), beyond the gate's
+1.10, while the other stages do not change.
 """
 
 from __future__ import annotations
@@ -22,6 +22,8 @@ import pytest
 
 from clsdf import perfgate
 from clsdf.cli import main
+from clsdf.render import Renderer
+from clsdf.scene import Scene
 from tests.conftest import REPO
 
 GRAZING = """
@@ -93,23 +95,47 @@ def test_profile_records_frames(grazing, tmp_path, capsys):
     assert rec["stages"]["trace"]["median_ms"] == pytest.approx(med["trace"])
 
 
-def test_same_build_passes_and_slowed_trace_fails(grazing, tmp_path, capsys):
+def test_same_build_interleaved_rarely_alarms(grazing, device):
+    """Two renderers of one build timed as ``--ab`` times them: at most one false alarm in ten trials (the
+    rate measured by perf/gate_noise.py on this shared machine: 1 in 80)."""
+    a, b = (Renderer(Scene.load(grazing), device=device) for _ in range(2))
+    for r in (a, b):
+        r.render(("color",))
+    alarms = []
+    for _ in range(10):
+        fa, fb = perfgate.interleave(
+            lambda: a.render(("color",)).timings, lambda: b.render(("color",)).timings, 20
+        )
+        rows = perfgate.compare(fa, fb, 1.10, paired=True)
+        assert {r.stage for r in rows} >= {"trace", "shade", "frame"}
+        alarms += [[r.stage for r in rows if r.slower]] if any(r.slower for r in rows) else []
+    assert len(alarms) <= 1, alarms
+
+
+def test_baseline_gate(grazing, tmp_path, capsys):
     base = tmp_path / "base.json"
     assert main(["profile", str(grazing), "--frames", "20", "--json", str(base)]) == 0
     capsys.readouterr()
-    # Two runs of one build, repeated: false alarms must stay rare on this shared machine (perf/gate_noise.py
-    # measures the rate over many trials; here at most one of eight).
-    alarms = []
-    for _ in range(8):
-        rc = main(["profile", str(grazing), "--frames", "20", "--baseline", str(base), "--json"])
-        rep = json.loads(capsys.readouterr().out)["gate"]
-        assert rc == (1 if rep["slower"] else 0)
-        alarms += [rep["slower"]] if rep["slower"] else []
-    assert len(alarms) <= 1, alarms
-    # ...and slowed on purpose: the trace stage is named
-    assert main(["profile", str(grazing), "--frames", "20", "--baseline", str(base), *SLOW]) == 1
-    verdict = capsys.readouterr().out.strip().splitlines()[-1]
-    assert verdict.startswith("FAIL: ") and re.search(r"\btrace \d+\.\d+x \[", verdict), verdict
+    rec = json.loads(base.read_text())
+    # a record against itself: every ratio exactly 1, nothing slower
+    rows = perfgate.compare(rec["frame_ms"], rec["frame_ms"], 1.10)
+    assert all(r.ratio == 1.0 and not r.slower for r in rows) and rows[-1].stage == "frame"
+    # a later run of the same build: the verdict and the exit status agree (whether the load between the two
+    # runs moved it is this machine's business: 11 of 60 such pairs alarmed at load 7-9, hence --ab)
+    rc = main(["profile", str(grazing), "--frames", "20", "--baseline", str(base), "--json"])
+    gate = json.loads(capsys.readouterr().out)["gate"]
+    assert rc == (1 if gate["slower"] else 0) and gate["statistic"].startswith("ratio of medians")
+    # slowed on purpose, the trace stage is named; a run can miss it when the load fell between the two runs
+    # (15 of 20 caught at a 1.4x trace slowdown; this one is 1.7-2.3x), so up to three tries, each with a
+    # fresh baseline
+    for _ in range(3):
+        assert main(["profile", str(grazing), "--frames", "20", "--json", str(base)]) == 0
+        rc = main(["profile", str(grazing), "--frames", "20", "--baseline", str(base), *SLOW])
+        verdict = capsys.readouterr().out.strip().splitlines()[-1]
+        if rc == 1 and re.search(r"\btrace \d+\.\d+x \[", verdict):
+            break
+    else:
+        pytest.fail(f"three slowed runs passed the gate; the last said: {verdict}")
 
 
 def test_baseline_mistakes(grazing, tmp_path, capsys):
