@@ -24,6 +24,7 @@ clsdf tune SCENE --max-error METRIC=VALUE [...] [--evals N]
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import statistics
@@ -303,11 +304,16 @@ def tune(
     evals: int = 24,
     frames: int = 3,
     log=print,
+    mapper=None,
 ) -> tuple[dict, dict, list[dict]]:
     """Greedy search of :data:`TUNE_SPACE` from the defaults (or the ``reference`` preset when the defaults
     miss the budget): at each round every knob moves one value cheaper, and the fastest candidate that stays
     within ``budget`` is taken if it saves at least 3 %; it ends when none does or after ``evals``
     measurements.
+
+    ``mapper(base, refs)``, if given, returns a function that measures a list of settings elsewhere (Dask
+    workers: :func:`clsdf.dist.sweep.tune_mapper`), each as a ratio ``x_default`` to the defaults timed on
+    the same worker; those times are put on this process's scale (``x_default`` times the defaults' ms here).
 
     Returns (best settings diff, its measurement, every measurement as {"settings", "ms", metrics...}).
     """
@@ -317,11 +323,22 @@ def tune(
     refs = references(scene, base, width, height, device)
     history: list[dict] = []
 
-    def run(vals: dict) -> dict:
-        m = measure(scene, Settings({**dict(base), **vals}), width, height, refs, device, frames)
+    def run(vals: dict, m: dict | None = None) -> dict:
+        if m is None:
+            m = measure(scene, Settings({**dict(base), **vals}), width, height, refs, device, frames)
         history.append({"settings": dict(vals), **{k: v for k, v in m.items() if k != "steps"}})
         log(f"  {m['ms']:8.2f} ms  {'ok ' if within(m, budget) else 'no '} {_fmt_set(vals) or '(defaults)'}")
         return m
+
+    remote = None if mapper is None else mapper(base, refs)
+
+    def run_all(batch: list[dict]) -> list[dict]:
+        if remote is None:
+            return [run(c) for c in batch]
+        ms = remote([Settings({**dict(base), **c}) for c in batch])
+        for m in ms:  # the same-worker ratio, on the scale of the defaults timed here
+            m["ms"] = m["x_default"] * history[0]["ms"]
+        return [run(c, m) for c, m in zip(batch, ms, strict=True)]
 
     cur: dict = {}
     best = run(cur)
@@ -341,10 +358,8 @@ def tune(
             if nxt is not None:
                 cands.append({**cur, k: nxt})
         found = None
-        for c in cands:
-            if len(history) >= evals:
-                break
-            m = run(c)
+        batch = cands[: max(0, evals - len(history))]
+        for c, m in zip(batch, run_all(batch), strict=True):
             if (
                 within(m, budget)
                 and m["ms"] < 0.97 * best["ms"]
@@ -379,7 +394,17 @@ def _cmd_tune(args) -> int:
     scene = Scene.load(args.scene)
     goals = [f"{k} {'<=' if metrics.METRICS[k][1] else '>='} {v:g}" for k, v in budget.items()]
     print(f"tuning {scene.path} for {', '.join(goals)}:")
-    cur, best, hist = tune(scene, budget, args.width, args.height, args.device, args.evals, args.frames)
+    with contextlib.ExitStack() as stack:
+        mapper = None
+        if getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
+            from .dist.cluster import open_client
+            from .dist.sweep import tune_mapper
+
+            client = stack.enter_context(open_client(args.workers, args.scheduler, args.device))
+            mapper = tune_mapper(client, scene, args.width, args.height, args.frames)
+        cur, best, hist = tune(
+            scene, budget, args.width, args.height, args.device, args.evals, args.frames, mapper=mapper
+        )
     print(
         f"fastest within the budget: {best['ms']:.2f} ms ({hist[0]['ms']:.2f} ms with the defaults), "
         + ", ".join(f"{k} = {best[k]:.4g}" for k in budget)
@@ -451,6 +476,9 @@ def register(sub) -> None:
     p.add_argument("--device", help="PLATFORM:DEVICE, gpu, cpu, or a name")
     p.add_argument("--width", type=int, help="image width (default: the scene's)")
     p.add_argument("--height", type=int, help="image height")
+    w = p.add_mutually_exclusive_group()  # clsdf/dist/sweep.py
+    w.add_argument("--workers", type=int, metavar="N", help="measure on a local Dask cluster of N workers")
+    w.add_argument("--scheduler", metavar="ADDR", help="measure on the Dask cluster at tcp://HOST:PORT")
     p.set_defaults(func=_cmd_tune)
 
     render = sub.choices.get("render")

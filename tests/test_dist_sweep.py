@@ -65,3 +65,24 @@ def test_sweep_on_workers_equals_local():
     # Two points with 8 steps versus 250 differ in depth error: the study measured something.
     steps = {p["value"]: p for p in dist["points"] if p["knob"] == "trace.max_steps"}
     assert steps[8]["depth_px_p99"] > steps[250]["depth_px_p99"]
+
+
+def test_tune_on_workers_measures_as_locally():
+    """clsdf tune's rounds on two workers: the same candidates in the same order, each with the local run's
+    error metrics; times are same-worker ratios put on the scale of the defaults timed here."""
+    from clsdf.dist.cluster import open_client
+    from clsdf.dist.sweep import tune_mapper
+    from clsdf.measure_cmd import tune
+
+    scene = Scene.loads(SCENE)
+    budget = {"depth_px_p99": 1e6}
+    _, _, local = tune(scene, budget, 32, 24, "pocl", evals=5, frames=1, log=lambda s: None)
+    with open_client(workers=2, device="pocl") as client:
+        mapper = tune_mapper(client, scene, 32, 24, 1)
+        _, _, dist = tune(scene, budget, 32, 24, "pocl", evals=5, frames=1, log=lambda s: None, mapper=mapper)
+    assert [h["settings"] for h in dist] == [h["settings"] for h in local] and len(local) == 5
+    skip = TIMING | {"settings"}
+    for a, b in zip(local, dist, strict=True):
+        assert {k: v for k, v in a.items() if k not in skip} == {k: v for k, v in b.items() if k not in skip}
+    assert all(b["ms"] == b["x_default"] * dist[0]["ms"] for b in dist[1:])
+    assert all("Portable Computing Language" in b["device"] for b in dist[1:])

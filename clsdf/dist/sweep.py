@@ -105,3 +105,46 @@ def map_points(
     finally:
         bar.close()
     return out
+
+
+def _tune_point(scene, settings, base_settings, width, height, refs, frames) -> dict:
+    """Worker side: ``measure`` the candidate, then the defaults right after on this worker's device."""
+    from clsdf.dist.cluster import worker_state
+    from clsdf.measure_cmd import measure
+
+    st = worker_state()
+    m = measure(scene, settings, width, height, refs, st.device, frames)
+    b = measure(scene, base_settings, width, height, refs, st.device, frames)
+    m.update(x_default=m["ms"] / b["ms"], worker=st.info["worker"], device=st.info["device"])
+    return m
+
+
+def tune_mapper(client, scene, width: int | None, height: int | None, frames: int) -> Callable:
+    """For :func:`clsdf.measure_cmd.tune`'s ``mapper``: measure each round's candidates on the workers."""
+    from clsdf.dist.cluster import task_resources
+
+    def make(base_settings, refs):
+        res = task_resources(client)
+        [refs_f] = client.scatter([refs], broadcast=True)
+
+        def run(batch: list) -> list[dict]:
+            futs = [
+                client.submit(
+                    _tune_point,
+                    scene,
+                    s,
+                    base_settings,
+                    width,
+                    height,
+                    refs_f,
+                    frames,
+                    resources=res,
+                    pure=False,
+                )
+                for s in batch
+            ]
+            return client.gather(futs)
+
+        return run
+
+    return make
