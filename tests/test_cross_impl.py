@@ -1,0 +1,145 @@
+"""Every stage and every accel level on each installed OpenCL implementation, against PoCL's frame.
+
+The whole suite runs on PoCL; this file renders a set of small scenes on the other implementations that are
+installed here (Intel's OpenCL CPU runtime, the Oclgrind simulator) and on PoCL, in the same kernel form,
+and compares. Where an implementation is absent its tests skip, saying how to install it.
+
+Tolerance (measured on the 2-core AMD EPYC, AVX2, PoCL 3.0 against Intel 2026.2, 64x36, every level):
+the G-buffer (depth, packed normal, ID, step count) and the effect AOVs (shadow, AO, thickness, velocity)
+are bit-identical, so they are compared for equality; colour differs by at most 6.0e-8 (float
+reassociation in shading), so it is held to 1e-6.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clsdf.render import Renderer
+from clsdf.scene import Scene
+from clsdf.scenegen import family
+from clsdf.settings import Settings
+from hostsched import device as hd
+from tests.conftest import REPO
+
+COLOR_TOL = 1e-6
+LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox", "hybrid")
+
+
+def _device_or_skip(name: str, packet: int):
+    try:
+        return hd.shared_device(name, packet=packet)
+    except hd.DeviceError as exc:
+        fix = {"intel": "pip install 'clsdf[intel]'", "oclgrind": "pip install 'clsdf[oclgrind]'"}[name]
+        pytest.skip(f"{name} is not installed ({fix}): {exc}")
+
+
+def _scene(name: str, w: int, h: int) -> Scene:
+    if name == "room":  # analytic and mesh objects, CSG, SSS, two lights
+        return Scene.load(REPO / "scenes" / "room.toml")
+    if name == "analytic":  # the hall, floor and pillars only
+        return family(0, width=w, height=h)
+    if name == "many":  # 300 instanced meshes: 16-bit IDs, per-packet effect lists
+        return family(300, width=w, height=h)
+    raise KeyError(name)
+
+
+_frames: dict[tuple, object] = {}
+
+
+def _render(dev, scene: str, level: str, w: int, h: int, extra: dict | None = None, motion: bool = False):
+    key = (dev.profile.name, dev.profile.platform, dev.profile.packet, scene, level, w, h, str(extra), motion)
+    if key in _frames:
+        return _frames[key]
+    sc = _scene(scene, w, h)
+    st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": level, **(extra or {})})
+    r = Renderer(sc, device=dev, settings=st, width=w, height=h)
+    if motion:  # three frames: a moving camera and a moving mesh, TAA history and motion blur carried over
+        mesh = next(i for i, o in enumerate(sc.objects) if o.mesh is not None)
+        pos = np.asarray(sc.objects[mesh].position, float)
+        cam = np.asarray(sc.camera.position, float)
+        for k in range(2):
+            r.render()
+            r.set_camera(position=cam + [0.15 * (k + 1), 0.05, 0.0])
+            r.set_transform(mesh, position=pos + [0.0, 0.0, 0.2 * (k + 1)])
+    f = r.render()
+    _frames[key] = f
+    return f
+
+
+def _compare(a, b) -> None:
+    for k in ("depth", "normal", "id", "steps"):
+        if k in a.raw:
+            assert np.array_equal(a.raw[k], b.raw[k]), (
+                f"G-buffer {k}: {int(np.sum(a.raw[k] != b.raw[k]))} px differ"
+            )
+    for k in ("shadow", "ao", "thickness", "velocity"):
+        if k in a.aovs:
+            assert np.array_equal(a.aovs[k], b.aovs[k]), (
+                f"{k}: max |diff| {np.max(np.abs(a.aovs[k] - b.aovs[k]))}"
+            )
+    d = float(np.max(np.abs(a.color - b.color)))
+    assert d <= COLOR_TOL, f"colour differs by {d:.3g} (tolerance {COLOR_TOL})"
+    assert np.any(a.aovs["depth"] > 0), "nothing was hit: the comparison would prove nothing"
+
+
+# ------------------------------------------------------------------------------------------------- Intel
+# (scene, level, packet): every level on the room in the device's own form, the GPU form on two levels,
+# the many-object and analytic scenes on the levels whose code differs for them.
+INTEL = [("room", lvl, 0) for lvl in LEVELS] + [
+    ("room", "culled", 1),
+    ("room", "perbox", 1),
+    ("analytic", "naive", 0),
+    ("analytic", "tight", 0),
+    ("many", "deferred", 0),
+    ("many", "tight", 0),
+    ("many", "perbox", 0),
+]
+
+
+@pytest.mark.parametrize(
+    "scene, level, packet", INTEL, ids=[f"{s}-{lv}-p{p or 'native'}" for s, lv, p in INTEL]
+)
+def test_intel_matches_pocl(scene, level, packet):
+    intel = _device_or_skip("intel", packet or None)
+    pocl = hd.shared_device("pocl", packet=intel.profile.packet)  # the same kernel form on both
+    a = _render(pocl, scene, level, 64, 36)
+    b = _render(intel, scene, level, 64, 36)
+    _compare(a, b)
+
+
+@pytest.mark.parametrize("packet", [0, 1])
+def test_intel_motion_taa_and_blur_match_pocl(packet):
+    intel = _device_or_skip("intel", packet or None)
+    pocl = hd.shared_device("pocl", packet=intel.profile.packet)
+    extra = {"taa.enabled": 1, "motion_blur.enabled": 1}
+    _compare(*(_render(d, "room", "tight", 64, 36, extra, motion=True) for d in (pocl, intel)))
+
+
+def test_intel_bake_matches_pocl():
+    """The mesh bake (exact distances through the BVH, winding-number signs) on Intel and PoCL."""
+    from clsdf.bake import bake
+    from clsdf.mesh import load_mesh
+
+    intel = _device_or_skip("intel", None)
+    pocl = hd.shared_device("pocl", packet=intel.profile.packet)
+    mesh = load_mesh(REPO / "scenes" / "assets" / "teapot.ply")
+    fa = bake(mesh, resolution=40, precision="float", device=pocl)
+    fb = bake(mesh, resolution=40, precision="float", device=intel)
+    va, vb = np.asarray(fa.values, np.float32), np.asarray(fb.values, np.float32)
+    assert va.shape == vb.shape
+    assert np.array_equal(np.signbit(va), np.signbit(vb)), "inside/outside differ"
+    assert float(np.max(np.abs(va - vb))) <= 1e-5 * float(fa.cell) * 40
+
+
+# ---------------------------------------------------------------------------------------------- Oclgrind
+# The simulator runs a frame of 8x5 in seconds: the room on the levels with their own kernels, both forms.
+OCLGRIND = [("room", lvl, p) for lvl in ("naive", "deferred", "tight", "perbox") for p in (1, 8)]
+
+
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("scene, level, packet", OCLGRIND, ids=[f"{s}-{lv}-p{p}" for s, lv, p in OCLGRIND])
+def test_oclgrind_matches_pocl(scene, level, packet):
+    sim = _device_or_skip("oclgrind", packet)
+    pocl = hd.shared_device("pocl", packet=packet)
+    _compare(_render(pocl, scene, level, 8, 5), _render(sim, scene, level, 8, 5))
