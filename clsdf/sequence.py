@@ -227,7 +227,9 @@ def add_distributed_arguments(p) -> None:
     g.add_argument(
         "--scheduler", metavar="ADDR", help="with --frames: render on the Dask cluster at tcp://HOST:PORT"
     )
-    p.add_argument("--chunk", type=_count, metavar="N", help="frames per task (default: ~4 tasks per worker)")
+    p.add_argument(
+        "--chunk", type=_count, metavar="N", help="frames per task (default: ~2 per worker, at least 8)"
+    )
     p.add_argument(
         "--warmup",
         type=_count,

@@ -53,9 +53,10 @@ def warmup_frames(settings) -> int:
 
 
 def default_chunk(n_frames: int, n_workers: int) -> int:
-    """Frames per chunk: about four chunks per worker (a killed worker loses a quarter of its share, and
-    the last chunks balance the load), at least 4 frames so a fresh renderer's set-up is shared."""
-    return max(4, math.ceil(n_frames / max(1, 4 * n_workers)))
+    """Frames per chunk: about two chunks per worker (a killed worker loses half its share, and the second
+    round balances the load), at least 8 frames: each chunk pays a fresh renderer and its warm-up frames
+    (0.2-0.9 s and one frame for the room at 320x180 on a loaded 2-core CPU: perf/README.md "Distributed")."""
+    return max(8, math.ceil(n_frames / max(1, 2 * n_workers)))
 
 
 def plan_chunks(frames: range, done: list[bool], chunk: int, warmup: int) -> list[Chunk]:
