@@ -194,14 +194,6 @@ def evaluate(dev, builtins: int, points: np.ndarray, names: list[str] = NAMES) -
     return {name: out[i].astype(np.float64) for i, name in enumerate(names)}
 
 
-def _avx512() -> bool:
-    try:
-        with open("/proc/cpuinfo") as f:
-            return " avx512f" in f.read()
-    except OSError:
-        return False
-
-
 FORMS = [("packet", 0), ("packet", 1), ("scalar", 0)]
 
 
@@ -209,8 +201,12 @@ FORMS = [("packet", 0), ("packet", 1), ("scalar", 0)]
 def form(request, device, scalar_device):
     kind, builtins = request.param
     dev = device if kind == "packet" else scalar_device
-    if builtins and not (dev.profile.is_pocl and dev.profile.packet == 16 and _avx512()):
-        pytest.skip("CLSDF_BUILTINS=1 needs PoCL with 16-lane packets on an AVX-512 host")
+    if builtins and not dev.profile.builtins:
+        # The profile enables the x86 builtins only where the packet fits one vector register (AVX for 8
+        # lanes, AVX-512 for 16) on PoCL for x86: hostsched.device.decide.
+        pytest.skip(
+            f"CLSDF_BUILTINS=1: this device's profile keeps the portable built-ins ({dev.profile.why})"
+        )
     return dev, builtins, evaluate(dev, builtins, POINTS)
 
 
