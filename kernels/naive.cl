@@ -285,22 +285,23 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
         ids[o] = hl ? (obj_id_t)LANEI(id, q) : (obj_id_t)ID_NONE;
         const int st = LANEI(nsteps, q);
         steps[o] = (ushort)(st < 65535 ? st : 65535);
-        if (!hl) {
-            color[o] = (float4)(sky_color(v, zen, hor, gnd) * exposure, 0.0f);
-            continue;
-        }
-        const float3 pp = v * tq;
-        __global const Material *m = materials + obj_material[LANEI(id, q)];
-        const float3 albedo = m->albedo_ks.xyz;
-        float3 c = albedo * sky_color(nq, zen, hor, gnd) * ambient * LANE(ao_f, q);
-        float th = 0.0f;
+        /* One store for hits and sky alike, alpha converted from the hit flag, as in shade.cl: Intel's
+         * CPU compiler gave sky pixels the other branch's alpha. */
+        float3 c = sky_color(v, zen, hor, gnd);
+        if (hl) {
+            const float3 pp = v * tq;
+            __global const Material *m = materials + obj_material[LANEI(id, q)];
+            const float3 albedo = m->albedo_ks.xyz;
+            c = albedo * sky_color(nq, zen, hor, gnd) * ambient * LANE(ao_f, q);
+            float th = 0.0f;
 #if HAS_SSS
-        th = LANE(thick, q);
+            th = LANE(thick, q);
 #endif
-        for (int i = 0; i < n_lights; ++i) {
-            const float vs = i < NAIVE_MAX_LIGHTS ? LANE(vis[i], q) : 1.0f;
-            c += light_contribution(lights + i, m, albedo, pp, nq, v, atten, vs, th);
+            for (int i = 0; i < n_lights; ++i) {
+                const float vs = i < NAIVE_MAX_LIGHTS ? LANE(vis[i], q) : 1.0f;
+                c += light_contribution(lights + i, m, albedo, pp, nq, v, atten, vs, th);
+            }
         }
-        color[o] = (float4)(c * exposure, 1.0f);
+        color[o] = (float4)(c * exposure, (float)hl);
     }
 }
