@@ -18,23 +18,12 @@
 
 #include "shading.h"
 
-__kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 sp,
-                    float4 zen, float4 hor, float4 gnd, __global const float *depth,
-                    __global const uint *normal, __global const obj_id_t *ids,
-                    __global const ushort *obj_material, __global const Material *materials,
-                    __global const Light *lights, int n_lights, __global const uchar *shadow,
-                    __global const uchar *ao, __global const uchar *thickness, __global float4 *color) {
-    const int x = (int)get_global_id(0);
-    const int y = (int)get_global_id(1);
-    if (x >= width || y >= height) return; /* no barrier in this kernel */
-    const int o = y * width + x;
-    const float ambient = sp.x, atten = sp.y, exposure = sp.z;
-    const float3 v = camera_ray((float)x + 0.5f + jit.x, (float)y + 0.5f + jit.y, width, height, right, up, fwd);
-    const float t = depth[o];
-    if (!(t >= 0.0f)) {
-        color[o] = (float4)(sky_color(v, zen, hor, gnd) * exposure, 0.0f);
-        return;
-    }
+/* The lit colour of a hit at distance t along v (before exposure). */
+inline float3 shade_hit(float t, float3 v, int o, int width, int height, float ambient, float atten,
+                        float4 zen, float4 hor, float4 gnd, __global const uint *normal,
+                        __global const obj_id_t *ids, __global const ushort *obj_material,
+                        __global const Material *materials, __global const Light *lights, int n_lights,
+                        __global const uchar *shadow, __global const uchar *ao, __global const uchar *thickness) {
     const float3 p = v * t;
     const float3 n = oct_decode(normal[o]);
     const int oid = (int)ids[o];
@@ -44,8 +33,7 @@ __kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, 
 #if HAS_AO
     occl = (float)ao[o] * (1.0f / 255.0f);
 #endif
-    float3 sky_n = sky_color(n, zen, hor, gnd);
-    float3 c = albedo * sky_n * ambient * occl;
+    float3 c = albedo * sky_color(n, zen, hor, gnd) * ambient * occl;
     const size_t plane = (size_t)width * (size_t)height;
     float th = 0.0f;
 #if HAS_SSS
@@ -60,5 +48,29 @@ __kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, 
 #endif
         c += light_contribution(L, m, albedo, p, n, v, atten, vis, th);
     }
-    color[o] = (float4)(c * exposure, 1.0f);
+    return c;
+}
+
+__kernel void shade(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 sp,
+                    float4 zen, float4 hor, float4 gnd, __global const float *depth,
+                    __global const uint *normal, __global const obj_id_t *ids,
+                    __global const ushort *obj_material, __global const Material *materials,
+                    __global const Light *lights, int n_lights, __global const uchar *shadow,
+                    __global const uchar *ao, __global const uchar *thickness, __global float4 *color) {
+    const int x = (int)get_global_id(0);
+    const int y = (int)get_global_id(1);
+    if (x >= width || y >= height) return; /* no barrier in this kernel */
+    const int o = y * width + x;
+    const float ambient = sp.x, atten = sp.y, exposure = sp.z;
+    const float3 v = camera_ray((float)x + 0.5f + jit.x, (float)y + 0.5f + jit.y, width, height, right, up, fwd);
+    const float t = depth[o];
+    const int hit = t >= 0.0f;
+    const float3 c = hit ? shade_hit(t, v, o, width, height, ambient, atten, zen, hor, gnd, normal, ids,
+                                     obj_material, materials, lights, n_lights, shadow, ao, thickness)
+                         : sky_color(v, zen, hor, gnd);
+    /* One store for hits and sky alike, alpha converted from the hit flag. With a store in each branch
+     * (sky with alpha 0 then return; lit with alpha 1), and again with one store of "hit ? 1.0f : 0.0f",
+     * Intel's OpenCL CPU compiler 2026.2, vectorizing across work-items, gave 18 of the 318 sky pixels of
+     * a 29x19 frame alpha 1, their RGB right (tests/test_cross_impl.py, the random scene). */
+    color[o] = (float4)(c * exposure, (float)hit);
 }

@@ -8,6 +8,9 @@ Tolerance (measured on the 2-core AMD EPYC, AVX2, PoCL 3.0 against Intel 2026.2,
 the G-buffer (depth, packed normal, ID, step count) and the effect AOVs (shadow, AO, thickness, velocity)
 are bit-identical, so they are compared for equality; colour differs by at most 6.0e-8 (float
 reassociation in shading), so it is held to 1e-6.
+
+The random scene caught a miscompile: Intel's compiler gave sky pixels next to hits alpha 1 (18 of 318 at
+29x19) while PoCL gave 0; shade.cl and naive.cl now write alpha once, converted from the hit flag.
 """
 
 from __future__ import annotations
@@ -41,6 +44,10 @@ def _scene(name: str, w: int, h: int) -> Scene:
         return family(0, width=w, height=h)
     if name == "many":  # 300 instanced meshes: 16-bit IDs, per-packet effect lists
         return family(300, width=w, height=h)
+    if name == "random":  # random primitives against the sky: many sky pixels next to hits
+        from tests.stages.test_tile_cull import random_scene
+
+        return random_scene(4, 10, w, h, lights=[{"position": [2.0, 5.0, 4.0]}])
     raise KeyError(name)
 
 
@@ -90,6 +97,10 @@ INTEL = [("room", lvl, 0) for lvl in LEVELS] + [
     ("room", "culled", 1),
     ("room", "perbox", 1),
     ("analytic", "naive", 0),
+    ("random", "naive", 0),
+    ("random", "naive", 1),
+    ("random", "deferred", 0),
+    ("random", "deferred", 1),
     ("analytic", "tight", 0),
     ("many", "deferred", 0),
     ("many", "tight", 0),
