@@ -163,7 +163,7 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     - Packet width: one ray per work-item on GPUs and on Oclgrind (a simulator, where the scalar form is the
       one to check). On CPU devices, an explicit packet of ``native_vector_width_float`` rays (clamped to
       4..16): a packet is one SIMD register of floats, so 8 with AVX2 and 16 with AVX-512. PoCL vectorizes
-      only explicit packets (pocl-packets note in docs/architecture.md); Intel's runtime vectorizes across
+      only explicit packets (kernels/include/platform.h); Intel's runtime vectorizes across
       work-items itself, yet traced fastest with explicit packets too (perf/README.md, "CPUs and
       implementations": scene A at p8 0.77x Dr.Jit's time against 1.22x at p1, AVX2). A float16 packet on an
       AVX2 CPU is two registers and every non-inlined call splits it (clang's -Wpsabi note); on AVX2 p8 beat

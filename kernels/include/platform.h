@@ -1,18 +1,22 @@
 /* platform.h: the one place where devices differ.
  *
- * Every stage is written once over the packet types below. A work-item traces PW rays at once:
- *   PW == 1   GPUs (and Oclgrind): VF is float, one ray per work-item, the classic form;
- *   PW == 16  CPU devices (PoCL): VF is float16, one 4x4 pixel tile per work-item, lanes updated with
- *             select(); PoCL's vectorizer never vectorizes a data-dependent step loop on its own
- *             (shared/notes/pocl-packets.md), so the packet is explicit.
- *   PW == 4, 8 are accepted for experiments (2x2 and 4x2 tiles).
+ * Every stage is written once over the packet types below. A work-item traces PW rays at once; the device
+ * profile (hostsched/device.py decide) picks PW from what the device reports:
+ *   PW == 1   GPUs and Oclgrind: VF is float, one ray per work-item, the classic form;
+ *   PW == 8   CPU devices whose native_vector_width_float is 8 (AVX2): float8, a 4x2 pixel tile;
+ *   PW == 16  CPU devices with 16 (AVX-512): float16, a 4x4 tile. Lanes are updated with select(); PoCL's
+ *             vectorizer never vectorizes a data-dependent step loop on its own, so the packet is explicit,
+ *             and one packet is one vector register (wider, clang splits it at every call it does not
+ *             inline and notes it with -Wpsabi: the build log explains that note).
+ *   PW == 4   CPUs with 4-float vectors (SSE, NEON); any width may be forced with trace.packet.
  *
  * Masks are VI values from comparisons: all bits set (vector) or 1 (scalar) where true. Combine them only
  * with &, | and ! (never ~, which differs between the two forms) and test them with VANY / VALL.
  *
- * CLSDF_BUILTINS=1 (chosen by the device profile on x86 PoCL) replaces OpenCL built-ins that the PoCL 3.0
- * wheel calls out of line by clang builtins; 0 keeps the portable built-ins. The x86 sqrt builtins need
- * AVX-512 for PW 16 and AVX for PW 8 (PoCL compiles for the host CPU). select() is inline in every form.
+ * CLSDF_BUILTINS=1 replaces OpenCL built-ins that the PoCL 3.0 wheel calls out of line by clang builtins; 0
+ * keeps the portable built-ins. The profile sets it on PoCL for x86 only where the register holds the
+ * packet: the sqrt builtins need AVX-512 for PW 16 and AVX for PW 8 (PoCL compiles for the host CPU).
+ * select() is inline in every form.
  *
  * Needs: PW, CLSDF_BUILTINS.
  */
