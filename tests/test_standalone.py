@@ -30,12 +30,16 @@ DOCS += sorted((REPO / "docs").rglob("*.md"))
 
 
 def _leaks(text: str, base: Path) -> list[str]:
-    """Mentions of the development folder, and relative paths that, read from ``base``, leave the repository."""
+    """Mentions of the development folder, and relative paths that, read from ``base``, leave the repository
+    for something that is there (a folder beside this checkout) or are a Markdown link's target. A placeholder
+    for the user's own path (``--ab ../other-checkout``) names nothing beside the repository and passes."""
     bad = [m.group(0) for m in SHARED.finditer(text)]
+    links = set(re.findall(r"\]\(([^)#\s]+)\)", text))
     for m in CLIMB.finditer(text):
-        p = Path(os.path.realpath(base / m.group(0)))
-        if p != REPO and REPO not in p.parents:
-            bad.append(m.group(0))
+        tok = m.group(0)
+        p = Path(os.path.realpath(base / tok))
+        if p != REPO and REPO not in p.parents and (p.exists() or tok in links):
+            bad.append(tok)
     return bad
 
 
