@@ -7,10 +7,11 @@
   motion blur on: one straight run of frames 0..S+7, then for each warm-up w a fresh renderer rendering
   frames S-w..S+7 as a chunk does (clsdf.dist.sequence.chunk_frames); the largest absolute difference in
   linear colour over frames S..S+7, any pixel and channel. Without TAA (motion blur only) w = 1 must give 0.
-- ``fps``: the room at 320x180 with the dolly, 48 frames (``--quick``: 16), motion blur on: one process
-  (PoCL, both cores), against ``clsdf render --workers 2`` (PoCL, one compute unit each), both from the
-  start of the command with the device's programs built once beforehand in each process (setup reported
-  apart). Medians of three runs each, interleaved.
+- ``fps``: the room at 320x180 with the dolly, 48 frames (``--quick``: 16), motion blur on, PNG frames
+  written: one process (PoCL, every core: one renderer through the range) against a local cluster of two
+  workers (PoCL, one compute unit each; chunks as ``clsdf render --workers 2`` cuts them, a fresh renderer
+  and one warm-up frame per chunk). Both warm: programs built before the timing (in this process, and by
+  one frame on each worker). Medians of six runs each, interleaved ABBA.
 - ``overhead``: 64 chunks of one 8x8 frame on two workers: wall time per chunk minus the frame's own render
   time, i.e. what Dask (submit, schedule, run, gather) and a fresh renderer per chunk add.
 
@@ -31,6 +32,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 ROOM = REPO / "scenes" / "room.toml"
 DEFAULT_JSON = REPO / "perf" / "results" / "dist_bench.json"
+REPEATS = 6
 
 
 def animated_room(last: int, extra: str = "") -> str:
@@ -84,62 +86,83 @@ def warmup(quick: bool) -> dict:
     return out
 
 
-def _cli(args: list[str], env: dict | None = None) -> float:
-    import subprocess
-    import sys
+def _warm_workers(client, job) -> None:
+    """Render one frame on every worker, so that each has built its programs before the timing."""
+    from clsdf.dist.chunks import Chunk
+    from clsdf.dist.sequence import render_chunk
 
-    t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "clsdf.cli", *args], check=True, env=env, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t
+    addrs = list(client.scheduler_info()["workers"])
+    futs = [client.submit(render_chunk, job, Chunk(0, 0, 0), workers=[a], pure=False) for a in addrs]
+    client.gather(futs)
 
 
 def fps(quick: bool, tmp: Path) -> dict:
-    """Driver to finish, per configuration; frames per second of the frames alone from the summary."""
+    """One process (PoCL, every core) against two workers (PoCL, one compute unit each), both warm."""
+    import hashlib
     import shutil
+
+    from clsdf.dist.cluster import open_client
+    from clsdf.dist.sequence import SequenceJob, chunk_frames, run_sequence
+    from clsdf.image import write_image
+    from clsdf.scene import Scene
+    from clsdf.sequence import frame_path
+    from hostsched.device import shared_device
 
     n = 16 if quick else 48
     scene = tmp / "room_dolly.toml"
-    scene.write_text(
-        animated_room(n - 1, "motion_blur.enabled = 1\n").replace('"assets/', f'"{ROOM.parent}/assets/')
-    )
-    base = [
-        "render",
-        str(scene),
-        "--frames",
-        f"0:{n - 1}",
-        "--width",
-        "320",
-        "--height",
-        "180",
-        "--device",
-        "pocl",
-    ]
-    env = dict(os.environ, PYOPENCL_NO_CACHE="1")
-    rows = {"one": [], "two": []}
-    for _ in range(3):
-        for cfg in ("one", "two"):
-            d = tmp / cfg
-            shutil.rmtree(d, ignore_errors=True)
-            d.mkdir()
-            args = [*base, "-o", str(d / "f_####.png")]
-            if cfg == "two":
-                args += ["--workers", "2", "--summary", str(tmp / "summary.json")]
-            wall = _cli(args, env)
-            row = {"wall_s": wall}
-            if cfg == "two":
-                sm = json.loads((tmp / "summary.json").read_text())
-                row["job_s"] = sm["seconds"]
-                row["setup_s"] = [s for w in sm["workers"].values() for s in w["setup_s"]]
-                row["chunks"] = sm["chunks"]
-            rows[cfg].append(row)
-            print(f"fps {cfg}: {row}", flush=True)
-    med = {k: statistics.median(r["wall_s"] for r in v) for k, v in rows.items()}
+    text = animated_room(n - 1, "motion_blur.enabled = 1\n").replace('"assets/', f'"{ROOM.parent}/assets/')
+    scene.write_text(text)
+    sc = Scene.load(scene)
+    from clsdf.settings import Settings
+
+    settings = Settings.build(scene_settings=sc.settings)
+    dev = shared_device("pocl")
+    from clsdf.render import Renderer
+
+    Renderer(sc, device=dev, settings=settings, width=320, height=180).render(("color",))  # build here
+    rows: dict = {"one": [], "two": []}
+
+    def one(d: Path) -> float:
+        t = time.perf_counter()
+        r = Renderer(sc, device=dev, settings=settings, width=320, height=180)
+        for f, fr in chunk_frames(r, sc, 0, n - 1, 0, ("color",)):
+            write_image(frame_path(d / "f_####.png", f), fr.color, {})
+        return time.perf_counter() - t
+
+    with open_client(workers=2, device="pocl") as client:
+        digest = hashlib.sha256(scene.read_bytes()).hexdigest()
+
+        def job(d: Path) -> SequenceJob:
+            return SequenceJob(str(scene), digest, settings, 320, 180, str(d / "f_####.png"), (), 0)
+
+        (tmp / "warm").mkdir(exist_ok=True)
+        _warm_workers(client, job(tmp / "warm"))
+        info = None
+        for i in range(REPEATS):
+            for cfg in ("one", "two") if i % 2 == 0 else ("two", "one"):  # ABBA: drifting load hits both
+                d = tmp / cfg
+                shutil.rmtree(d, ignore_errors=True)
+                d.mkdir()
+                if cfg == "one":
+                    rows[cfg].append({"s": one(d)})
+                else:
+                    t = time.perf_counter()
+                    sm = run_sequence(client, job(d), range(0, n), progress=False)
+                    row = {"s": time.perf_counter() - t, "chunks": sm["chunks"]}
+                    row["setup_s"] = [x for w in sm["workers"].values() for x in w["setup_s"]]
+                    rows[cfg].append(row)
+                    info = {a: w["device"] + f", {w['compute_units']} CU" for a, w in sm["workers"].items()}
+                print(f"fps {cfg}: {n / rows[cfg][-1]['s']:.2f} frames/s {rows[cfg][-1]}", flush=True)
+    med = {k: statistics.median(r["s"] for r in v) for k, v in rows.items()}
     return {
         "frames": n,
         "size": [320, 180],
+        "device_one": f"{dev.profile.name} ({dev.profile.platform}), {dev.device.max_compute_units} CU",
+        "workers": info,
         "runs": rows,
-        "median_wall_s": med,
+        "median_s": med,
         "fps": {k: n / v for k, v in med.items()},
+        "two_over_one": med["one"] / med["two"],
     }
 
 
@@ -204,7 +227,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=DEFAULT_JSON)
     a = ap.parse_args(argv)
     sections = a.section or ["warmup", "fps", "overhead"]
+    from clsdf.atomic import write_bytes
+
     out = {"cpu_count": os.cpu_count()}
+    a.json.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as d:
         for s in sections:
             if s == "warmup":
@@ -214,10 +240,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 out["overhead"] = overhead(a.quick, Path(d))
             print(json.dumps(out[s], indent=1), flush=True)
-    a.json.parent.mkdir(parents=True, exist_ok=True)
-    from clsdf.atomic import write_bytes
-
-    write_bytes(a.json, (json.dumps(out, indent=2) + "\n").encode())
+            write_bytes(a.json, (json.dumps(out, indent=2) + "\n").encode())  # after each: nothing lost
     return 0
 
 
