@@ -512,6 +512,7 @@ class Renderer:
             far=far,
             normal_epsilon=float(s["trace.normal_epsilon"]),
             normal_min=max(far * 1e-9, 1e-12),
+            refine=int(s["trace.refine"]),
         )
 
     def _auto_far(self) -> float:

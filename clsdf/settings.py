@@ -35,6 +35,14 @@ SPEC: dict[str, Knob] = {
         1e3,
         "on running out of steps, keep the best candidate if |d|/t is below this x footprint",
     ),
+    "trace.refine": Knob(
+        int,
+        4,
+        0,
+        8,
+        "hit refinement (kernels/include/march.h): 0 off; 1 the secant of the march's last two samples; "
+        "n > 1 that and n - 1 more samples of the distance, each with its secant step",
+    ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
     "trace.reanchor": Knob(

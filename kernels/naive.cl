@@ -11,8 +11,8 @@
  *
  * Every effect runs at full resolution with no undersampling and float factors (no 8-bit packing). The math is
  * that of the deferred stages, written again here because they keep it inside their kernels (no shared
- * header yet): the march of trace.cl (with its normal samples), the SSS thickness of thickness.cl, the AO taps
- * of ao.cl, the soft shadow of shadow.cl toward each light, the shading of shade.cl. The normal that the
+ * header yet): the march of trace.cl (march.h, with its normal samples), the SSS thickness of thickness.cl,
+ * the AO taps of ao.cl, the soft shadow of shadow.cl toward each light, the shading of shade.cl. The normal that the
  * effects and shading use goes through the G-buffer's octahedral packing, as in the deferred path, so the two
  * paths differ only by undersampling, 8-bit factors and culling lists.
  *
@@ -26,6 +26,7 @@
 
 #define NAIVE_MAX_LIGHTS 8
 
+#include "march.h"
 #include "normals.h"
 
 #include "shading.h"
@@ -36,11 +37,11 @@
 #define PH_SHADOW 3
 #define PH_DONE 4
 
-/* tp, np_: as trace.cl. shp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the
+/* tp, np_, refine: as trace.cl. shp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the
  * light (shadow.cl). ap: x radius, y start offset per unit t, z strength (ao.cl). thp: x max thickness, y start
  * offset per unit t (thickness.cl). sp: x ambient, y attenuation, z exposure (shade.cl). */
 __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
-                    int max_steps, float4 shp, int shadow_steps, float4 ap, int taps,
+                    int max_steps, int refine, float4 shp, int shadow_steps, float4 ap, int taps,
                     __global const float4 *dirs, int n_dirs, float4 thp, int sss_steps, float4 sp, float4 zen,
                     float4 hor, float4 gnd, __global const ushort *obj_material,
                     __global const Material *materials, __global const Light *lights, int n_lights,
@@ -58,16 +59,15 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
     V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
                         fwd.z + sx * right.z + sy * up.z));
 
-    /* Trace state (trace.cl). */
+    /* Trace state (trace.cl, march.h), and its result once it is done. */
     const float eps_hit = tp.x, eps_fb = tp.y, t_far = tp.z;
-    VI marching = active, sampling = VI_(0), phase_n = VI_(0), hit = VI_(0), nsteps = VI_(0);
-    VF t = VF_(0.0f), best_t = VF_(0.0f), best_r = VF_(MAXFLOAT), h = VF_(0.0f);
-    VI best_id = VI_(ID_NONE), id = VI_(ID_NONE);
+    March m = march_begin(VF_(0.0f), active, tp.w);
+    VI sampling = VI_(0), phase_n = VI_(0);
+    VF h = VF_(0.0f);
     V3 g = v3s(0.0f, 0.0f, 0.0f);
-#if RELAX
-    VF omega = VF_(tp.w), prev_r = VF_(0.0f), prev_step = VF_(0.0f);
-#endif
-    const int max_iter = max_steps + N_NORMAL;
+    VF t = VF_(0.0f);
+    VI hit = VI_(0), id = VI_(ID_NONE), nsteps = VI_(0);
+    const int max_iter = max_steps + refine + N_NORMAL;
     int trace_i = 0;
 
     /* Surface, after the trace. */
@@ -88,7 +88,11 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
 
     for (;;) {
         /* Advance past phases that are finished (or compiled out). */
-        if (phase == PH_TRACE && (!VANY(marching | sampling) || trace_i >= max_iter)) {
+        if (phase == PH_TRACE && (!VANY(m.marching | m.refining | sampling) || trace_i >= max_iter)) {
+            t = m.t;
+            hit = m.hit;
+            id = m.id;
+            nsteps = m.nsteps;
             VF len2 = v3_dot(g, g);
             VI degenerate = !(len2 > 1e-30f);
             n = v3_select(v3_scale(g, 1.0f / vsqrt(vmax(len2, VF_(1e-30f)))), v3_scalef(dir, -1.0f), degenerate);
@@ -185,7 +189,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
         V3 p;
         if (phase == PH_TRACE) {
             VF hs = select(VF_(0.0f), h, sampling);
-            p = v3(dir.x * t + nd.x * hs, dir.y * t + nd.y * hs, dir.z * t + nd.z * hs);
+            p = v3(dir.x * m.t + nd.x * hs, dir.y * m.t + nd.y * hs, dir.z * m.t + nd.z * hs);
         } else if (phase == PH_SSS) {
             p = v3_scale(dir, t + s);
         } else if (phase == PH_AO) {
@@ -206,40 +210,8 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);
             phase_n = select(phase_n, phase_n + 1, sampling);
             sampling &= phase_n <= N_NORMAL;
-            nsteps += select(VI_(0), VI_(1), marching);
-            VF ad = vabs(d);
-#if RELAX
-            VI fail = marching & (omega > 1.0f) & (ad + prev_r < prev_step);
-            t = select(t, t - prev_step, fail);
-            omega = select(omega, VF_(1.0f), fail);
-            VI ok = marching & !fail;
-#else
-            VI ok = marching;
-#endif
-            VI hnow = ok & ((d < eps_hit * t) | (d <= 0.0f)); /* as trace.cl: d = 0 at t = 0 is a hit */
-            VF ratio = ad / vmax(t, VF_(1e-30f));
-            VI better = ok & (ratio < best_r);
-            best_r = select(best_r, ratio, better);
-            best_t = select(best_t, t, better);
-            best_id = select(best_id, did, better);
-            VI go = ok & !hnow;
-#if RELAX
-            VF step = d * omega;
-            prev_r = select(prev_r, ad, go);
-            prev_step = select(prev_step, step, go);
-            t = select(t, t + step, go);
-#else
-            t = select(t, t + d, go);
-#endif
-            VI out_far = go & (t >= t_far);
-            VI exhausted = marching & !hnow & !out_far & (nsteps >= max_steps);
-            VI fb = exhausted & (best_r < eps_fb);
-            t = select(t, best_t, fb);
-            VI newhit = hnow | fb;
-            id = select(id, select(best_id, did, hnow), newhit);
-            hit |= newhit;
-            marching &= !(newhit | out_far | exhausted);
-            h = select(h, vmax(t * np_.x, VF_(np_.y)), newhit);
+            const VI newhit = march_step(&m, d, did, VI_(0), eps_hit, eps_fb, VF_(t_far), max_steps, refine);
+            h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
             phase_n = select(phase_n, VI_(1), newhit);
             sampling |= newhit;
         } else if (phase == PH_SSS) {

@@ -12,12 +12,10 @@
  *         those samples, lower bounds, and cannot hit; otherwise the scene is evaluated, at its one call site,
  *         and every lane steps by it: world_field.h)
  *
- * A ray hits when d < eps_hit * t: eps_hit is the hit epsilon times the pixel footprint (the angle one pixel
- * subtends), so the tolerance is a fraction of a pixel at every distance. Negative distances count as hits
- * (an overshoot, or a camera inside a solid). A ray that runs out of steps keeps its best candidate, the t with
- * the smallest |d|/t, when that ratio is below eps_fallback; otherwise it misses. Over-relaxation (RELAX) is
- * Keinert et al.'s enhanced sphere tracing: step omega*d, and when two consecutive spheres fail to overlap, go
- * back and continue with omega = 1.
+ * The march (march.h): a ray hits when d < eps_hit * t, eps_hit being the hit epsilon times the pixel
+ * footprint (the angle one pixel subtends), so the tolerance is a fraction of a pixel at every distance; the
+ * hit's t is then refined from the march's samples (refine: trace.refine), and the normal is taken there.
+ * Fallback to the best candidate, over-relaxation (RELAX) and world steps: march.h.
  */
 #include "platform.h"
 #include "features.h"
@@ -26,14 +24,16 @@
 #include "scene_listed.h"
 #include "world_field.h"
 
+#include "march.h"
 #include "normals.h"
 
 /* cam: right, up (pre-scaled by tan(fov/2), times aspect for right), forward.
  * jit: x, y sub-pixel jitter in pixels; z unused; w unused.
  * tp:  x eps_hit, y eps_fallback (both footprint-scaled, per unit t), z t_far, w omega (relaxation).
+ * refine: hit refinement (march.h): 0 off, 1 the march's own secant, n > 1 with n - 1 more samples.
  * np_: x normal step per unit t, y minimal normal step (scene units). */
 __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
-                    int max_steps, __global float *depth, __global uint *normal, __global obj_id_t *ids,
+                    int max_steps, int refine, __global float *depth, __global uint *normal, __global obj_id_t *ids,
                     __global ushort *steps, __global const float *t_start, int start_tile,
                     SCENE_PARAMS TILE_PARAMS WORLD_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
@@ -53,36 +53,25 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
     float t0 = 0.0f;
     if (start_tile > 0 && bx < width && by < height)
         t0 = t_start[(by / start_tile) * ((width + start_tile - 1) / start_tile) + bx / start_tile];
-    /* Per lane: marching (phase 0), normal sample phase-1 (1..N_NORMAL), or done. */
-    VI marching = t0 < t_far ? active : VI_(0);
+    /* Per lane: marching or refining (march.h), normal sample phase-1 (1..N_NORMAL), or done. */
+    March m = march_begin(VF_(t0), t0 < t_far ? active : VI_(0), tp.w);
     VI sampling = VI_(0);
     VI phase = VI_(0);
-    VF t = VF_(t0);
-    VI hit = VI_(0);
-    VI nsteps = VI_(0);
-    VF best_t = VF_(0.0f);
-    VF best_r = VF_(MAXFLOAT);
-    VI best_id = VI_(ID_NONE);
-    VI id = VI_(ID_NONE);
 #if WORLD_FIELD
     VF last_d = VF_(MAXFLOAT); /* each lane's distance a step ago (the world-field gate below) */
 #endif
     V3 g = v3s(0.0f, 0.0f, 0.0f);
     VF h = VF_(0.0f);
-#if RELAX
-    VF omega = VF_(tp.w);
-    VF prev_r = VF_(0.0f);
-    VF prev_step = VF_(0.0f);
-#endif
-    const int max_iter = max_steps + N_NORMAL;
+    const int max_iter = max_steps + refine + N_NORMAL;
 #if TILE_CULL
     TILE_LIST_BEGIN(bx, by, width, height)
 #endif
     for (int i = 0; i < max_iter; ++i) {
-        if (!VANY(marching | sampling)) break;
+        const VI tracing = m.marching | m.refining;
+        if (!VANY(tracing | sampling)) break;
         V3 nd = normal_dir(phase - 1);
         VF hs = select(VF_(0.0f), h, sampling);
-        V3 p = v3(dir.x * t + nd.x * hs, dir.y * t + nd.y * hs, dir.z * t + nd.z * hs);
+        V3 p = v3(dir.x * m.t + nd.x * hs, dir.y * m.t + nd.y * hs, dir.z * m.t + nd.z * hs);
         VI did = VI_(ID_NONE);
         VF d = VF_(MAXFLOAT);
 #if WORLD_FIELD
@@ -93,11 +82,11 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
          * (perf/README.md, ladder: the world level's trace 1.8x the undersampled level's). */
         VF wv = VF_(0.0f);
         VI wl = VI_(0);
-        if (VALL(!(marching | sampling) | (last_d >= w_switch))) {
+        if (VALL(!(tracing | sampling) | (last_d >= w_switch))) {
             wv = WORLD_SAMPLE(p);
-            wl = marching & (wv >= w_switch);
+            wl = m.marching & (wv >= w_switch);
         }
-        const int need_exact = VANY((marching | sampling) & !wl);
+        const int need_exact = VANY((tracing | sampling) & !wl);
         if (need_exact) wl = VI_(0);
         if (need_exact) {
 #else
@@ -111,7 +100,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 #if WORLD_FIELD
         }
         d = select(d, wv, wl);
-        last_d = select(last_d, d, marching);
+        last_d = select(last_d, d, tracing);
 #endif
 
         /* Normal samples. */
@@ -119,48 +108,9 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         phase = select(phase, phase + 1, sampling);
         sampling &= phase <= N_NORMAL;
 
-        /* Marching. */
-        nsteps += select(VI_(0), VI_(1), marching);
-        VF ad = vabs(d);
-#if RELAX
-        /* The previous over-relaxed step left the union of the two unbounding spheres: undo it. */
-        VI fail = marching & !wl & (omega > 1.0f) & (ad + prev_r < prev_step);
-        t = select(t, t - prev_step, fail);
-        omega = select(omega, VF_(1.0f), fail);
-        VI ok = marching & !wl & !fail;
-#else
-        VI ok = marching & !wl;
-#endif
-        /* d <= 0 as well: at t = 0 (the eye on a surface) d = 0 is not below eps_hit * t, the step is 0 and
-         * the ray would spin through every step before the fallback kept the same t = 0. */
-        VI hnow = ok & ((d < eps_hit * t) | (d <= 0.0f));
-        VF ratio = ad / vmax(t, VF_(1e-30f));
-        VI better = ok & (ratio < best_r);
-        best_r = select(best_r, ratio, better);
-        best_t = select(best_t, t, better);
-        best_id = select(best_id, did, better);
-        VI go = ok & !hnow;
-#if RELAX
-        VF step = d * omega;
-        prev_r = select(prev_r, ad, go);
-        prev_step = select(prev_step, step, go);
-        t = select(t, t + step, go);
-        prev_step = select(prev_step, VF_(0.0f), wl); /* a world step is never undone */
-#else
-        t = select(t, t + d, go);
-#endif
-        t = select(t, t + d, wl);
-        VI out_far = (go | wl) & (t >= t_far);
-        /* Out of steps: the best candidate, if it is close enough to a surface. */
-        VI exhausted = marching & !hnow & !out_far & (nsteps >= max_steps);
-        VI fb = exhausted & (best_r < eps_fb);
-        t = select(t, best_t, fb);
-        VI newhit = hnow | fb;
-        id = select(id, select(best_id, did, hnow), newhit);
-        hit |= newhit;
-        marching &= !(newhit | out_far | exhausted);
-        /* Hits start their normal samples on the next iteration. */
-        h = select(h, vmax(t * np_.x, VF_(np_.y)), newhit);
+        /* The march; final hits start their normal samples on the next iteration. */
+        const VI newhit = march_step(&m, d, did, wl, eps_hit, eps_fb, VF_(t_far), max_steps, refine);
+        h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
         phase = select(phase, VI_(1), newhit);
         sampling |= newhit;
     }
@@ -174,11 +124,11 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         int px = bx + l % TILE_W, py = by + l / TILE_W;
         if (px < width && py < height) {
             int o = py * width + px;
-            int hl = LANEI(hit, l) != 0;
-            depth[o] = hl ? LANE(t, l) : -1.0f;
+            int hl = LANEI(m.hit, l) != 0;
+            depth[o] = hl ? LANE(m.t, l) : -1.0f;
             normal[o] = hl ? oct_encode((float3)(LANE(n.x, l), LANE(n.y, l), LANE(n.z, l))) : 0u;
-            ids[o] = hl ? (obj_id_t)LANEI(id, l) : (obj_id_t)ID_NONE;
-            int s = LANEI(nsteps, l);
+            ids[o] = hl ? (obj_id_t)LANEI(m.id, l) : (obj_id_t)ID_NONE;
+            int s = LANEI(m.nsteps, l);
             steps[o] = (ushort)(s < 65535 ? s : 65535);
         }
     }

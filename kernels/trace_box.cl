@@ -40,6 +40,7 @@
 #include "world_field.h"
 
 #include "box_key.h"
+#include "march.h"
 
 /* A true mask lane (platform.h: all bits set in packets, 1 in the scalar form). */
 #define MASK_TRUE (PW == 1 ? 1 : -1)
@@ -88,9 +89,9 @@ __kernel void box_seed(int width, int height, __global const float *depth, __glo
     }
 }
 
-/* tp: x eps_hit, y eps_fallback (per unit t), z t_far, w omega: as trace.cl. */
+/* tp: x eps_hit, y eps_fallback (per unit t), z t_far, w omega; refine: as trace.cl. */
 __kernel void trace_box(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
-                        int max_steps, __global const Bounds *boxes, __global const int2 *items, int item0,
+                        int max_steps, int refine, __global const Bounds *boxes, __global const int2 *items, int item0,
                         int n_items, __global const int *obj_inst, __global key_t *key, __global uint *box_steps,
                         SCENE_PARAMS WORLD_PARAMS) {
     const int per_item = (8 / TILE_W) * (8 / TILE_H);
@@ -136,17 +137,8 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     }
     const float eps_hit = tp.x, eps_fb = tp.y;
     t1 = vmin(vmin(t1, VF_(tp.z)), stored);
-    VI marching = active & (t0 <= t1);
-    VF t = select(VF_(0.0f), t0, marching);
-    VI hit = VI_(0);
-    VI nsteps = VI_(0);
-    VF best_t = VF_(0.0f);
-    VF best_r = VF_(MAXFLOAT);
-#if RELAX
-    VF omega = VF_(tp.w);
-    VF prev_r = VF_(0.0f);
-    VF prev_step = VF_(0.0f);
-#endif
+    const VI marching = active & (t0 <= t1);
+    March m = march_begin(select(VF_(0.0f), t0, marching), marching, tp.w);
 #if WORLD_FIELD
     /* Speed heuristics (15dd42d: hybrid's boxes from 1.3x to 1.0x perbox's time on the family scenes): the
      * field is read only in a box whose bounding sphere exceeds twice the switch distance (smaller boxes can
@@ -154,67 +146,39 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
      * in trace.cl, only while every marching lane was at least the switch distance from the object a step
      * ago: 16 grid reads a step cost more than the evaluations they save near the surface. Which steps are
      * world steps changes the march, so the hit moves within the hit band (the G-buffer keeps its agreement
-     * with the fullscreen trace: tests/stages/test_trace_box.py), not bit for bit. */
+     * with the fullscreen trace: tests/stages/test_trace_box.py), not bit for bit. Refinement samples are
+     * always exact. */
     const int box_world = b.sphere.w > 2.0f * w_switch;
     VF last_d = VF_(MAXFLOAT);
 #endif
-    for (int i = 0; i < max_steps; ++i) {
-        if (!VANY(marching)) break;
-        V3 p = v3_scale(dir, t);
+    for (int i = 0; i < max_steps + refine; ++i) {
+        const VI live = m.marching | m.refining;
+        if (!VANY(live)) break;
+        V3 p = v3_scale(dir, m.t);
 #if WORLD_FIELD
         int on_world = 0;
         VF wv = VF_(0.0f);
-        if (box_world && VALL(!marching | (last_d >= w_switch))) {
+        if (box_world && VALL(!live | (last_d >= w_switch))) {
             wv = WORLD_SAMPLE(p);
-            on_world = VALL(!marching | (wv >= w_switch));
+            on_world = VALL(!m.marching | (wv >= w_switch)) && !VANY(m.refining);
         }
-        const VI wl = marching & (VI_(on_world) != 0);
+        const VI wl = m.marching & (VI_(on_world) != 0);
         VF d = on_world ? wv : box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
-        last_d = select(last_d, d, marching);
+        last_d = select(last_d, d, live);
 #else
         const VI wl = VI_(0);
         VF d = box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
 #endif
-        nsteps += select(VI_(0), VI_(1), marching);
-        VF ad = vabs(d);
-#if RELAX
-        VI fail = marching & !wl & (omega > 1.0f) & (ad + prev_r < prev_step);
-        t = select(t, t - prev_step, fail);
-        omega = select(omega, VF_(1.0f), fail);
-        VI okm = marching & !fail;
-#else
-        VI okm = marching;
-#endif
-        VI hnow = okm & !wl & ((d < eps_hit * t) | (d <= 0.0f)); /* as trace.cl: d = 0 at t = 0 is a hit */
-        VF ratio = ad / vmax(t, VF_(1e-30f));
-        VI better = okm & !wl & (ratio < best_r);
-        best_r = select(best_r, ratio, better);
-        best_t = select(best_t, t, better);
-        VI go = okm & !hnow;
-#if RELAX
-        VF step = select(d * omega, d, wl);
-        prev_r = select(prev_r, ad, go);
-        prev_step = select(prev_step, step, go);
-        prev_step = select(prev_step, VF_(0.0f), wl); /* a world step is never undone */
-        t = select(t, t + step, go);
-#else
-        t = select(t, t + d, go);
-#endif
-        VI out = go & (t > t1);
-        VI exhausted = marching & !hnow & !out & (nsteps >= max_steps);
-        VI fb = exhausted & (best_r < eps_fb);
-        t = select(t, best_t, fb);
-        hit |= hnow | fb;
-        marching &= !(hnow | fb | out | exhausted);
+        march_step(&m, d, VI_(oid), wl, eps_hit, eps_fb, t1, max_steps, refine);
     }
 
     for (int l = 0; l < PW; ++l) {
         const int px = bx + l % TILE_W, py = by + l / TILE_W;
         if (LANEI(active, l) && px < width && py < height) {
             const int o = py * width + px;
-            const float tl = LANE(t, l);
-            if (LANEI(hit, l)) key_write(key + o, tl, (uint)oid);
-            if (LANEI(nsteps, l)) atomic_add(box_steps + o, (uint)LANEI(nsteps, l));
+            const float tl = LANE(m.t, l);
+            if (LANEI(m.hit, l)) key_write(key + o, tl, (uint)oid);
+            if (LANEI(m.nsteps, l)) atomic_add(box_steps + o, (uint)LANEI(m.nsteps, l));
         }
     }
 }

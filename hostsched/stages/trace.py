@@ -21,7 +21,8 @@ WRITES = ("depth", "normal", "id", "steps")
 class TraceParams:
     """Per-frame parameters (runtime arguments: changing them never rebuilds the program).
 
-    hit_epsilon, fallback_epsilon and normal_epsilon are in pixel footprints; far and normal_min in scene units.
+    hit_epsilon, fallback_epsilon and normal_epsilon are in pixel footprints; far and normal_min in scene units;
+    refine: hit refinement (kernels/include/march.h), 0 off, 1 the march's secant, n > 1 with n - 1 samples.
     """
 
     max_steps: int = 250
@@ -31,6 +32,7 @@ class TraceParams:
     far: float = 1000.0
     normal_epsilon: float = 0.5
     normal_min: float = 1e-6
+    refine: int = 0
 
 
 def gbuffer_dtypes(features: FeatureSet) -> dict[str, np.dtype]:
@@ -131,6 +133,7 @@ class Trace:
             f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax]),
             f4([p.normal_epsilon * fp, p.normal_min, 0.0, 0.0]),
             np.int32(p.max_steps),
+            np.int32(p.refine),
             out["depth"],
             out["normal"],
             out["id"],

@@ -249,7 +249,9 @@ def test_start_pass_is_conservative_and_keeps_the_hits(dev, name):
     sc, (w, h) = _start_scenes()[name]
     out = {}
     for s in (0, 8, 16, 32):
-        st = Settings.build(scene_settings=sc.settings, overrides={"trace.start_tile": s})
+        # Refinement off: the start pass's claim is the march's hit band (refined hits agree far closer, but
+        # a grazing ray's refinement depends on where in the band it stopped: tests/test_refine.py).
+        st = Settings.build(scene_settings=sc.settings, overrides={"trace.start_tile": s, "trace.refine": 0})
         r = Renderer(sc, device=dev, settings=st, width=w, height=h)
         out[s] = (r, r.render(("depth", "normal", "id", "steps")))
     a = out[0][1].aovs

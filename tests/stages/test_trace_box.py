@@ -34,7 +34,9 @@ def _pair(sc: Scene, dev, w: int, h: int, env: bool = True, box_level: str = "pe
     """Fullscreen and per-box frames of one scene; ``env=False`` sends every object through the boxes."""
     out = []
     for lvl in ("deferred", box_level):
-        st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": lvl})
+        # Refinement off: the agreement stated above is the march's hit band; refined per-box and hybrid
+        # G-buffers are checked against the exact one in tests/test_refine.py.
+        st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": lvl, "trace.refine": 0})
         r = Renderer(sc, device=dev, settings=st, width=w, height=h)
         if lvl == box_level and not env:
             r.perbox.analytic[:] = False
@@ -302,7 +304,8 @@ def test_full_frame_colour_matches(device):
     sc = Scene.load(REPO / "scenes" / "room.toml")
     frames = []
     for lvl in ("deferred", "perbox"):
-        st = Settings.build(scene_settings=sc.settings, overrides={"accel.level": lvl, "trace.start_tile": 0})
+        over = {"accel.level": lvl, "trace.start_tile": 0, "trace.refine": 0}  # refinement: as _pair
+        st = Settings.build(scene_settings=sc.settings, overrides=over)
         frames.append(Renderer(sc, device=device, settings=st, width=48, height=27).render(("color", "id")))
     a, b = (np.clip(f.color[..., :3], 0, 1) for f in frames)
     same = frames[0].aovs["id"] == frames[1].aovs["id"]

@@ -1,0 +1,186 @@
+/* march.h: the sphere-tracing step of every primary tracer (trace.cl, naive.cl, trace_box.cl), written once.
+ *
+ * A March holds one packet's ray state; march_step takes the distance sampled at each lane's point and moves
+ * the state one step. The caller evaluates the scene at dir * m.t for every lane that is marching or refining
+ * (and anything else it samples in the same loop: normals), so the scene keeps one call site per kernel.
+ *
+ * The march: a ray hits when d < eps_hit * t (or d <= 0: an overshoot, or the eye inside a solid); it leaves
+ * at t >= t_lim; out of steps, it keeps its best candidate (smallest |d|/t) when that ratio is below eps_fb.
+ * With RELAX, Keinert et al.'s enhanced sphere tracing: step omega * d, and when two consecutive spheres fail
+ * to overlap, go back and continue with omega = 1. World-field steps (wl: a lower bound of the distance, from
+ * world_field.h) only advance t: never a hit, a candidate, relaxed or undone.
+ *
+ * Hit refinement (refine > 0): the hit test stops short of the surface by about d / cos(angle to the normal).
+ * The march's last two samples give the rate s at which the distance falls along the ray, and the secant's
+ * root t + d / s lies on the surface for a plane at any angle (and inside the overshoot's bracket when d < 0).
+ * s is clamped to [1 / MARCH_REACH, 1]: never a step shorter than d (an exact distance falls at most at rate
+ * 1), never more than MARCH_REACH * |d| (a grazing ray's flat slope says little about a curved surface).
+ * refine = 1 takes that root from the march's own samples (no extra evaluation); refine = n > 1 then samples
+ * the estimate n - 1 times, each followed by a secant step over the last two samples, and goes back to the
+ * previous estimate when a sample is no nearer the surface than the one before (a silhouette's grazing ray).
+ * Fallback hits (out of steps) are not refined: their two samples need not bracket anything. Samples count
+ * as steps (the steps AOV), within max_steps.
+ *
+ * Needs: PW, RELAX, ID_BITS (ID_NONE from gbuffer.h).
+ */
+#ifndef CLSDF_MARCH_H
+#define CLSDF_MARCH_H
+
+/* The farthest refinement step, in units of the remaining distance |d|. */
+#define MARCH_REACH 64.0f
+/* The hit test's scale for a ray that refinement found passing a surface by. */
+#define MARCH_FINE 0.25f
+
+typedef struct {
+    VF t;        /* each lane's current t (the hit's, once it hits) */
+    VI marching; /* lanes still marching */
+    VI refining; /* hit lanes taking refinement samples */
+    VI hit;      /* lanes that hit (refining or done) */
+    VI nsteps;   /* march steps and refinement samples */
+    VI id;       /* the hit's object ID */
+    VF best_t, best_r;
+    VI best_id;
+    VF pt, pd; /* the previous sample (t, d): the secant's other end; pt == t means none */
+    VI nref;   /* refinement samples left */
+    VF es;     /* the hit test's scale: 1, or MARCH_FINE once the ray passed a surface by */
+#if RELAX
+    VF omega, prev_r, prev_step;
+#endif
+} March;
+
+inline March march_begin(VF t0, VI marching, float omega) {
+    March m;
+    m.t = t0;
+    m.marching = marching;
+    m.refining = VI_(0);
+    m.hit = VI_(0);
+    m.nsteps = VI_(0);
+    m.id = VI_(ID_NONE);
+    m.best_t = VF_(0.0f);
+    m.best_r = VF_(MAXFLOAT);
+    m.best_id = VI_(ID_NONE);
+    m.pt = t0;
+    m.pd = VF_(0.0f);
+    m.nref = VI_(0);
+    m.es = VF_(1.0f);
+#if RELAX
+    m.omega = VF_(omega);
+    m.prev_r = VF_(0.0f);
+    m.prev_step = VF_(0.0f);
+#endif
+    return m;
+}
+
+/* The rate at which the distance falls along the ray between (pt, pd) and (t, d), clamped to
+ * [1 / MARCH_REACH, 1]; 1 when none is known (the same t, or a distance that does not fall). */
+inline VF march_slope(VF pt, VF pd, VF t, VF d) {
+    const VF dt = t - pt;
+    const VI known = dt != 0.0f;
+    VF s = (pd - d) / select(VF_(1.0f), dt, known);
+    s = select(VF_(1.0f), s, known & (s > 0.0f));
+    return vclamp(s, 1.0f / MARCH_REACH, 1.0f);
+}
+
+/* The secant's root t + d / s (the step by the remaining distance when no slope is known); never below 0. */
+inline VF march_secant(VF pt, VF pd, VF t, VF d) { return vmax(t + d / march_slope(pt, pd, t, d), VF_(0.0f)); }
+
+/* One step of every lane. d, did: the distance and object ID at dir * m->t (read only on marching and refining
+ * lanes); wl: marching lanes whose d is a world-field step; t_lim: where a ray leaves (far plane, box exit).
+ * Returns the lanes whose t became final in this step (hits, refined): the caller samples their normals. */
+inline VI march_step(March *m, VF d, VI did, VI wl, float eps_hit, float eps_fb, VF t_lim, int max_steps,
+                     int refine) {
+    const VF ad = vabs(d);
+
+    /* Refinement samples: keep going while each sample is nearer the surface than the last. A sample that
+     * is farther out than an outside one before it, and outside the tighter hit band below, shows the ray
+     * passing the surface by (a grazing ray that the hit test stopped within eps_hit of a silhouette or an
+     * edge): the lane marches on, from the sample when the two spheres cover the segment between them
+     * (nothing was crossed), else from the last safe step, with a hit test MARCH_FINE times tighter (so a
+     * sample at the float noise of a surface never resumes, and the band a resumed ray hits in is the band
+     * it resumes outside). Out of steps, it keeps the hit. */
+    const VI r = m->refining;
+    const VI worse = r & (ad >= vabs(m->pd));
+    const VI resume = worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
+                     (m->nsteps + 2 <= max_steps);
+    const VI converged = ad < eps_hit * MARCH_FINE * m->t;
+    const VI done_r = r & !resume & (worse | converged | (m->nref <= 1) | (m->nsteps + 1 >= max_steps));
+    const VF t_safe = select(m->pt + m->pd, m->t, m->pd + d > vabs(m->t - m->pt));
+    VF tn = select(march_secant(m->pt, m->pd, m->t, d), m->pt, worse);
+    tn = select(tn, t_safe, resume);
+    m->pt = select(m->pt, select(m->t, tn, resume), r & (!worse | resume));
+    m->pd = select(m->pd, d, r & !worse);
+    m->t = select(m->t, tn, r);
+    m->nref = select(m->nref, m->nref - 1, r);
+    m->nsteps += select(VI_(0), VI_(1), r);
+    m->refining &= !(done_r | resume);
+    m->hit &= !resume;
+    m->es = select(m->es, VF_(MARCH_FINE), resume);
+#if RELAX
+    m->prev_step = select(m->prev_step, VF_(0.0f), resume); /* t_safe is no relaxed step's end */
+#endif
+
+    /* The march. */
+    m->nsteps += select(VI_(0), VI_(1), m->marching);
+#if RELAX
+    /* The previous over-relaxed step left the union of the two unbounding spheres: undo it. */
+    const VI fail = m->marching & !wl & (m->omega > 1.0f) & (ad + m->prev_r < m->prev_step);
+    m->t = select(m->t, m->t - m->prev_step, fail);
+    m->omega = select(m->omega, VF_(1.0f), fail);
+    const VI ok = m->marching & !wl & !fail;
+#else
+    const VI ok = m->marching & !wl;
+#endif
+    /* d <= 0 as well: at t = 0 (the eye on a surface) d = 0 is not below eps_hit * t, the step is 0 and the
+     * ray would spin through every step before the fallback kept the same t = 0. */
+    const VI hnow = ok & ((d < eps_hit * m->es * m->t) | (d <= 0.0f));
+    const VF ratio = ad / vmax(m->t, VF_(1e-30f));
+    const VI better = ok & (ratio < m->best_r);
+    m->best_r = select(m->best_r, ratio, better);
+    m->best_t = select(m->best_t, m->t, better);
+    m->best_id = select(m->best_id, did, better);
+    const VI go = ok & !hnow;
+    /* Out of the band it passed, a resumed ray is an ordinary one again: the tight test costs steps. */
+    m->es = select(m->es, VF_(1.0f), go & (d >= eps_hit * m->t));
+    const VF t_from = m->t;
+#if RELAX
+    const VF step = d * m->omega;
+    m->prev_r = select(m->prev_r, ad, go);
+    m->prev_step = select(m->prev_step, step, go);
+    m->prev_step = select(m->prev_step, VF_(0.0f), wl); /* a world step is never undone */
+    m->t = select(m->t, m->t + step, go);
+#else
+    m->t = select(m->t, m->t + d, go);
+#endif
+    m->t = select(m->t, m->t + d, wl);
+    /* The secant's other end: this sample, or none after a world step (its d is a bound, not the distance). */
+    m->pt = select(m->pt, select(t_from, m->t, wl), go | wl);
+    m->pd = select(m->pd, d, go);
+    const VI out_far = (go | wl) & (m->t >= t_lim);
+    /* Out of steps: the best candidate, if it is close enough to a surface. */
+    const VI exhausted = m->marching & !hnow & !out_far & (m->nsteps >= max_steps);
+    const VI fb = exhausted & (m->best_r < eps_fb);
+    m->t = select(m->t, m->best_t, fb);
+    const VI newhit = hnow | fb;
+    m->id = select(m->id, select(m->best_id, did, hnow), newhit);
+    m->hit |= newhit;
+    m->marching &= !(newhit | out_far | exhausted);
+    m->marching |= resume; /* from the next sample on: this one's d is not the distance at t_safe */
+
+    VI final = newhit;
+    if (refine > 0) {
+        const VF tr = march_secant(m->pt, m->pd, m->t, d);
+        if (refine > 1) {
+            /* Samples count as steps, within max_steps: the last step's hit keeps the secant alone. */
+            const VI check = hnow & (m->nsteps < max_steps);
+            m->pt = select(m->pt, m->t, check);
+            m->pd = select(m->pd, d, check);
+            m->nref = select(m->nref, VI_(refine - 1), check);
+            m->refining |= check;
+            final = newhit & !check;
+        }
+        m->t = select(m->t, tr, hnow);
+    }
+    return final | done_r;
+}
+
+#endif

@@ -1,0 +1,205 @@
+"""Hit refinement (trace.refine, kernels/include/march.h) against exact intersections.
+
+Analytic references are closed form where one exists (sphere, box by slabs, plane, float64 numpy) and the
+float64 bisected root of clsdf/reference.py otherwise (torus, CSG subtraction); meshes against Embree's exact
+ray-mesh depth (clsdf/reference.py trace_meshes). Errors are in pixel footprints (|t - t_ref| / (footprint x
+t_ref)) over pixels where both hit the same object, which leaves out the silhouettes' ambiguous pixels; the
+hit/miss disagreement is bounded separately.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clsdf.reference import reference_frame
+from clsdf.render import Renderer
+from clsdf.scene import Scene
+from clsdf.settings import Settings
+from tests.conftest import REPO
+from tests.util import scene
+
+TARGET_PX = 1.0  # issue 15: depth p99 at most one pixel footprint on analytic scenes, at the default preset
+
+
+@pytest.fixture(params=["packet", "scalar"])
+def dev(request, device, scalar_device):
+    return device if request.param == "packet" else scalar_device
+
+
+def _frame(sc: Scene, dev, w: int, h: int, **over):
+    st = Settings.build(scene_settings=sc.settings, overrides=over)
+    r = Renderer(sc, device=dev, settings=st, width=w, height=h)
+    return r, r.render(("depth", "normal", "id", "steps"))
+
+
+def _closed_form(
+    rays: np.ndarray, o: np.ndarray, objs: list[tuple[str, dict]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest t (inf on a miss) and object index of each ray against spheres, axis-aligned boxes, planes."""
+    best = np.full(rays.shape[:-1], np.inf)
+    idx = np.full(rays.shape[:-1], -1)
+    for i, (kind, a) in enumerate(objs):
+        c = np.asarray(a.get("center", (0.0, 0.0, 0.0)), np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            if kind == "sphere":
+                oc = o - c
+                b = rays @ oc
+                disc = b * b - (oc @ oc - a["radius"] ** 2)
+                t = np.where(disc >= 0, -b - np.sqrt(np.maximum(disc, 0)), np.inf)
+            elif kind == "box":
+                half = 0.5 * np.asarray(a["size"], np.float64)
+                t0 = (c - half - o) / rays
+                t1 = (c + half - o) / rays
+                tn = np.minimum(t0, t1).max(-1)
+                tf = np.maximum(t0, t1).min(-1)
+                t = np.where((tn <= tf) & (tn > 0), tn, np.inf)
+            else:  # plane n . p = offset
+                n = np.asarray(a["normal"], np.float64)
+                t = (a["offset"] - o @ n) / (rays @ n)
+                t = np.where(t > 0, t, np.inf)
+        nearer = t < best
+        best = np.where(nearer, t, best)
+        idx = np.where(nearer, i, idx)
+    return best, idx
+
+
+def _errors(r, f, t_ref: np.ndarray, id_ref: np.ndarray) -> tuple[np.ndarray, float]:
+    """Pixel-footprint errors where both hit the same object; the share of pixels whose hit/miss differs."""
+    d = f.aovs["depth"].astype(np.float64)
+    hit, ref_hit = d >= 0, np.isfinite(t_ref) & (t_ref >= 0) & (t_ref < r.trace_params().far)
+    both = hit & ref_hit & (f.aovs["id"].astype(np.int64) == id_ref)
+    err = np.abs(d[both] - t_ref[both]) / (r.camera().footprint * t_ref[both])
+    return err, float(np.mean(hit != ref_hit))
+
+
+_CLOSED = [
+    ("sphere", {"radius": 1.0, "center": (0.3, 0.1, -0.2)}),
+    ("box", {"size": (1.2, 0.8, 1.6), "center": (-1.3, -0.2, 0.4)}),
+    ("plane", {"normal": (0.0, 1.0, 0.0), "offset": -1.0}),
+]
+
+
+def _closed_scene(cam: dict) -> Scene:
+    objs = []
+    for kind, a in _CLOSED:
+        if kind == "plane":
+            objs.append({"shape": {"plane": {"normal": list(a["normal"]), "offset": a["offset"]}}})
+        else:
+            shape = {k: (list(v) if isinstance(v, tuple) else v) for k, v in a.items() if k != "center"}
+            objs.append({"shape": {kind: shape}, "position": list(a["center"])})
+    return scene(objs, camera=cam)
+
+
+@pytest.mark.parametrize(
+    "cam",
+    [
+        {"position": [1.5, 1.2, 5.0], "target": [0.0, -0.3, 0.0], "resolution": [96, 64]},
+        # Grazing: the eye a little above the plane, looking along it (most floor rays under 10 degrees).
+        {"position": [0.0, -0.75, 6.0], "target": [0.0, -0.9, 0.0], "resolution": [96, 64], "fov": 50.0},
+    ],
+    ids=["oblique", "grazing"],
+)
+def test_closed_form_shapes(dev, cam):
+    """Sphere, box and plane: the refined depth's p99 is within the target, far below the unrefined one's,
+    and refinement moves no hit out of the picture (hit/miss as exact at all but silhouette pixels)."""
+    sc = _closed_scene(cam)
+    r, f = _frame(sc, dev, *cam["resolution"])
+    t_ref, id_ref = _closed_form(r.camera().rays(), np.asarray(cam["position"], np.float64), _CLOSED)
+    err, hm = _errors(r, f, t_ref, id_ref)
+    r0, f0 = _frame(sc, dev, *cam["resolution"], **{"trace.refine": 0})
+    err0, hm0 = _errors(r0, f0, t_ref, id_ref)
+    p99, p99_0 = np.percentile(err, 99), np.percentile(err0, 99)
+    assert p99 <= TARGET_PX, (p99, p99_0)
+    assert p99 < 0.5 * p99_0, (p99, p99_0)
+    assert hm <= max(hm0, 0.01), (hm, hm0)
+    # Signed: the unrefined march always stops short; the refined one is centred on the surface.
+    d = f.aovs["depth"].astype(np.float64)
+    both = (d >= 0) & (t_ref < r.trace_params().far) & (f.aovs["id"] == id_ref)
+    assert abs(np.mean((d[both] - t_ref[both]) / t_ref[both])) < 1e-4
+
+
+def test_curved_and_csg(dev):
+    """Torus and a CSG subtraction (a box with a cylinder bored through it) against the float64 bisected
+    root of clsdf/reference.py."""
+    sc = scene(
+        [
+            {
+                "shape": {"torus": {"major": 1.0, "minor": 0.35}},
+                "position": [-0.9, 0.0, 0.0],
+                "rotation": [60, 0, 0],
+            },
+            {
+                "shape": {
+                    "op": "subtract",
+                    "a": {"box": {"size": [1.4, 1.4, 1.4]}},
+                    "b": {"cylinder": {"radius": 0.45, "height": 3.0}},
+                },
+                "position": [1.1, 0.0, 0.0],
+                "rotation": [35, 20, 0],
+            },
+        ],
+        camera={"position": [0.0, 1.0, 4.5], "target": [0.0, 0.0, 0.0], "resolution": [96, 64]},
+    )
+    r, f = _frame(sc, dev, 96, 64)
+    ref = reference_frame(r)
+    err, hm = _errors(r, f, np.where(ref.depth >= 0, ref.depth, np.inf), ref.id)
+    assert np.percentile(err, 99) <= TARGET_PX, np.percentile(err, 99)
+    assert hm <= 0.01, hm
+
+
+@pytest.mark.parametrize("level", ["naive", "culled", "perbox", "hybrid"])
+def test_every_level_refines(device, level):
+    """The per-box and hybrid paths and the single kernel refine too: each level's G-buffer meets the target
+    against the exact one, on the room's analytic objects (fields left out: their error is the field's)."""
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    r, f = _frame(sc, device, 160, 90, **{"accel.level": level})
+    ref = reference_frame(r)
+    err, _ = _errors(r, f, np.where(ref.depth >= 0, ref.depth, np.inf), ref.id)
+    analytic = np.isin(ref.id, [i for i, o in enumerate(sc.objects) if o.shape is not None])
+    d = f.aovs["depth"].astype(np.float64)
+    both = (d >= 0) & (ref.depth >= 0) & (f.aovs["id"].astype(np.int64) == ref.id) & analytic
+    e = np.abs(d[both] - ref.depth[both]) / (r.camera().footprint * ref.depth[both])
+    assert np.percentile(e, 99) <= TARGET_PX, (level, np.percentile(e, 99))
+
+
+def test_packet_and_scalar_forms_agree(device, scalar_device):
+    """Both kernel forms give the same refined G-buffer within the hit band (the lanes of a packet march
+    together but each refines on its own samples)."""
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    (ra, fa), (_, fb) = (_frame(sc, d, 96, 54) for d in (device, scalar_device))
+    a, b = fa.aovs, fb.aovs
+    same = (a["id"] == b["id"]) & (a["depth"] >= 0)
+    assert same.mean() >= 0.99
+    band = np.abs(a["depth"] - b["depth"])[same] / (ra.camera().footprint * a["depth"][same])
+    assert np.percentile(band, 99.5) <= 0.5 * ra.trace_params().hit_epsilon
+
+
+def test_mesh_hits_within_a_cell(device):
+    """The teapot (an open mesh, 128-node field, as the issue's): at least 99 % of hits within one field cell of Embree's
+    exact depth. Measured: 99.0 % refined, 75.5 % unrefined, 99.4 % at hit_epsilon 0.05 (the field's own
+    error at silhouettes is the rest)."""
+    sc = scene(
+        [
+            {
+                "mesh": str(REPO / "scenes" / "assets" / "teapot.ply"),
+                "field": {"resolution": 128},
+                "position": [0.0, -0.6, 0.0],
+                "rotation": [-90.0, 30.0, 0.0],
+                "scale": 0.02,
+            }
+        ],
+        camera={"position": [0.0, 1.2, 4.0], "target": [0.0, 0.1, 0.0], "resolution": [120, 80], "fov": 35.0},
+    )
+    r, f = _frame(sc, device, 120, 80)
+    ref = reference_frame(r)
+    cell = float(next(iter(r.fields.values())).cell) * float(sc.objects[0].scale)
+    d = f.aovs["depth"].astype(np.float64)
+    both = (d >= 0) & (ref.depth >= 0)
+    assert both.mean() > 0.15  # the teapot fills much of the view
+    within = np.mean(np.abs(d[both] - ref.depth[both]) <= cell)
+    r0, f0 = _frame(sc, device, 120, 80, **{"trace.refine": 0})
+    d0 = f0.aovs["depth"].astype(np.float64)
+    both0 = (d0 >= 0) & (ref.depth >= 0)
+    within0 = np.mean(np.abs(d0[both0] - ref.depth[both0]) <= cell)
+    assert within >= 0.99, (within, within0)
