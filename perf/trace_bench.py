@@ -273,6 +273,7 @@ def _device_tags(devices: list[str | None]) -> list[tuple[str | None, str]]:
     devices share one; no prefix when there is one device."""
     from hostsched.device import shared_device
 
+    devices = list(dict.fromkeys(devices))  # a device named twice runs once
     impls = [shared_device(d).profile.impl for d in devices]
     if len(devices) == 1:
         return [(devices[0], "")]

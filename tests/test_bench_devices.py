@@ -1,0 +1,60 @@
+"""The benchmarks' rows per implementation (``--device``, issue 14): one interleaved run puts a row per device,
+and a form that a device cannot build becomes a row with the compiler's reason instead of an abort."""
+
+from __future__ import annotations
+
+import pytest
+
+from hostsched.device import DeviceError, shared_device
+from hostsched.program import BuildError
+
+
+def _intel():
+    try:
+        return shared_device("intel")
+    except DeviceError:
+        pytest.skip("Intel's OpenCL CPU runtime is not installed (pip install 'clsdf[intel]')")
+
+
+def test_ladder_puts_one_row_per_implementation_in_one_run():
+    from perf import ladder
+
+    _intel()
+    res = ladder.run((1,), 32, 18, 1, ("naive", "culled"), ["pocl", "intel", "pocl"])
+    levels = [r["level"] for r in res["rows"]]
+    assert levels == ["pocl/naive", "pocl/culled", "intel/naive", "intel/culled"]
+    assert set(res["devices"]) == {"pocl", "intel"} and all(r["ms"] > 0 for r in res["rows"])
+    # the same work on both: the steps AOV (so the samples per pixel) agrees between implementations
+    spp = {r["level"]: r["samples_per_pixel"] for r in res["rows"]}
+    assert spp["pocl/culled"] == pytest.approx(spp["intel/culled"], rel=1e-3)
+    # each level is compared with its own implementation's naive row
+    lines = {ln.split()[0]: ln for ln in ladder.speedups(res)}
+    ms = {r["level"]: r["ms"] for r in res["rows"]}
+    for impl in ("pocl", "intel"):
+        ratio = ms[f"{impl}/naive"] / ms[f"{impl}/culled"]
+        assert f"N=1: {ratio:.1f}x" in lines[f"{impl}/culled"]
+
+
+def test_device_tags():
+    from perf.trace_bench import _device_tags
+
+    assert _device_tags([None]) == [(None, "")]
+    assert _device_tags(["pocl", "pocl"]) == [("pocl", "")]
+
+
+def test_a_form_the_device_cannot_build_is_a_reason():
+    """x86 builtins at packet 16 need 16-float registers (AVX-512): where the device has none, the build fails
+    and the benchmark's reason is the compiler's one line; where it has them, the form renders."""
+    from perf import peerscene
+    from perf.trace_bench import _first_line, make_renderer
+
+    dev = shared_device("pocl")
+    try:
+        r = make_renderer(peerscene, 16, "1", "deferred", "pocl")
+    except BuildError as e:
+        why = _first_line(e)
+        assert "\n" not in why and why.startswith("build error: ") and "sqrtps512" in why
+        assert dev.profile.vector_width < 16  # the profile would never choose this form here
+        return
+    f = r.render(("depth",))
+    assert (f.aovs["depth"] > 0).any()
