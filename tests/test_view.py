@@ -495,3 +495,21 @@ def test_moving_lowers_resolution_and_frame_scene(tmp_path):
         assert cam["position"] == list(Scene.load(path).camera.position)
 
     run_viewer(tmp_path, body, moving_divisor=2)
+
+
+def test_setting_the_renderer_refuses_is_undone(tmp_path):
+    async def body(viewer, client, path):
+        page, _ = await open_page(viewer, client, tmp_path)
+        _, before = await page.next_frame()
+        await page.ws.send_json(
+            {"type": "set", "key": "trace.packet", "value": 3}
+        )  # in SPEC's range, refused
+        assert (await page.next_text("settings"))["changed"] == {"trace.packet": 3}
+        err = await page.next_text("error")
+        assert "trace.packet = 3" in err["message"]
+        assert (await page.next_text("settings"))["changed"] == {}  # back to the last good settings
+        await page.ws.send_json({"type": "aov", "name": "color"})
+        _, after = await page.next_frame()
+        assert close_to(after, before, 0.5)
+
+    run_viewer(tmp_path, body)
