@@ -233,6 +233,7 @@ def test_update_golden_killed_mid_write_leaves_the_old_golden(tmp_path, sig):
             seen = True
             p.send_signal(sig)
             break
+        time.sleep(0.001)  # the write takes tens of ms; no need to spin a core through the render
     p.wait(timeout=60)
     assert seen, "the update finished before the temporary file was seen; the test could not land its signal"
     assert p.returncode != 0
