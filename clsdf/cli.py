@@ -51,6 +51,9 @@ def _cmd_render(args) -> int:
         from .sequence import cli_render
 
         return cli_render(args, _settings)
+    from .sequence import check_single_frame_arguments
+
+    check_single_frame_arguments(args)  # --workers, --chunk, ... need --frames
 
     out = check_output_path(args.output)
     aovs = tuple(args.aov) if args.aov else ()

@@ -243,3 +243,12 @@ def add_distributed_arguments(p) -> None:
         "interrupted job left",
     )
     p.add_argument("--summary", metavar="FILE.json", help="with workers: write the job's summary (JSON)")
+
+
+def check_single_frame_arguments(args) -> None:
+    """Raise :class:`UserError` if options that only a sequence takes were given without ``--frames``."""
+    for opt in ("workers", "scheduler", "chunk", "warmup", "summary"):
+        if getattr(args, opt, None) is not None:
+            raise UserError(f"--{opt}: only a sequence takes it; add --frames A:B (e.g. --frames 1:48)")
+    if getattr(args, "resume", False):
+        raise UserError("--resume: only a sequence takes it; add --frames A:B (e.g. --frames 1:48)")

@@ -380,3 +380,39 @@ def test_unreachable_scheduler(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and err.startswith("clsdf: error: --scheduler tcp://127.0.0.1:9: cannot reach")
     assert "\n" not in err and list((tmp_path / "o").iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("args", "expect"),
+    [
+        (["-o", "{d}/f.png", "--workers", "2"], "--workers: only a sequence takes it"),
+        (["-o", "{d}/f.png", "--resume"], "--resume: only a sequence takes it"),
+        (["--frames", "0:3", "-o", "{d}/f_##.png", "--workers", "0"], "--workers 0: expected at least 1"),
+        (
+            ["--frames", "0:3", "-o", "{d}/f_##.png", "--workers", "2", "--scheduler", "tcp://x:1"],
+            "not allowed",
+        ),
+    ],
+)
+def test_bad_distributed_arguments(tmp_path, capsys, args, expect):
+    scene_file = _scene_file(tmp_path, 3, BLUR)
+    out = tmp_path / "out"
+    out.mkdir()
+    assert main(["render", str(scene_file), *(a.format(d=out) for a in args)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("clsdf: error:") and expect in err and "\n" not in err
+    assert list(out.iterdir()) == []
+
+
+def test_mp4_on_workers_needs_imageio(tmp_path, capsys):
+    try:
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        pass
+    else:
+        pytest.skip("imageio-ffmpeg is installed: the error this checks cannot happen")
+    scene_file = _scene_file(tmp_path, 3, BLUR)
+    rc = main(["render", str(scene_file), "--frames", "0:3", "-o", str(tmp_path / "v.mp4"), "--workers", "2"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "imageio-ffmpeg" in err and "\n" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["anim.toml"]
