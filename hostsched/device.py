@@ -164,10 +164,11 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       one to check). On CPU devices, an explicit packet of ``native_vector_width_float`` rays (clamped to
       4..16): a packet is one SIMD register of floats, so 8 with AVX2 and 16 with AVX-512. PoCL vectorizes
       only explicit packets (kernels/include/platform.h); Intel's runtime vectorizes across
-      work-items itself, yet traced fastest with explicit packets too (perf/README.md, "CPUs and
-      implementations": scene A at p8 0.77x Dr.Jit's time against 1.22x at p1, AVX2). A float16 packet on an
-      AVX2 CPU is two registers and every non-inlined call splits it (clang's -Wpsabi note); on AVX2 p8 beat
-      p16 (1.11x against 1.21x on PoCL).
+      work-items itself, yet traced fastest with explicit packets too. Scene A against Dr.Jit on the
+      2-core AVX2 EPYC (perf/README.md, "CPUs and implementations", loaded machine, same-round ratios):
+      PoCL p8 1.02-1.07x, p16 1.27-1.55x, p1 6.7-8.4x; Intel p8 0.87-1.02x, p16 0.96-1.06x, p1 1.25-1.35x.
+      A float16 packet on an AVX2 CPU is two registers, split at every call clang does not inline (its
+      -Wpsabi note).
     - Built-ins (``CLSDF_BUILTINS``): only on PoCL for x86, whose wheel calls sqrt, floor and conversions out
       of line; the sqrt builtins need a register that holds the packet: AVX (8 floats) for p8, AVX-512
       (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width.

@@ -18,7 +18,6 @@ os.environ.setdefault("CLSDF_DEVICE", "pocl")
 os.environ.setdefault("OCLGRIND_DATA_RACES", "1")
 
 REPO = Path(__file__).resolve().parent.parent
-SHARED = REPO.parent / "shared"
 
 
 def pytest_addoption(parser):

@@ -16,7 +16,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, tile_of
+from hostsched.stages.common import f4, grid2d, local_for, tile_of
 from hostsched.stages.light_cull import cells, cull_options
 from hostsched.stages.shadow import DIVISORS, low_size
 
@@ -59,7 +59,7 @@ class AO:
         self.program = build(context, "ao", features.options() + cull_options(), generated)
         self.kernel = CACHE.kernel(self.program, "ao")
         self.tile = tile_of(features.pw)
-        self.local = (4, 4) if features.pw > 1 else (8, 8)
+        self.local = local_for(context, features.pw)
         self._dirs: dict[tuple[int, float], cl.Buffer] = {}
 
     def _dir_buffer(self, n: int, angle: float) -> cl.Buffer:

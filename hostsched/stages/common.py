@@ -17,6 +17,24 @@ def grid2d(width: int, height: int, tile: tuple[int, int], local: tuple[int, int
     return pad(gx, local[0]), pad(gy, local[1])
 
 
+_local: dict[tuple[int, int], tuple[int, int]] = {}
+
+
+def local_for(context, pw: int) -> tuple[int, int]:
+    """The 2-D work-group shape for a stage built with ``pw`` rays per work-item on ``context``'s device.
+
+    From the device profile (:func:`hostsched.device.decide`): 4x4 packets, 8x8 single rays, each clamped to
+    the device's ``max_work_group_size``.
+    """
+    from hostsched.device import profile_of
+
+    dev = context.devices[0]
+    key = (dev.int_ptr, pw)
+    if key not in _local:
+        _local[key] = profile_of(dev, 1 if pw == 1 else None).local(pw)
+    return _local[key]
+
+
 def tile_of(pw: int) -> tuple[int, int]:
     """Pixels per work-item for a packet width (platform.h TILE_W x TILE_H)."""
     return {1: (1, 1), 4: (2, 2), 8: (4, 2), 16: (4, 4)}[pw]

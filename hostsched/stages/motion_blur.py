@@ -18,7 +18,7 @@ import pyopencl as cl
 from hostsched.features import FeatureSet
 from hostsched.graph import FrameGraph
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d
+from hostsched.stages.common import f4, grid2d, local_for
 
 
 @dataclass(frozen=True)
@@ -41,7 +41,7 @@ class MotionBlur:
         self.program = build(context, "motion_blur", self.features.options())
         self.k_tiles = CACHE.kernel(self.program, "mb_tile_max")
         self.k_blur = CACHE.kernel(self.program, "motion_blur")
-        self.local = (8, 8)
+        self.local = local_for(context, 1)
 
     def tiles(self, width: int, height: int) -> tuple[int, int]:
         """(tiles across, tiles down)."""

@@ -11,7 +11,7 @@ from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
 
-from .common import f4, grid2d
+from .common import f4, grid2d, local_for
 
 READS = ("depth", "normal", "id")
 WRITES = ("color",)
@@ -45,7 +45,7 @@ class Shade:
         self.features = features.with_(pw=1)
         self.program = build(context, "shade", self.features.options())
         self.kernel = CACHE.kernel(self.program, "shade")
-        self.local = (8, 8)
+        self.local = local_for(context, 1)
 
     def enqueue(
         self,

@@ -20,7 +20,7 @@ import pyopencl as cl
 from hostsched.features import FeatureSet
 from hostsched.graph import FrameGraph
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d
+from hostsched.stages.common import f4, grid2d, local_for
 
 MODES = ("clamp", "clip")
 HISTORY = "taa_history"
@@ -66,7 +66,7 @@ class Taa:
         self.features = features.with_(pw=1, clsdf_builtins=0)
         self.program = build(context, "taa", self.features.options())
         self.kernel = CACHE.kernel(self.program, "taa")
-        self.local = (8, 8)
+        self.local = local_for(context, 1)
 
     def add_passes(self, g: FrameGraph, width: int, height: int, color_in: str, color_out: str, prof) -> None:
         """Declare ``taa_history`` (persistent), ``taa_next`` and the ``taa`` and ``taa_store`` passes.

@@ -14,7 +14,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, tile_of
+from hostsched.stages.common import f4, grid2d, local_for, tile_of
 
 READS = ("depth", "id")
 WRITES = ("thickness",)
@@ -39,7 +39,7 @@ class Thickness:
         self.program = build(context, "thickness", features.options(), generated)
         self.kernel = CACHE.kernel(self.program, "thickness")
         self.tile = tile_of(features.pw)
-        self.local = (4, 4) if features.pw > 1 else (8, 8)
+        self.local = local_for(context, features.pw)
 
     def enqueue(
         self,

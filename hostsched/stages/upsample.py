@@ -14,7 +14,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, tile_of
+from hostsched.stages.common import f4, grid2d, local_for, tile_of
 
 METHODS = ("nearest", "bilinear", "gaussian", "bilateral")
 
@@ -42,7 +42,7 @@ class Upsample:
         self.program = build(context, "upsample", self.features.options())
         self.kernel = CACHE.kernel(self.program, "upsample_factors")  # upsample() is an OpenCL built-in
         self.samples_kernel = CACHE.kernel(self.program, "upsample_samples")
-        self.local = (8, 8)
+        self.local = local_for(context, 1)
         self.packet_kernel = None
         if features.pw > 1:
             prog = build(context, "upsample_bilateral", features.options())

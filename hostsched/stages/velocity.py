@@ -20,7 +20,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d
+from hostsched.stages.common import f4, grid2d, local_for
 
 READS = ("depth", "id")
 WRITES = ("velocity",)
@@ -103,7 +103,7 @@ class Velocity:
         self.context = context
         self.program = build(context, "velocity", self.features.options())
         self.kernel = CACHE.kernel(self.program, "velocity")
-        self.local = (8, 8)
+        self.local = local_for(context, 1)
 
     def upload(self, table: np.ndarray) -> cl.Buffer:
         """A device copy of a :func:`motion_table` (kept alive by the caller until its frame completes)."""
