@@ -8,6 +8,8 @@ import pytest
 
 pytest.importorskip("distributed", reason="the dist extra (dask[distributed]) is not installed")
 
+from distributed import WorkerPlugin  # noqa: E402
+
 from clsdf.scene import Scene  # noqa: E402
 
 SCENE = """
@@ -86,3 +88,60 @@ def test_tune_on_workers_measures_as_locally():
         assert {k: v for k, v in a.items() if k not in skip} == {k: v for k, v in b.items() if k not in skip}
     assert all(b["ms"] == b["x_default"] * dist[0]["ms"] for b in dist[1:])
     assert all("Portable Computing Language" in b["device"] for b in dist[1:])
+
+
+class KillOnSecondPoint(WorkerPlugin):
+    """Test-only worker plugin: SIGKILLs worker ``victim`` 50 ms into the second point it starts, once."""
+
+    name = "test-kill-mid-point"
+
+    def __init__(self, marker: str, victim):
+        self.marker, self.victim = marker, victim
+
+    def setup(self, worker):
+        self.worker, self.started = worker, 0
+
+    def transition(self, key, start, finish, **kwargs):
+        import os
+        import threading
+
+        if finish != "executing" or not str(key).startswith("_run_point"):
+            return
+        if self.worker.name != self.victim or os.path.exists(self.marker):
+            return
+        self.started += 1
+        if self.started == 2:
+            threading.Thread(target=self._kill, daemon=True).start()
+
+    def _kill(self):
+        import os
+        import signal
+        import time
+        from pathlib import Path
+
+        time.sleep(0.05)
+        Path(self.marker).write_text("killed")
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def test_sweep_survives_a_killed_worker(tmp_path):
+    """A worker SIGKILLed in the middle of a point: the point re-runs on a worker and every metric is still
+    the local run's."""
+    tradeoff = pytest.importorskip("perf.tradeoff", reason="perf.tradeoff needs the perf extra")
+    from clsdf.dist.cluster import open_client
+    from hostsched.device import shared_device
+
+    scene = Scene.loads(SCENE)
+    dev = shared_device("pocl")
+    sweeps = {"trace.max_steps": [8, 32, 250], "ao.taps": [2, 8]}
+    local = tradeoff.run_scene("t", scene, 32, 24, sweeps, 1, dev, set(sweeps))
+    marker = tmp_path / "killed"
+    with open_client(workers=2, device="pocl") as client:
+        victim = sorted(w["name"] for w in client.scheduler_info()["workers"].values())[0]
+        client.register_plugin(KillOnSecondPoint(str(marker), victim))
+        dist = tradeoff.run_scene("t", scene, 32, 24, sweeps, 1, dev, set(sweeps), client=client)
+    assert marker.exists()
+    for a, b in zip(local["points"], dist["points"], strict=True):
+        assert {k: v for k, v in a.items() if k not in TIMING} == {
+            k: v for k, v in b.items() if k not in TIMING
+        }, a["label"]
