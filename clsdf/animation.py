@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import UserError
-from .scene_check import Ctx, integer, keys, number, string, table, vec3
+from .scene_check import Ctx, integer, keys, number, position, string, table, vec3
 
 if TYPE_CHECKING:
     from .scene import Camera, Object, Scene
@@ -117,6 +117,8 @@ def parse_keys(ctx: Ctx, v: Any, p: tuple, camera: bool) -> tuple[Key, ...]:
                 vals.append(
                     (name, number(ctx, d[name], kp + (name,), lo=0.0, hi=180.0, lo_open=True, hi_open=True))
                 )
+            elif name in ("position", "target"):
+                vals.append((name, position(ctx, d[name], kp + (name,))))
             else:
                 vals.append((name, vec3(ctx, d[name], kp + (name,))))
         if len(vals) == 0:

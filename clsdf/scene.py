@@ -28,7 +28,8 @@ Scene files are untrusted. Every string left in a loaded :class:`Scene` is a con
 tables (``Prim.kind``, ``Op.op``, parameter names, ``MeshRef.precision``), except three free-text kinds that
 no one may place into kernel source, build options or shell commands: material names, object names, and raw
 ``settings`` values (``clsdf.settings`` validates those against its own choices). Numbers are finite and
-bounded (``scene_check.MAX_ABS``), so the code generator can format them as float32 literals.
+bounded (``scene_check.MAX_ABS``), so the code generator can format them as float32 literals; positions up to
+``scene_check.MAX_POSITION``, since only their float64 differences from the camera reach the kernels.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ from clsdf.scene_check import (
     integer,
     keys,
     number,
+    position,
     quote,
     string,
     table,
@@ -350,15 +352,16 @@ def _array_of_tables(ctx: Ctx, d: dict[str, Any], key: str, limit: int) -> list[
 def _camera(ctx: Ctx, v: Any, p: KeyPath) -> Camera:
     d = table(ctx, v, p)
     keys(ctx, d, p, _CAMERA, required=("position", "target"))
-    pos = vec3(ctx, d["position"], p + ("position",))
-    target = vec3(ctx, d["target"], p + ("target",))
+    pos = position(ctx, d["position"], p + ("position",))
+    target = position(ctx, d["target"], p + ("target",))
     up = vec3(ctx, d.get("up", (0.0, 1.0, 0.0)), p + ("up",))
     fov = number(ctx, d.get("fov", 45.0), p + ("fov",), lo=0.0, hi=180.0, lo_open=True, hi_open=True)
     r = array(ctx, d.get("resolution", (1280, 720)), p + ("resolution",), 2, "[width, height]")
     w, h = (integer(ctx, c, p + ("resolution", i), 1, 16384) for i, c in enumerate(r))
     fwd = tuple(t - q for t, q in zip(target, pos, strict=True))
     f_len = math.sqrt(sum(c * c for c in fwd))
-    if f_len < 1e-9 * max(1.0, *(abs(c) for c in pos)):
+    # Relative to the position: float64 resolves 2e-16 of it, and the view direction is formed in float64.
+    if f_len < 1e-12 * max(1.0, *(abs(c) for c in pos)):
         ctx.fail(
             p + ("target",), "target equals position: the camera looks nowhere", "a target away from position"
         )
@@ -385,7 +388,7 @@ def _light(ctx: Ctx, v: Any, p: KeyPath) -> Light:
     d = table(ctx, v, p)
     keys(ctx, d, p, _LIGHT, required=("position",))
     return Light(
-        vec3(ctx, d["position"], p + ("position",)),
+        position(ctx, d["position"], p + ("position",)),
         vec3(ctx, d.get("color", (1.0, 1.0, 1.0)), p + ("color",), lo=0.0),
         number(ctx, d.get("intensity", 1.0), p + ("intensity",), lo=0.0),
         number(ctx, d.get("radius", 0.0), p + ("radius",), lo=0.0),
@@ -464,7 +467,7 @@ def _object(ctx: Ctx, v: Any, i: int, materials: tuple[Material, ...], base: Pat
     return Object(
         name,
         mat,
-        vec3(ctx, d.get("position", (0.0, 0.0, 0.0)), p + ("position",)),
+        position(ctx, d.get("position", (0.0, 0.0, 0.0)), p + ("position",)),
         vec3(ctx, d.get("rotation", (0.0, 0.0, 0.0)), p + ("rotation",)),
         number(ctx, d.get("scale", 1.0), p + ("scale",), lo=0.0, lo_open=True),
         shape,

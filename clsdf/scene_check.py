@@ -7,7 +7,11 @@ place and the valid choices on one line::
     room.toml:42: objects[3].shape.sphere.radius: -1 is out of range; expected a number > 0
 
 Limits that protect the float32 kernels: every number has magnitude at most ``MAX_ABS``, and quantities that
-must be positive are at least ``MIN_POSITIVE`` (the code generator formats them as float32 literals).
+must be positive are at least ``MIN_POSITIVE`` (the code generator formats them as float32 literals). Positions
+(camera, target, lights, objects and their animation keys: :func:`position`) are the exception: they reach the
+kernels only as float64 differences from the camera or the scene code's anchor (clsdf/render.py), so they may
+be any finite number up to ``MAX_POSITION``; what reaches the kernels is then the scene's own extent, whose
+sizes and offsets keep ``MAX_ABS``.
 """
 
 from __future__ import annotations
@@ -25,6 +29,9 @@ from clsdf.scene_locate import Path, line_of, locate_keys
 
 MAX_ABS = 1.0e6
 MIN_POSITIVE = 1.0e-6
+# Positions: float64 spacing at 1e12 is 1.2e-4, a ten-thousandth of the 1-unit scenes placed there; a
+# position beyond 1e15 (spacing 0.125) could no longer hold a scene at the sizes MAX_ABS allows to be small.
+MAX_POSITION = 1.0e15
 
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+\Z")
 
@@ -172,32 +179,33 @@ def number(
     hi: float | None = None,
     lo_open: bool = False,
     hi_open: bool = False,
+    max_abs: float = MAX_ABS,
 ) -> float:
     """A finite int or float (never a bool or a string) within the given bounds, as a float.
 
     ``lo=0, lo_open=True`` (a size) also demands at least ``MIN_POSITIVE``; every number has magnitude at most
-    ``MAX_ABS``.
+    ``max_abs`` (``MAX_ABS``, or ``MAX_POSITION`` for positions).
     """
     rng = _range_text(lo, hi, lo_open, hi_open)
     want = f"a number {rng}".rstrip()
     # numbers.Real also admits numpy scalars from generators; bool is a Real too, so it is excluded by name
     if isinstance(v, bool) or not isinstance(v, numbers.Real):
         ctx.fail(path, f"got {describe(v)}", want)
-    if isinstance(v, numbers.Integral) and abs(int(v)) > MAX_ABS:
+    if isinstance(v, numbers.Integral) and abs(int(v)) > max_abs:
         # checked before float(), which overflows on huge TOML integers
-        ctx.fail(path, f"{show(int(v))} is too large", f"a magnitude <= {MAX_ABS:g}")
+        ctx.fail(path, f"{show(int(v))} is too large", f"a magnitude <= {max_abs:g}")
     try:
         x = float(v)
     except (OverflowError, ValueError):
-        ctx.fail(path, f"{show(v)} is too large", f"a magnitude <= {MAX_ABS:g}")
+        ctx.fail(path, f"{show(v)} is too large", f"a magnitude <= {max_abs:g}")
     if not math.isfinite(x):
         ctx.fail(path, f"{show(x)} is not a finite number", f"a finite number {rng}".rstrip())
     if (lo is not None and (x <= lo if lo_open else x < lo)) or (
         hi is not None and (x >= hi if hi_open else x > hi)
     ):
         ctx.fail(path, f"{show(v)} is out of range", want)
-    if abs(x) > MAX_ABS:
-        ctx.fail(path, f"{show(v)} is too large", f"a magnitude <= {MAX_ABS:g}")
+    if abs(x) > max_abs:
+        ctx.fail(path, f"{show(v)} is too large", f"a magnitude <= {max_abs:g}")
     if lo == 0 and lo_open and x < MIN_POSITIVE:
         ctx.fail(path, f"{show(v)} is too small", f"a number >= {MIN_POSITIVE:g}")
     return x
@@ -228,6 +236,13 @@ def vec3(ctx: Ctx, v: Any, path: Path, **bounds: Any) -> tuple[float, float, flo
     """Three finite numbers ``[x, y, z]``, each within ``bounds`` (as for :func:`number`)."""
     a = array(ctx, v, path, 3, "[x, y, z]")
     x, y, z = (number(ctx, c, path + (i,), **bounds) for i, c in enumerate(a))
+    return (x, y, z)
+
+
+def position(ctx: Ctx, v: Any, path: Path) -> tuple[float, float, float]:
+    """A point in the world: three finite numbers of magnitude at most ``MAX_POSITION`` (module docstring)."""
+    a = array(ctx, v, path, 3, "[x, y, z]")
+    x, y, z = (number(ctx, c, path + (i,), max_abs=MAX_POSITION) for i, c in enumerate(a))
     return (x, y, z)
 
 

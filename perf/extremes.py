@@ -228,8 +228,7 @@ def _psnr(a: Frame, b: Frame) -> float:
 
 def small_scene(offset: float = 0.0, s: float = 1.0, res=(48, 32), through_loader: bool = True) -> Scene:
     """A sphere, a rotated box and a floor with a light, scaled by ``s`` and translated by ``offset`` on all
-    three axes. ``through_loader=False`` translates the loaded scene's dataclasses instead (the loader's limit
-    of 1e6 on every number stops larger offsets at the door)."""
+    three axes. ``through_loader=False`` translates the loaded scene's dataclasses instead (the API's path)."""
     sh = np.full(3, offset if through_loader else 0.0)
 
     def p(v):
@@ -266,22 +265,31 @@ def translated(sc: Scene, offset: float) -> Scene:
 
 
 def case_large_coordinates(dev) -> dict:
-    """The small scene translated by 1e3, 1e5 (through the loader) and 1e7 (API; the loader refuses it)."""
+    """The small scene translated by 1e3 to 1e12 through the scene loader (positions are float64: only their
+    differences from the camera reach the kernels), and by 1e7 through the API; a position of 1e16 is refused
+    with the loader's one-line error. ``depth_moved``: the largest share of pixels whose depth moved by more
+    than 8 float64 spacings at the offset (what the placement itself rounds) plus 1e-5: silhouette pixels that
+    flip when the rounded positions move an edge by that much."""
     run = Run(dev)
     _, f0 = run.render(small_scene())
-    out, worst, ddepth = {}, float("inf"), 0.0
-    for off, loader in ((1e3, True), (1e5, True), (1e7, False)):
+    out, worst, ddepth, dspacing = {}, float("inf"), 0.0, 0.0
+    for off, loader in ((1e3, True), (1e5, True), (1e7, True), (1e9, True), (1e12, True), (1e7, False)):
         _, f = run.render(small_scene(off, through_loader=loader))
         p = _psnr(f, f0)
-        out[f"psnr_{off:.0e}"] = p
+        out[f"psnr_{off:.0e}{'' if loader else '_api'}"] = p
         worst = min(worst, p)
-        ddepth = max(ddepth, float(np.abs(f.aovs["depth"] - f0.aovs["depth"]).max()))
+        diff = np.abs(f.aovs["depth"] - f0.aovs["depth"])
+        ddepth = max(ddepth, float(diff.max()))
+        # Pixels whose depth moved by more than the rounding of the positions: silhouette pixels that flip.
+        dspacing = max(dspacing, float(np.mean(diff > 8.0 * float(np.spacing(off)) + 1e-5)))
     try:
-        small_scene(1e7)
-        out["loader_1e7"] = "accepted"
+        small_scene(1e16)
+        out["loader_1e16"] = "accepted"
     except ValueError as exc:
-        out["loader_1e7"] = str(exc)
-    return run.result(worst, "dB PSNR vs untranslated (min)", depth_abs_max=ddepth, **out)
+        out["loader_1e16"] = str(exc)
+    return run.result(
+        worst, "dB PSNR vs untranslated (min)", depth_abs_max=ddepth, depth_moved=dspacing, **out
+    )
 
 
 def scaled_settings(s: float) -> dict:

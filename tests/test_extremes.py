@@ -31,13 +31,17 @@ def _finite(r: dict) -> None:
 
 
 def test_large_coordinates(device):
-    """Translated by 1e3, 1e5 (scene file limits) and 1e7 (API): camera-relative float64 placement makes the
-    kernels see the same numbers, so the images are equal (PSNR >= 50 dB stated; measured: identical)."""
+    """Translated by 1e3 to 1e12 from a scene file and by 1e7 through the API: camera-relative float64
+    placement makes the kernels see the same numbers, so the images are equal (PSNR >= 50 dB stated); depths
+    move by what float64 rounds the positions to at that offset, but at silhouette pixels that flip (at most
+    0.5 % of pixels stated)."""
     r = ex.case_large_coordinates(device)
     _finite(r)
     assert r["error"] >= ex.PSNR_SAME
-    assert r["depth_abs_max"] <= 1e-5
-    assert "1e+06" in r["loader_1e7"]  # the loader's documented limit, as a one-line error
+    for off in ("1e+07", "1e+09", "1e+12"):
+        assert r[f"psnr_{off}"] >= ex.PSNR_SAME, (off, r[f"psnr_{off}"])
+    assert r["depth_moved"] <= 0.005, r["depth_moved"]
+    assert "1e+15" in r["loader_1e16"]  # the loader's documented position limit, as a one-line error
 
 
 def test_scale(device):

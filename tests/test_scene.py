@@ -269,7 +269,7 @@ CASES = [
     (
         "![camera]\nposition = [1e300, 0, 1]  # <-\ntarget = [0, 0, 0]",
         "camera.position[0]",
-        ["1e+300 is too large", "magnitude <= 1e+06"],
+        ["1e+300 is too large", "magnitude <= 1e+15"],  # positions: scene_check.MAX_POSITION
     ),
     ("[lights]  # <-\nposition = [0, 0, 0]", "lights", ["got a table", "an array of tables [[lights]]"]),
     (
@@ -723,3 +723,32 @@ def test_scene_is_a_frozen_value():
     with pytest.raises(dataclasses.FrozenInstanceError):
         s.camera = None  # type: ignore[misc]
     assert {s: 1}[Scene.load(DATA / "full.toml")] == 1
+
+
+@pytest.mark.parametrize("off", [1e7, 1e9, 1e12])
+def test_positions_far_from_the_origin(off):
+    """Positions (camera, target, lights, objects, animation keys) load at any magnitude up to
+    scene_check.MAX_POSITION, exactly as float64; sizes keep the float32 kernels' MAX_ABS. The images are
+    checked in tests/test_extremes.py (test_large_coordinates)."""
+    text = f"""
+[camera]
+position = [{off!r}, {off + 1.5!r}, {off + 6.0!r}]
+target = [{off!r}, {off + 0.5!r}, {off!r}]
+[[lights]]
+position = [{off + 2.0!r}, {off + 5.0!r}, {off + 4.0!r}]
+[materials.m]
+color = [0.8, 0.8, 0.8]
+[[objects]]
+material = "m"
+position = [{off - 0.8!r}, {off + 0.7!r}, {off!r}]
+shape = {{ sphere = {{ radius = 0.7 }} }}
+animation = [{{ frame = 0, position = [{off!r}, {off!r}, {off!r}] }}, {{ frame = 4, position = [{off + 1.0!r}, {off!r}, {off!r}] }}]
+"""
+    sc = Scene.loads(text, "far.toml")
+    assert sc.camera.position == (off, off + 1.5, off + 6.0)
+    assert sc.lights[0].position == (off + 2.0, off + 5.0, off + 4.0)
+    assert sc.objects[0].position == (off - 0.8, off + 0.7, off)
+    assert sc.objects[0].animation[1].get("position") == (off + 1.0, off, off)
+    big = text.replace("radius = 0.7", f"radius = {off!r}")
+    with pytest.raises(SceneError, match=r"radius: .* is too large; expected a magnitude <= 1e\+06"):
+        Scene.loads(big, "far.toml")
