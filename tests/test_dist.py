@@ -136,6 +136,7 @@ def test_plan_chunks():
     assert warmup_frames(Settings.build()) == 0
     assert warmup_frames(Settings.build(overrides=["motion_blur.enabled=1"])) == 1
     assert warmup_frames(Settings.build(overrides=["taa.enabled=1"])) >= 1
+    assert warmup_frames(Settings.build(overrides=["accel.level=world"])) >= 8
 
 
 def test_chunks_match_one_process(cluster, tmp_path):
@@ -416,3 +417,23 @@ def test_mp4_on_workers_needs_imageio(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "imageio-ffmpeg" in err and "\n" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["anim.toml"]
+
+
+def test_world_field_chunk_matches_with_default_warmup():
+    """At a world-field level with a binding budget, a chunk with the default warm-up gives the single run's
+    frames bit for bit (the budget's backlog rebuilt); with none it does not. In-process: the chunk logic
+    is clsdf.dist.sequence.chunk_frames, which each worker runs."""
+    from clsdf.dist.sequence import chunk_frames
+    from clsdf.settings import Settings
+    from hostsched.device import shared_device
+
+    dev = shared_device("pocl")
+    sc = Scene.loads(anim_scene(39, 'accel.level = "world"\nworld.budget = 3000\n' + BLUR, size=(96, 64)))
+    warm = warmup_frames(Settings.build(scene_settings=sc.settings))
+    straight = {
+        f: fr.color.copy() for f, fr in chunk_frames(Renderer(sc, device=dev), sc, 0, 23, 0, ("color",))
+    }
+    for w in (warm, 0):
+        got = dict(chunk_frames(Renderer(sc, device=dev), sc, 20 - w, 23, 0, ("color",)))
+        same = all(np.array_equal(got[f].color, straight[f]) for f in range(20, 24))
+        assert same == (w == warm), w

@@ -12,8 +12,12 @@ before it is rebuilt by rendering some of them first, without writing them (the 
   The chunk's renderer starts the jitter sequence at the phase the single run has there, so only the
   history's depth differs.
 
-A world-field level with a binding ``world.budget`` carries a backlog from frame to frame; a fresh renderer
-builds its field whole, so its frames are at least as exact (not byte-identical) there.
+- the world field (levels ``world``, ``tight``, ``hybrid``) under a binding ``world.budget`` carries a
+  backlog of cells to recompute from frame to frame, which a fresh renderer does not have (it builds its
+  field whole): ``WORLD_WARMUP`` frames. Measured on tests/test_dist.py's scene at 96x64 (a ball moving
+  every frame, motion blur on), chunk at frame 20: at the default budget one warm-up frame is bit-identical;
+  at ``world.budget = 3000`` the largest difference is 1.0 with none, 0.0103 with 1 to 4, 0 with 8. A
+  larger scene or a smaller budget drains its backlog more slowly: ``--warmup`` sets more.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ from dataclasses import dataclass
 
 TAA_WARMUP = 40
 """Warm-up frames before a TAA chunk (measured against TAA_TOLERANCE at taa.feedback = 0.1)."""
+WORLD_WARMUP = 8
+"""Warm-up frames before a chunk at a world-field level (the budget's backlog; see the module docstring)."""
 TAA_TOLERANCE = 1.0 / 255.0
 """Largest absolute difference in linear colour, any pixel and channel, allowed against a single run."""
 
@@ -42,14 +48,19 @@ class Chunk:
 
 def warmup_frames(settings) -> int:
     """Warm-up frames a chunk needs with these settings (see the module docstring)."""
+    from clsdf.accel import WORLD
+
+    w = 0
     if int(settings["taa.enabled"]):
         # History weight (1 - feedback) per frame: a deeper history for a smaller feedback.
         fb = float(settings["taa.feedback"])
         scale = math.log(0.9) / math.log(max(1e-6, 1.0 - fb)) if fb < 1.0 else 0.0
-        return max(1, math.ceil(TAA_WARMUP * scale))
-    if int(settings["motion_blur.enabled"]):
-        return 1
-    return 0
+        w = max(1, math.ceil(TAA_WARMUP * scale))
+    elif int(settings["motion_blur.enabled"]):
+        w = 1
+    if str(settings["accel.level"]) in WORLD:
+        w = max(w, WORLD_WARMUP)
+    return w
 
 
 def default_chunk(n_frames: int, n_workers: int) -> int:
