@@ -7,10 +7,11 @@ image first):
 Threshold: 35 dB is an RMS error of about 4.5/255. The same kernels on the same device reproduce the golden
 exactly (infinite PSNR; packets of 16 and of 1 agree exactly on PoCL); another device or compiler (a GPU,
 another PoCL/LLVM, contracted FMAs) moves a few silhouette pixels and step-exhaustion decisions, float noise
-that should stay well above it. Real changes fall below it (measured through the API on PoCL):
-removing one small object (the wedge, egg or cone) 26.7-29.1 dB, tetrahedral instead of central normals
-30.0 dB, halving trace.hit_epsilon 24.1 dB; raising shade.ambient by a quarter (0.2 -> 0.25) gives 35.0 dB,
-right at the line, so this test catches broken geometry and shading, not small retuning of the lighting.
+that should stay well above it. Real changes fall below it (measured through the API on PoCL against the
+golden of c40b485, with hit refinement): removing one small object (the wedge, egg or cone) 27.1-29.1 dB,
+tetrahedral instead of central normals 29.2 dB, halving trace.hit_epsilon 29.8 dB, no hit refinement
+(trace.refine=0) 21.8 dB; raising shade.ambient by a quarter (0.2 -> 0.25) gives 34.7 dB, right at the line,
+so this test catches broken geometry and shading, not small retuning of the lighting.
 """
 
 from __future__ import annotations
