@@ -16,7 +16,7 @@ from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
 from hostsched.stages.ao import AOParams, directions
-from hostsched.stages.common import f4, grid2d, tile_of
+from hostsched.stages.common import f4, grid2d, local_for, tile_of
 from hostsched.stages.shade import ShadeParams
 from hostsched.stages.shadow import ShadowParams
 from hostsched.stages.thickness import ThicknessParams
@@ -45,7 +45,7 @@ class Naive:
         self.program = build(context, "naive", features.options(), generated)
         self.kernel = CACHE.kernel(self.program, "naive")
         self.tile = tile_of(features.pw)
-        self.local = (4, 4) if features.pw > 1 else (8, 8)
+        self.local = local_for(context, features.pw)
         self._dirs: dict[tuple[int, float], cl.Buffer] = {}
 
     def _dir_buffer(self, n: int, angle: float) -> cl.Buffer:

@@ -14,7 +14,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, tile_of
+from hostsched.stages.common import f4, grid2d, local_for, tile_of
 from hostsched.stages.light_cull import cells, cull_options
 
 READS = ("depth", "normal", "id", "shadow_lists")
@@ -51,7 +51,7 @@ class Shadow:
         self.program = build(context, "shadow", features.options() + cull_options(), generated)
         self.kernel = CACHE.kernel(self.program, "shadow")
         self.tile = tile_of(features.pw)
-        self.local = (4, 4) if features.pw > 1 else (8, 8)
+        self.local = local_for(context, features.pw)
 
     def enqueue(
         self,

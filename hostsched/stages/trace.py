@@ -11,7 +11,7 @@ from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
 
-from .common import f4, grid2d, pad, tile_of
+from .common import f4, grid2d, local_for, pad, tile_of
 
 READS = ("scene",)
 WRITES = ("depth", "normal", "id", "steps")
@@ -63,7 +63,7 @@ class Trace:
         self.program = build(context, "trace", features.options(), generated)
         self.kernel = CACHE.kernel(self.program, "trace")
         self.tile = tile_of(features.pw)
-        self.local = (4, 4) if features.pw > 1 else (8, 8)
+        self.local = local_for(context, features.pw)
         self.start_tile = int(start_tile)
         self._start: tuple[tuple[int, int], cl.Buffer] | None = None
         self._dummy = cl.Buffer(context, cl.mem_flags.READ_ONLY, 4)

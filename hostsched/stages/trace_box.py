@@ -29,7 +29,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, pad, tile_of
+from hostsched.stages.common import f4, grid2d, local_for, pad, tile_of
 from hostsched.stages.tile_cull import TILE, tiles_of
 from hostsched.stages.trace import Trace, TraceParams
 
@@ -204,7 +204,7 @@ class TraceBox:
         # start_tile, after the start pass over the whole scene (a start free of every object is free of these).
         self.env_trace = Trace(context, features.with_(tile_cull=1, world_field=0), generated, start_tile)
         self.tile = tile_of(features.pw)
-        self.local2 = (4, 4) if features.pw > 1 else (8, 8)
+        self.local2 = local_for(context, features.pw)
         # One work-group per 8x8 tile of an item: its packets share the object and the keys' cache lines.
         self.per_item = (TILE // self.tile[0]) * (TILE // self.tile[1])
         self._size: tuple[int, int] | None = None
