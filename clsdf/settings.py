@@ -91,6 +91,15 @@ SPEC: dict[str, Knob] = {
         doc="mesh unions skip the fields whose box bound cannot beat the running minimum; level: off at "
         "naive and deferred (the talk's union samples every field at every step), on above",
     ),
+    "accel.instancing": Knob(
+        int,
+        1,
+        0,
+        1,
+        "analytic objects of equal shapes share one function over an instance table (build time follows the "
+        "distinct shapes; bit-identical to 0, each object its own code)",
+        lossy=False,
+    ),
     "world.resolution": Knob(
         int, 64, 2, 1024, "world field: cells along the scene bounds' longest side", lossy=False
     ),
