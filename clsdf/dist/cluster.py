@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 
@@ -122,6 +123,7 @@ def open_client(
     workers: int | None = None,
     scheduler: str | None = None,
     device: str | None = None,
+    announce: bool = True,
 ) -> Iterator:
     """A connected :class:`distributed.Client` whose workers own a device each.
 
@@ -130,6 +132,7 @@ def open_client(
     workers : start a local cluster of this many worker processes on 127.0.0.1 (one thread each)
     scheduler : connect to this scheduler (``tcp://HOST:PORT``) instead
     device : device spec for every worker (see :func:`_pick_device`)
+    announce : print the dashboard's address to stderr (when the scheduler serves one)
 
     Raises
     ------
@@ -170,6 +173,9 @@ def open_client(
         client = Client(cluster, set_as_default=False)
     try:
         client.register_plugin(DevicePlugin(device), name=PLUGIN)
+        link = dashboard_link(client)
+        if link and announce:
+            print(f"dask dashboard: {link}", file=sys.stderr, flush=True)
         yield client
     finally:
         client.close()

@@ -244,7 +244,7 @@ def cli_sequence(args, scene, settings, frames: range, out: Path, aovs: tuple[st
     from distributed.scheduler import KilledWorker
 
     from clsdf.atomic import write_bytes
-    from clsdf.dist.cluster import dashboard_link, open_client
+    from clsdf.dist.cluster import open_client
     from clsdf.sequence import frame_path
 
     mp4 = out.suffix.lower() == ".mp4"
@@ -273,9 +273,6 @@ def cli_sequence(args, scene, settings, frames: range, out: Path, aovs: tuple[st
     )
     try:
         with open_client(args.workers, args.scheduler, args.device) as client:
-            link = dashboard_link(client)
-            if link:
-                print(f"dask dashboard: {link}", file=sys.stderr)
             summary = run_sequence(client, job, frames, args.chunk, args.warmup)
     except KilledWorker as exc:
         print(
