@@ -1,10 +1,14 @@
 """Choosing the OpenCL device, without ever prompting.
 
 Order: an explicit spec (``--device``), then ``CLSDF_DEVICE``, then PyOpenCL's ``PYOPENCL_CTX``, then the
-first GPU of any platform (not the Oclgrind simulator, which calls itself a GPU), then Intel's OpenCL CPU
-runtime where it is installed (``clsdf[intel]``; on the 2-core AVX2 EPYC it rendered the room in 0.67x
-PoCL's time, perf/README.md "CPUs and implementations"), then PoCL (the embedded default from
-``pocl-binary-distribution`` that every install has), then any CPU device.
+first GPU of any platform (not the Oclgrind simulator, which calls itself a GPU), then PoCL (the embedded
+default from ``pocl-binary-distribution`` that every install has), then any other CPU device (Intel's OpenCL
+CPU runtime among them), then whatever there is.
+
+Intel's runtime (``clsdf[intel]``) is chosen by name only (``--device intel``): measured side by side on the
+2-core AVX2 EPYC (perf/README.md, "CPUs and implementations"), it was no faster than PoCL at the default
+level (culled: 0.99-1.04x PoCL's time on the family(20) room at 640x360; 2x slower at 160x90), faster only
+at the world-field levels (0.72-0.85x), and loading it costs every process about 125 MB and 30 ms.
 
 Intel's runtime is found without an ICD file written by hand (:func:`register_optional_icds`).
 
@@ -386,10 +390,9 @@ def select_device(spec: str | None = None) -> cl.Device:
     for _pi, _di, plat, dev in entries:
         if dev.type & cl.device_type.GPU and not _is_simulator(plat):
             return dev
-    for pref in ("intel(r) opencl", "portable computing language"):
-        for _pi, _di, plat, dev in entries:
-            if plat.name.strip().lower() == pref and dev.type & cl.device_type.CPU:
-                return dev
+    for _pi, _di, plat, dev in entries:
+        if "portable computing language" in plat.name.lower():
+            return dev
     for _pi, _di, plat, dev in entries:
         if dev.type & cl.device_type.CPU and not _is_simulator(plat):
             return dev

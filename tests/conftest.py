@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("PYOPENCL_NO_CACHE", "1")
-# The suite runs on PoCL, which every install has; the automatic choice would take Intel's runtime where
-# it is installed. tests/test_cross_impl.py runs the other implementations; CLSDF_DEVICE picks another.
+# The suite runs on PoCL, which every install has (also where a GPU would be the automatic choice);
+# tests/test_cross_impl.py runs the other implementations; CLSDF_DEVICE picks another for the whole suite.
 os.environ.setdefault("CLSDF_DEVICE", "pocl")
 # Oclgrind reads its checks from the environment when its platform loads (they cost nothing on other
 # devices). Invalid accesses are always checked; data races on request. The uninitialized-value plugin of

@@ -24,10 +24,11 @@ def quick_start() -> list[str]:
 
 
 def ci_command() -> list[str]:
-    """The last command line of .ci/run (after comments, set and cd)."""
+    """The test command of .ci/run: its one line that runs pytest (it also installs, and gates the gallery)."""
     lines = [ln.strip() for ln in (REPO / ".ci" / "run").read_text().splitlines()]
-    cmds = [ln for ln in lines if ln and not ln.startswith("#") and not ln.startswith(("set ", "cd "))]
-    return shlex.split(cmds[-1])
+    cmds = [ln for ln in lines if ln and not ln.startswith("#") and "pytest" in ln.split()[:3]]
+    assert len(cmds) == 1, cmds
+    return shlex.split(cmds[0])
 
 
 def test_exactly_two_commands():
