@@ -1,10 +1,10 @@
 """Hit refinement (issue 15): its cost and its accuracy, same run, interleaved.
 
-    ./run python -m perf.refine [SCENE] [--size 320x180] [--rounds 9] [--refine 0 3] [--packet 0 1]
-                                [--set key=value ...] [--json PATH] [--no-error]
+    ./run python -m perf.refine [SCENE] [--size 320x180] [--rounds 9] [--refine 0 4] [--packet 0 1]
+                                [--preset P ...] [--set key=value ...] [--json PATH] [--no-error]
 
-For each packet form (``trace.packet``: 0 the device's, 1 the GPU form) and each ``trace.refine`` value, one
-renderer; frames are rendered in interleaved rounds (the order rotates every round) and the medians of the
+For each packet form (``trace.packet``: 0 the device's, 1 the GPU form), preset (``--preset``: none by
+default, the defaults) and ``trace.refine`` value, one renderer; frames are rendered in interleaved rounds (the order rotates every round) and the medians of the
 trace stage and of the whole frame are printed with their ratio to the first refine value's, with the depth
 error against the exact G-buffer (clsdf/reference.py) in pixel footprints (p50, p99, over pixels where both
 hit) and the share of pixels whose hit/miss differs. The JSON goes to ``perf/results/refine.json``.
@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("scene", nargs="?", default=str(REPO / "scenes" / "room.toml"))
     ap.add_argument("--size", default="320x180")
     ap.add_argument("--rounds", type=int, default=9)
-    ap.add_argument("--refine", nargs="+", default=["0", "3"], help="trace.refine values ('none': unset)")
+    ap.add_argument("--refine", nargs="+", default=["0", "4"], help="trace.refine values ('none': unset)")
+    ap.add_argument("--preset", nargs="+", default=[None], help="presets (default: none, the defaults)")
     ap.add_argument("--packet", nargs="+", type=int, default=[0, 1], help="trace.packet values")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="more settings, key=value")
     ap.add_argument("--json", default=str(RESULTS / "refine.json"))
@@ -59,12 +60,14 @@ def main(argv: list[str] | None = None) -> int:
     sc = Scene.load(a.scene)
     variants: list[tuple[str, Renderer]] = []
     for pk in a.packet:
-        for rf in a.refine:
-            sets = [f"trace.packet={pk}", *a.sets] + ([] if rf == "none" else [f"trace.refine={rf}"])
-            st = Settings.build(scene_settings=sc.settings, overrides=sets)
-            r = Renderer(sc, device=None, settings=st, width=w, height=h)
-            r.render()  # warm-up: builds, fields, first-frame work
-            variants.append((f"packet={pk} refine={rf}", r))
+        for pr in a.preset:
+            for rf in a.refine:
+                sets = [f"trace.packet={pk}", *a.sets] + ([] if rf == "none" else [f"trace.refine={rf}"])
+                st = Settings.build(preset=pr, scene_settings=sc.settings, overrides=sets)
+                r = Renderer(sc, device=None, settings=st, width=w, height=h)
+                r.render()  # warm-up: builds, fields, first-frame work
+                label = f"packet={pk} " + (f"preset={pr} " if pr else "") + f"refine={rf}"
+                variants.append((label, r))
     times: dict[str, dict[str, list[float]]] = {n: {"trace": [], "frame": []} for n, _ in variants}
     for k in range(a.rounds):
         order = variants[k % len(variants) :] + variants[: k % len(variants)]
@@ -96,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             else ""
         )
         print(
-            f"{name:22s} trace {med['trace']:7.2f} ms ({row['trace_ratio']:.3f}x)"
+            f"{name:36s} trace {med['trace']:7.2f} ms ({row['trace_ratio']:.3f}x)"
             f"  frame {med['frame']:7.2f} ms ({row['frame_ratio']:.3f}x){extra}"
         )
     dev = variants[0][1].device

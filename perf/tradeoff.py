@@ -45,6 +45,7 @@ RESULTS = ROOT / "perf" / "results"
 SWEEPS: dict[str, list] = {
     "trace.max_steps": [32, 64, 128, 250, 500],
     "trace.hit_epsilon": [0.1, 0.25, 0.5, 1.0, 2.0],
+    "trace.refine": [0, 1, 2, 4, 6],
     "trace.relax": [1.0, 1.2, 1.4, 1.6],
     "shadow.divisor": [1, 2, 4],
     "shadow.max_steps": [16, 32, 64, 128],
@@ -75,6 +76,10 @@ CANDIDATES: dict[str, dict[str, object]] = {
     },
     "balanced+eps0.1+bilinear": {"trace.hit_epsilon": 0.1, "upsample.method": "bilinear"},
     "fast+eps0.25": {**PRESETS["fast"], "trace.hit_epsilon": 0.25},
+    # Hit refinement (issue 15): fast with less of it, balanced without it.
+    "fast+refine0": {**PRESETS["fast"], "trace.refine": 0},
+    "fast+refine2": {**PRESETS["fast"], "trace.refine": 2},
+    "balanced+refine0": {"trace.refine": 0},
 }
 QUICK: dict[str, list] = {k: [v[0], v[-1]] for k, v in SWEEPS.items()}
 FIELD_SCALES = (0.5, 1.0, 1.5)
