@@ -7,6 +7,7 @@ PoCL's CPU device limited to one compute unit; frames are tiny. Every wait is bo
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -150,8 +151,10 @@ def test_chunks_match_one_process(cluster, tmp_path):
 
     for warm, name in ((None, "dist"), (0, "cold")):
         (tmp_path / name).mkdir()
-        s = run_sequence(cluster, _job(scene_file, tmp_path / name / "f_##.exr"), frames, 3, warm, False)
+        bar = io.StringIO()
+        s = run_sequence(cluster, _job(scene_file, tmp_path / name / "f_##.exr"), frames, 3, warm, bar)
         assert s["chunks"] == 4 and s["written"] == 10
+        assert "10/10" in bar.getvalue().splitlines()[-1].split("\r")[-1]  # one bar, every frame counted
     assert s["warmup"] == 0
     assert all(np.array_equal(img("dist", f), img("one", f)) for f in frames)
     # Without the warm-up the first frame of each later chunk has no velocity, so no blur: it differs.

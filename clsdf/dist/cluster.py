@@ -40,6 +40,12 @@ class WorkerState:
     scenes: dict = field(default_factory=dict)
     fields: dict = field(default_factory=dict)
     renderers: dict = field(default_factory=dict)
+    worker: object = None
+
+    def log_event(self, topic: str, msg) -> None:
+        """Send ``msg`` on a Dask event topic (the driver's progress bar subscribes to it)."""
+        if self.worker is not None:
+            self.worker.log_event(topic, msg)
 
 
 def _pick_device(spec: str | None, index: int):
@@ -87,7 +93,7 @@ class DevicePlugin(WorkerPlugin):
             "device": f"{p.name} ({p.platform})",
             "compute_units": int(dev.device.max_compute_units),
         }
-        self.state = WorkerState(dev, info)
+        self.state = WorkerState(dev, info, worker=worker)
 
     def teardown(self, worker) -> None:
         self.state = None

@@ -12,6 +12,7 @@ end and the folder removed; an interrupted job resumes from the frames there.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -36,6 +37,7 @@ class SequenceJob:
     pattern: str
     aovs: tuple[str, ...]
     first: int
+    topic: str | None = None  # Dask event topic a worker reports each written frame on (the progress bar)
 
 
 def _scene(state, job: SequenceJob):
@@ -91,6 +93,8 @@ def render_chunk(job: SequenceJob, chunk: Chunk) -> dict:
             if not path.exists():
                 write_image(path, fr.color, {k: fr.aovs[k] for k in job.aovs})
                 written.append(f)
+                if job.topic is not None:
+                    state.log_event(job.topic, f)
         frame_ms.append(1e3 * (time.perf_counter() - t))
         t = time.perf_counter()
         for k, v in fr.timings.items():
@@ -165,6 +169,7 @@ def run_sequence(
     plan = plan_chunks(frames, done, chunk, warm)
     t0 = time.perf_counter()
     tag = uuid.uuid4().hex[:8]
+    job = dataclasses.replace(job, topic=f"clsdf-frames-{tag}")
     res = task_resources(client)
     futures = {
         client.submit(render_chunk, job, c, key=f"clsdf-chunk-{tag}-{c.first}", resources=res, pure=False): c
@@ -172,7 +177,10 @@ def run_sequence(
     }
     per_worker: dict[str, dict] = {}
     written = 0
-    bar = progress_bar(sum(c.last - c.first + 1 for c in plan), "frames", "frame", progress)
+    # The bar counts frames written, as the workers report them: a re-run chunk skips what is on disk, so
+    # nothing counts twice.
+    bar = progress_bar(sum(not d for d in done), "frames", "frame", progress)
+    client.subscribe_topic(job.topic, lambda event: bar.update(1))
     try:
         for fut in as_completed(list(futures), loop=client.loop):
             out = fut.result()
@@ -187,9 +195,9 @@ def run_sequence(
             w["frame_ms"].extend(out["frame_ms"])
             for k, v in out["stage_ms"].items():
                 w["stage_ms"][k] = w["stage_ms"].get(k, 0.0) + v
-            c = futures[fut]
-            bar.update(c.last - c.first + 1)
     finally:
+        client.unsubscribe_topic(job.topic)
+        bar.update(max(0, bar.total - bar.n))  # events still in flight when the last chunk returned
         bar.close()
         for fut in futures:
             fut.release()
