@@ -6,8 +6,9 @@ and compares. Where an implementation is absent its tests skip, saying how to in
 
 Tolerance (measured on the 2-core AMD EPYC, AVX2, PoCL 3.0 against Intel 2026.2, 64x36, every level):
 the G-buffer (depth, packed normal, ID, step count) and the effect AOVs (shadow, AO, thickness, velocity)
-are bit-identical, so they are compared for equality; colour differs by at most 6.0e-8 (float
-reassociation in shading), so it is held to 1e-6.
+are bit-identical, so they are compared for equality (the step count only off the per-box levels, where it
+depends on the order boxes run in, run to run); colour differs by at most 6.0e-8 (float reassociation in
+shading), so it is held to 1e-6, and 1e-5 after three TAA frames (1.7e-6 measured).
 
 The random scene caught a miscompile: Intel's compiler gave sky pixels next to hits alpha 1 (18 of 318 at
 29x19) while PoCL gave 0; shade.cl and naive.cl now write alpha once, converted from the hit flag.
@@ -74,8 +75,11 @@ def _render(dev, scene: str, level: str, w: int, h: int, extra: dict | None = No
     return f
 
 
-def _compare(a, b) -> None:
-    for k in ("depth", "normal", "id", "steps"):
+def _compare(a, b, level: str = "", color_tol: float = COLOR_TOL) -> None:
+    # At the per-box levels a box stops early where the best key so far beats it, so the step count depends
+    # on the order the boxes run in: run to run on PoCL alone 3-29 of 2,304 pixels differ (300 objects).
+    gbuf = ("depth", "normal", "id") if level in ("perbox", "hybrid") else ("depth", "normal", "id", "steps")
+    for k in gbuf:
         if k in a.raw:
             assert np.array_equal(a.raw[k], b.raw[k]), (
                 f"G-buffer {k}: {int(np.sum(a.raw[k] != b.raw[k]))} px differ"
@@ -86,7 +90,7 @@ def _compare(a, b) -> None:
                 f"{k}: max |diff| {np.max(np.abs(a.aovs[k] - b.aovs[k]))}"
             )
     d = float(np.max(np.abs(a.color - b.color)))
-    assert d <= COLOR_TOL, f"colour differs by {d:.3g} (tolerance {COLOR_TOL})"
+    assert d <= color_tol, f"colour differs by {d:.3g} (tolerance {color_tol})"
     assert np.any(a.aovs["depth"] > 0), "nothing was hit: the comparison would prove nothing"
 
 
@@ -116,7 +120,7 @@ def test_intel_matches_pocl(scene, level, packet):
     pocl = hd.shared_device("pocl", packet=intel.profile.packet)  # the same kernel form on both
     a = _render(pocl, scene, level, 64, 36)
     b = _render(intel, scene, level, 64, 36)
-    _compare(a, b)
+    _compare(a, b, level)
 
 
 @pytest.mark.parametrize("packet", [0, 1])
@@ -124,7 +128,9 @@ def test_intel_motion_taa_and_blur_match_pocl(packet):
     intel = _device_or_skip("intel", packet or None)
     pocl = hd.shared_device("pocl", packet=intel.profile.packet)
     extra = {"taa.enabled": 1, "motion_blur.enabled": 1}
-    _compare(*(_render(d, "room", "tight", 64, 36, extra, motion=True) for d in (pocl, intel)))
+    # TAA blends three frames' reassociation differences: 1.7e-6 measured, held to 1e-5.
+    frames = (_render(d, "room", "tight", 64, 36, extra, motion=True) for d in (pocl, intel))
+    _compare(*frames, "tight", color_tol=1e-5)
 
 
 def test_intel_bake_matches_pocl():
@@ -153,4 +159,4 @@ OCLGRIND = [("room", lvl, p) for lvl in ("naive", "deferred", "tight", "perbox")
 def test_oclgrind_matches_pocl(scene, level, packet):
     sim = _device_or_skip("oclgrind", packet)
     pocl = hd.shared_device("pocl", packet=packet)
-    _compare(_render(pocl, scene, level, 8, 5), _render(sim, scene, level, 8, 5))
+    _compare(_render(pocl, scene, level, 8, 5), _render(sim, scene, level, 8, 5), level)
