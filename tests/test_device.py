@@ -242,26 +242,18 @@ def test_intel_runtime_found_without_an_icd_file():
     if lib is None:
         pytest.skip("Intel's OpenCL runtime is not installed (pip install 'clsdf[intel]')")
     env = {k: v for k, v in os.environ.items() if k not in ("OCL_ICD_FILENAMES", "OCL_ICD_VENDORS")}
-    r = subprocess.run(
-        [sys.executable, "-m", "clsdf.cli", "devices", "--device", "intel"],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+
+    def devices_intel(**extra):
+        cmd = [sys.executable, "-m", "clsdf.cli", "devices", "--device", "intel"]
+        return subprocess.run(
+            cmd, cwd=REPO, env={**env, **extra}, capture_output=True, text=True, timeout=120
+        )
+
+    r = devices_intel()
     assert r.returncode == 0 and r.stderr == "", r.stderr
     (mark,) = _marked(r.stdout)
     assert "Intel(R) OpenCL" in mark
-    env["CLSDF_ICD_AUTO"] = "0"
-    r = subprocess.run(
-        [sys.executable, "-m", "clsdf.cli", "devices", "--device", "intel"],
-        cwd=REPO,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    r = devices_intel(CLSDF_ICD_AUTO="0")
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.count("\n") == 1 and "no Intel OpenCL device" in r.stderr and "CLSDF_ICD_AUTO" in r.stderr
 
