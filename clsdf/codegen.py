@@ -22,8 +22,9 @@ The generated header defines, over the packet types of ``platform.h``:
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -41,8 +42,16 @@ def fnum(x: float) -> str:
 
 
 def rotation_matrix(deg_xyz) -> np.ndarray:
-    """``world_from_local`` rotation, applied X then Y then Z (``Rz @ Ry @ Rx``), float64."""
-    ax, ay, az = (math.radians(float(a)) for a in deg_xyz)
+    """``world_from_local`` rotation, applied X then Y then Z (``Rz @ Ry @ Rx``), float64 (a new array)."""
+    return _rotation(tuple(float(a) for a in deg_xyz)).copy()
+
+
+# Scenes of many objects ask for the same few rotations (and bounds) every frame, from several host tables:
+# a cache keeps their host time from growing with the object count (20,000 objects: 4.6 s of the first
+# frame before, perf/instancing.py). Both functions are pure; callers get copies.
+@functools.lru_cache(maxsize=1 << 16)
+def _rotation(deg_xyz: tuple[float, float, float]) -> np.ndarray:
+    ax, ay, az = (math.radians(a) for a in deg_xyz)
     cx, sx, cy, sy, cz, sz = (
         math.cos(ax),
         math.sin(ax),
@@ -218,50 +227,246 @@ def dynamic_table(scene: Scene, cam: np.ndarray, dynamic: tuple[int, ...]) -> np
     return t.reshape(-1, 4)
 
 
+# Analytic instancing. Objects whose shape code is equal (the same tree and sizes; pose and material may
+# differ) share one ``grp_<g>(V3 p, r)`` function, evaluated in a loop over the group's instance records in
+# the transform table, so that the code (and the build time) follows the distinct shapes, not the objects.
+# The table (float4 rows; :func:`transform_table`):
+#   [0, 4 max(D, 1))      the D unique moving objects' poses (dynamic_table's layout, by slot);
+#   DIR + g, g < G        group g: (first instance, instance count) as int bits in .x, .y;
+#   DIR + G               (first instance row, first row of the object map) as int bits in .x, .y;
+#   instance rows         4 per instance, grouped by g, ascending object ID within a group;
+#   object map            one int per object ID: (g << 16) | instance, or -1 for an object not instanced.
+# DIR and G are the only layout numbers in the code: adding objects of known shapes changes the table, not
+# the code, so the build is reused. An instance record mirrors the literal code of a unique object
+# (``_Emitter._local`` and the scale after the shape) operation for operation, with flags for the steps that
+# the literal code leaves out, so an instanced object's distance is bit-identical to the literal one:
+#   row 0-2: R^T (row-major) with -t in .w;  row 3: (1/s, s, object ID, flags) with ID and flags as int bits;
+#   flags: 1 translate, 2 rotate, 4 scale.
+_F_T, _F_R, _F_S = 1, 2, 4
+
+
 @dataclass(frozen=True)
 class GeneratedScene:
     header: str  # the text of scene.h
     analytic: tuple[int, ...]  # object indices that are analytic
-    dynamic: tuple[int, ...] = ()  # analytic objects whose pose is read from the transform table, by slot
+    dynamic: tuple[int, ...] = ()  # unique analytic objects whose pose is read from the table, by slot
+    groups: tuple[tuple[int, ...], ...] = ()  # instanced objects, per shape group, ascending IDs
+    n_objects: int = 0  # objects in the scene (the object map's length)
+
+    @functools.cached_property
+    def unique(self) -> tuple[int, ...]:
+        """Analytic objects with code of their own (``obj_<i>``)."""
+        return tuple(i for i in self.analytic if i not in self.instanced_set)
+
+    @functools.cached_property
+    def instanced_set(self) -> frozenset[int]:
+        """:attr:`instanced` as a set (``set_transform`` asks it once per move)."""
+        return frozenset(self.instanced)
+
+    @functools.cached_property
+    def instanced(self) -> tuple[int, ...]:
+        """Analytic objects evaluated through the instance table, ascending."""
+        return tuple(sorted(i for g in self.groups for i in g))
+
+    @property
+    def functions(self) -> int:
+        """Distance functions in the code: one per unique object and one per group (the build's size)."""
+        return len(self.unique) + len(self.groups)
+
+    @property
+    def table_dir(self) -> int:
+        """First row of the group directory in the transform table."""
+        return 4 * max(len(self.dynamic), 1)
 
 
-def generate(scene: Scene, cam: np.ndarray | None = None, dynamic: tuple[int, ...] = ()) -> GeneratedScene:
-    """Generate ``scene.h`` for the analytic objects of ``scene``; ``cam`` is the origin of the literals (the anchor)."""
-    cam = np.asarray(scene.camera.position if cam is None else cam, np.float64)
-    dynamic = tuple(int(i) for i in dynamic if scene.objects[int(i)].shape is not None)
+def shape_key(obj: Object) -> str:
+    """The code of an object's shape in its own frame: objects with equal keys share one function."""
+    e = _Emitter()
+    d = e.shape(obj.shape, "p")
+    return "\n".join(e.lines) + f"\nreturn {d};"
+
+
+def _group_function(g: int, obj: Object) -> str:
+    """``VF grp_<g>(V3 p, __global const float4 *r)``: the shape of group ``g`` posed by instance record ``r``."""
+    e = _Emitter()
+    d = e.shape(obj.shape, "q")
+    body = "\n    ".join(e.lines)
+    return (
+        f"inline VF grp_{g}(V3 p, __global const float4 *r) {{\n"
+        "    const float4 ra = r[0], rb = r[1], rc = r[2], rs = r[3];\n"
+        "    const int fl = as_int(rs.w);\n"
+        "    V3 q = p;\n"
+        f"    if (fl & {_F_T}) q = v3_addf(q, ra.w, rb.w, rc.w);\n"
+        f"    if (fl & {_F_R}) q = v3_mat(q, ra.x, ra.y, ra.z, rb.x, rb.y, rb.z, rc.x, rc.y, rc.z);\n"
+        f"    if (fl & {_F_S}) q = v3_scalef(q, rs.x);\n"
+        f"    {body}\n"
+        f"    return (fl & {_F_S}) ? {d} * rs.y : {d};\n"
+        "}\n"
+    )
+
+
+def generate(
+    scene: Scene, cam: np.ndarray | None = None, dynamic: tuple[int, ...] = (), instancing: bool = True
+) -> GeneratedScene:
+    """Generate ``scene.h`` for the analytic objects of ``scene``; ``cam`` is the origin of the literals (the anchor).
+
+    With ``instancing``, analytic objects whose shape code is equal (two or more) are one function evaluated
+    over their records in the transform table (they move by a table write; ``dynamic`` need not name them);
+    the others, and all of them without it, are emitted as ``obj_<i>``. Both give bit-identical distances.
+    """
+    cam = np.asarray(scene.camera.position, np.float64) if cam is None else np.asarray(cam, np.float64)
+    analytic = [i for i, o in enumerate(scene.objects) if o.shape is not None]
+    groups: list[tuple[int, ...]] = []
+    if instancing:
+        by_key: dict[str, list[int]] = {}
+        for i in analytic:
+            by_key.setdefault(shape_key(scene.objects[i]), []).append(i)
+        groups = [tuple(v) for v in by_key.values() if len(v) >= 2]
+    inst = {i for g in groups for i in g}
+    dynamic = tuple(int(i) for i in dynamic if scene.objects[int(i)].shape is not None and int(i) not in inst)
     slots = {i: k for k, i in enumerate(dynamic)}
+    gen = GeneratedScene("", tuple(analytic), dynamic, tuple(groups), len(scene.objects))
     parts = ["/* scene.h: generated by clsdf.codegen for one scene; do not edit. */"]
-    analytic = []
-    for i, obj in enumerate(scene.objects):
-        if obj.shape is not None:
-            parts.append(object_function(i, obj, cam, slots.get(i)))
-            analytic.append(i)
-    uid = [
+    for i in gen.unique:
+        parts.append(object_function(i, scene.objects[i], cam, slots.get(i)))
+    for g, members in enumerate(groups):
+        parts.append(_group_function(g, scene.objects[members[0]]))
+    parts.append(_union_function(gen))
+    parts.append(_listed_function(gen))
+    parts.append(_masked_function(gen))
+    return replace(gen, header="\n".join(parts) + "\n")
+
+
+# The nearest object, ties to the lowest ID whatever the order of evaluation (groups, then unique objects):
+# the same (distance, ID) as a walk in ascending ID with a strict "closer", as before instancing.
+_CLOSER = "VI closer = (di < d) | ((di == d) & (VI_({oid}) < best));"
+
+
+def _group_loop(g: int, dirrow: int, inner: list[str]) -> list[str]:
+    """A loop over group ``g``'s records: ``r`` the record, ``oid`` its object ID, ``di`` its distance."""
+    return [
+        "    {",
+        f"        const float4 gd = xf[{dirrow + g}];",
+        "        __global const float4 *r = xf + as_int(gd.z) + 4 * as_int(gd.x);",
+        "        const int n = as_int(gd.y);",
+        "        for (int k = 0; k < n; ++k, r += 4) {",
+        "            const int oid = as_int(r[3].z);",
+        *inner,
+        "        }",
+        "    }",
+    ]
+
+
+def _union_function(gen: GeneratedScene) -> str:
+    """``scene_analytic_id``: the union over every analytic object and the nearest one's ID."""
+    lines = [
         "inline VF scene_analytic_id(V3 p, VI *id, __global const float4 *xf) {",
         "    VF d = VF_(MAXFLOAT);",
         "    VI best = VI_(ID_NONE);",
     ]
-    for i in analytic:
-        uid += [
+    closer = _CLOSER.format(oid="oid")
+    for g in range(len(gen.groups)):
+        lines += _group_loop(
+            g,
+            gen.table_dir,
+            [
+                f"            VF di = grp_{g}(p, r);",
+                f"            {closer}",
+                "            d = select(d, di, closer);",
+                "            best = select(best, VI_(oid), closer);",
+            ],
+        )
+    for i in gen.unique:
+        lines += [
             "    {",
             f"        VF di = obj_{i}(p, xf);",
-            "        VI closer = di < d;",
+            f"        {_CLOSER.format(oid=i)}",
             "        d = select(d, di, closer);",
             f"        best = select(best, VI_({i}), closer);",
             "    }",
         ]
-    uid += ["    *id = best;", "    return d;", "}"]
-    parts.append("\n".join(uid))
-    parts.append(_listed_function(analytic))
-    return GeneratedScene("\n".join(parts) + "\n", tuple(analytic), dynamic)
+    lines += ["    *id = best;", "    return d;", "}"]
+    return "\n".join(lines)
 
 
-def _listed_function(analytic: list[int]) -> str:
-    """``scene_analytic_obj``: a switch on the object ID with each ``obj_<i>`` called once (one call site)."""
-    lines = ["inline VF scene_analytic_obj(V3 p, int oid, __global const float4 *xf) {", "    switch (oid) {"]
-    lines += [f"    case {i}: return obj_{i}(p, xf);" for i in analytic]
+def _listed_function(gen: GeneratedScene) -> str:
+    """``scene_analytic_obj``: one object by ID. Instanced objects go through the object map to their group's
+    function and record; the others through a switch with each ``obj_<i>`` called once (one call site)."""
+    lines = ["inline VF scene_analytic_obj(V3 p, int oid, __global const float4 *xf) {"]
+    if gen.groups:
+        t = gen.table_dir + len(gen.groups)
+        lines += [
+            f"    const int4 lay = as_int4(xf[{t}]);",
+            "    const int m = ((__global const int *)(xf + lay.y))[oid];",
+            "    if (m >= 0) {",
+            "        __global const float4 *r = xf + lay.x + 4 * (m & 0xFFFF);",
+            "        switch (m >> 16) {",
+        ]
+        lines += [f"        case {g}: return grp_{g}(p, r);" for g in range(len(gen.groups))]
+        lines += ["        default: return VF_(MAXFLOAT);", "        }", "    }"]
+    lines.append("    switch (oid) {")
+    lines += [f"    case {i}: return obj_{i}(p, xf);" for i in gen.unique]
     lines += ["    default: return VF_(MAXFLOAT);", "    }", "}"]
     return "\n".join(lines)
+
+
+def _masked_function(gen: GeneratedScene) -> str:
+    """``scene_analytic_masked``: ``d`` lowered by the instanced objects whose bit is set in ``m`` (the
+    light-cull masks of hostsched/stages/light_cull.py; the unique objects are emitted there)."""
+    lines = ["inline VF scene_analytic_masked(V3 p, const uint *m, VF d, __global const float4 *xf) {"]
+    for g in range(len(gen.groups)):
+        lines += _group_loop(
+            g,
+            gen.table_dir,
+            [
+                "            if (!((m[oid >> 5] >> (oid & 31)) & 1u)) continue;",
+                f"            VF di = grp_{g}(p, r);",
+                "            d = select(d, di, di < d);",
+            ],
+        )
+    lines += ["    return d;", "}"]
+    return "\n".join(lines)
+
+
+def transform_table(scene: Scene, cam: np.ndarray, gen: GeneratedScene) -> np.ndarray:
+    """The whole transform table ``obj_xf`` of ``gen`` (layout above), float32 (rows, 4), from the scene's
+    current poses; composed in float64 and rounded as the literal code rounds its numbers."""
+    head = dynamic_table(scene, cam, gen.dynamic)
+    if not gen.groups:
+        return head
+    cam = np.asarray(cam, np.float64)
+    n_groups = len(gen.groups)
+    n_inst = sum(len(g) for g in gen.groups)
+    first_inst = gen.table_dir + n_groups + 1
+    first_map = first_inst + 4 * n_inst
+    n_map = -(-max(gen.n_objects, 1) // 4)
+    t = np.zeros((first_map + n_map, 4), np.float32)
+    ti = t.view(np.int32)
+    t[: len(head)] = head
+    omap = np.full(4 * n_map, -1, np.int32)
+    order = [i for members in gen.groups for i in members]
+    objs = [scene.objects[i] for i in order]
+    pos = np.array([o.position for o in objs], np.float64).reshape(-1, 3) - cam
+    rot = [tuple(float(a) for a in o.rotation) for o in objs]
+    scale = np.array([float(o.scale) for o in objs], np.float64)
+    rec = np.zeros((n_inst, 4, 4), np.float32)
+    rec[:, :3, :3] = np.array([_rotation(r).T for r in rot])  # rounded per entry, as fnum rounds literals
+    rec[:, :3, 3] = -pos
+    rec[:, 3, 0] = 1.0 / scale
+    rec[:, 3, 1] = scale
+    flags = np.where(np.any(pos != 0.0, axis=1), _F_T, 0) | np.where(scale != 1.0, _F_S, 0)
+    flags |= np.array([_F_R if any(r) else 0 for r in rot], np.int32)
+    rec.view(np.int32)[:, 3, 2] = order
+    rec.view(np.int32)[:, 3, 3] = flags
+    t[first_inst:first_map] = rec.reshape(-1, 4)
+    k = 0
+    for g, members in enumerate(gen.groups):
+        ti[gen.table_dir + g, :3] = (k, len(members), first_inst)
+        omap[list(members)] = (g << 16) | np.arange(k, k + len(members), dtype=np.int32)
+        k += len(members)
+    ti[gen.table_dir + n_groups, :2] = (first_inst, first_map)
+    ti[first_map:] = omap.reshape(-1, 4)
+    return t
 
 
 def is_exact(node: Shape) -> bool:
@@ -373,6 +578,14 @@ def shape_bounds(node: Shape) -> tuple[np.ndarray, np.ndarray]:
 
 
 def object_bounds(obj: Object) -> tuple[np.ndarray, np.ndarray]:
-    """World-space axis-aligned bounds of an analytic object."""
-    lo, hi = shape_bounds(obj.shape)
-    return transform_box(lo, hi, obj.position, obj.rotation, obj.scale)
+    """World-space axis-aligned bounds of an analytic object (new arrays)."""
+    lo, hi = _object_bounds(obj.shape, tuple(obj.position), tuple(obj.rotation), float(obj.scale))
+    return lo.copy(), hi.copy()
+
+
+@functools.lru_cache(maxsize=1 << 17)
+def _object_bounds(
+    shape: Shape, position: tuple, rotation: tuple, scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = shape_bounds(shape)
+    return transform_box(lo, hi, position, rotation, scale)

@@ -15,6 +15,7 @@ buffers that nothing requested are neither built into the plan nor allocated.
 from __future__ import annotations
 
 import os
+import sys
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -147,6 +148,37 @@ def scene_bounds(scene: Scene, fields: dict | None = None) -> tuple[np.ndarray, 
     return np.min(los, 0), np.max(his, 0)
 
 
+def _generated_headers(gen: codegen.GeneratedScene) -> dict[str, str]:
+    """The generated headers of a scene: scene.h and the light-cull masks' scene_cull.h (its unique objects;
+    the instanced ones are the generated scene_analytic_masked)."""
+    return {"scene.h": gen.header, "scene_cull.h": cull_header(gen.unique, gen.n_objects)}
+
+
+# Distance functions (unique objects plus instance groups) above which a build is slow enough to announce, and
+# the build cost of one more function: 0.032-0.040 s on the shared 2-core EPYC with PoCL (first frame of
+# perf/instancing.py's spheres with accel.instancing = 0: 29 s at 1,000 objects and 94 s at 3,000 in issue 18,
+# 49.7 s at 1,000 against 10.5 s for 11 functions here at load 7).
+LONG_BUILD_FUNCTIONS = 200
+LONG_BUILD_SECONDS_PER_FUNCTION = 0.035
+_warned_builds: set[int] = set()
+
+
+def _warn_long_build(gen: codegen.GeneratedScene, generated: dict[str, str]) -> None:
+    """One line on stderr, once per scene code and process, before a build that will take long."""
+    n = gen.functions
+    key = hash(generated["scene.h"])
+    if n < LONG_BUILD_FUNCTIONS or key in _warned_builds:
+        return
+    _warned_builds.add(key)
+    size = sum(len(t) for t in generated.values())
+    print(
+        f"clsdf: building the scene code ({n} distinct analytic shapes, {size / 1024:.0f} KiB of OpenCL C) "
+        f"for the trace and effect kernels; expect about {n * LONG_BUILD_SECONDS_PER_FUNCTION:.0f} s",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
 class Renderer:
     """Renders one scene with one set of settings on one device; programs are built once, at construction.
 
@@ -210,11 +242,11 @@ class Renderer:
         # Analytic objects that move (animated, or moved by set_transform) read their pose from a table at
         # run time (codegen.dynamic_table); the others have it compiled in.
         self.dynamic = tuple(i for i, o in enumerate(scene.objects) if o.shape is not None and o.animation)
-        gen = codegen.generate(scene, self.anchor, self.dynamic)
-        self.generated = {
-            "scene.h": gen.header,
-            "scene_cull.h": cull_header(gen.analytic, len(scene.objects)),
-        }
+        self.instancing = bool(int(self.settings["accel.instancing"]))
+        self.gen = codegen.generate(scene, self.anchor, self.dynamic, self.instancing)
+        self.dynamic = self.gen.dynamic  # instanced objects always read their pose from the table
+        self.generated = _generated_headers(self.gen)
+        _warn_long_build(self.gen, self.generated)
         ctx = self.device.context
         # Only the levels that run trace.cl build it (naive and perbox have their own kernels): each scene
         # compiles what it uses.
@@ -266,8 +298,8 @@ class Renderer:
         self.scene_args = [self._dummy, self._dummy, self._dummy, np.int32(0)]
         if self.features.has_mesh:  # fields are baked and uploaded once; moves only rewrite the instances
             self._upload_instances() if hasattr(self, "atlas") else self._upload_meshes()
-        # obj_xf (scene_eval.h): the moving analytic objects' poses.
-        xf = codegen.dynamic_table(sc, self.anchor, self.dynamic)
+        # obj_xf (scene_eval.h): the moving analytic objects' poses and the instance table (codegen.transform_table).
+        xf = codegen.transform_table(sc, self.anchor, self.gen)
         self.scene_args.append(cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=xf))
         # scene_eye (scene_eval.h): the camera in scene space, the last of SCENE_ARGS.
         eye = np.zeros(4, np.float32)
@@ -438,7 +470,8 @@ class Renderer:
         if not 0 <= index < len(objs):
             raise UserError(f"set_transform: object {index}; expected 0 to {len(objs) - 1}")
         objs[index] = moved_object(objs[index], position, rotation, scale)
-        if objs[index].shape is not None and index not in self.dynamic:
+        instanced = index in self.gen.instanced_set  # moves by a table write, never a rebuild
+        if objs[index].shape is not None and index not in self.dynamic and not instanced:
             self.dynamic = (*self.dynamic, index)
         self.scene = replace(self.scene, objects=tuple(objs))
         self._moved = True
@@ -463,11 +496,8 @@ class Renderer:
         self.cam_origin = np.asarray(self.scene.camera.position, np.float64)
         if float(np.linalg.norm(self.cam_origin - self.anchor)) > self.reanchor_limit():
             self.anchor = self.cam_origin.copy()
-        gen = codegen.generate(self.scene, self.anchor, self.dynamic)
-        generated = {
-            "scene.h": gen.header,
-            "scene_cull.h": cull_header(gen.analytic, len(self.scene.objects)),
-        }
+        self.gen = codegen.generate(self.scene, self.anchor, self.dynamic, self.instancing)
+        generated = _generated_headers(self.gen)
         if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
             self.generated = generated
             self.trace = (

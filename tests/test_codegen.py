@@ -269,7 +269,7 @@ def _kernel_source(header: str, n_obj: int) -> str:
 def run_scene(dev, sc, rel_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(per-object distances (n_obj, n), union distance (n,), ids (n,)) at camera-relative float32 points."""
     cam = np.asarray(sc.camera.position, np.float64)
-    header = codegen.generate(sc, cam).header
+    header = codegen.generate(sc, cam, instancing=False).header  # the kernel calls each obj_<i>
     n_obj = len(sc.objects)
     fs = FeatureSet(pw=dev.profile.packet, has_analytic=1, n_objects=n_obj)
     prg = CACHE.program(dev.context, _kernel_source(header, n_obj), fs.options())
@@ -418,8 +418,29 @@ _ALLOWED = {
     "switch",
     "case",
     "default",
+    # the instance groups (codegen._group_function, _group_loop, _listed_function, _masked_function)
+    "scene_analytic_masked",
+    "r",
+    "ra",
+    "rb",
+    "rc",
+    "rs",
+    "fl",
+    "q",
+    "gd",
+    "n",
+    "k",
+    "m",
+    "lay",
+    "int4",
+    "uint",
+    "as_int",
+    "as_int4",
+    "for",
+    "if",
+    "continue",
 }
-_ALLOWED_RE = re.compile(r"(obj_\d+|[dq]\d+|sd_\w+|op_\w+|dom_\w+|v3_\w+)\Z")
+_ALLOWED_RE = re.compile(r"(obj_\d+|grp_\d+|[dq]\d+|sd_\w+|op_\w+|dom_\w+|v3_\w+)\Z")
 
 
 def test_scene_strings_never_reach_the_header():

@@ -116,6 +116,7 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
             "    }",
         ]
     lines += [
+        "    d = scene_analytic_masked(p, m, d, obj_xf); /* the instanced objects (clsdf/codegen.py) */",
         "#endif",
         "#if HAS_MESH",
         "    for (int i = 0; i < n_inst; ++i) {",
