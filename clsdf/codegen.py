@@ -281,8 +281,13 @@ class GeneratedScene:
 
 def shape_key(obj: Object) -> str:
     """The code of an object's shape in its own frame: objects with equal keys share one function."""
+    return _shape_code(obj.shape)
+
+
+@functools.lru_cache(maxsize=1 << 12)  # a scene regenerates its code on moves: format each shape once
+def _shape_code(shape: Shape) -> str:
     e = _Emitter()
-    d = e.shape(obj.shape, "p")
+    d = e.shape(shape, "p")
     return "\n".join(e.lines) + f"\nreturn {d};"
 
 
@@ -589,3 +594,33 @@ def _object_bounds(
 ) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = shape_bounds(shape)
     return transform_box(lo, hi, position, rotation, scale)
+
+
+def objects_bounds(objects) -> tuple[np.ndarray, np.ndarray]:
+    """World-space axis-aligned bounds of many objects at once, (n, 3) lo and hi float64, equal to
+    :func:`object_bounds` object by object (the same products in the same order; tests/test_instancing.py);
+    non-analytic objects get NaN. For scenes of many objects, where a loop over them costs seconds a frame."""
+    n = len(objects)
+    lo, hi = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
+    by_shape: dict[Shape, list[int]] = {}
+    for i, o in enumerate(objects):
+        if o.shape is not None:
+            by_shape.setdefault(o.shape, []).append(i)
+    for shape, idx in by_shape.items():
+        slo, shi = _shape_bounds_cached(shape)
+        if not (np.all(np.isfinite(slo)) and np.all(np.isfinite(shi))):
+            lo[idx], hi[idx] = -INF, INF
+            continue
+        objs = [objects[i] for i in idx]
+        s = np.array([float(o.scale) for o in objs], np.float64)
+        rt = np.array([_rotation(tuple(float(a) for a in o.rotation)).T for o in objs])
+        t = np.array([o.position for o in objs], np.float64).reshape(-1, 3)
+        c = _box_corners(slo, shi)[None] * s[:, None, None]
+        c = np.matmul(c, rt) + t[:, None, :]
+        lo[idx], hi[idx] = c.min(1), c.max(1)
+    return lo, hi
+
+
+@functools.lru_cache(maxsize=1 << 12)
+def _shape_bounds_cached(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
+    return shape_bounds(shape)

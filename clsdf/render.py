@@ -131,21 +131,16 @@ def scene_bounds(scene: Scene, fields: dict | None = None) -> tuple[np.ndarray, 
 
     ``fields`` maps object indices of mesh objects to their baked :class:`clsdf.bake.Field`.
     """
-    los, his = [], []
+    # All analytic objects at once: a loop over them costs 0.6 s a call at 20,000 objects (perf/instancing.py).
+    lo, hi = codegen.objects_bounds(scene.objects)  # NaN for mesh objects
     for i, o in enumerate(scene.objects):
-        if o.shape is not None:
-            lo, hi = codegen.object_bounds(o)
-        elif fields is not None and i in fields:
+        if o.mesh is not None and fields is not None and i in fields:
             flo, fhi = fields[i].bounds
-            lo, hi = codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale)
-        else:
-            continue
-        if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
-            los.append(lo)
-            his.append(hi)
-    if not los:
+            lo[i], hi[i] = codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale)
+    ok = np.all(np.isfinite(lo), 1) & np.all(np.isfinite(hi), 1)
+    if not ok.any():
         return None
-    return np.min(los, 0), np.max(his, 0)
+    return lo[ok].min(0), hi[ok].max(0)
 
 
 def _generated_headers(gen: codegen.GeneratedScene) -> dict[str, str]:
@@ -543,6 +538,7 @@ class Renderer:
             normal_epsilon=float(s["trace.normal_epsilon"]),
             normal_min=max(far * 1e-9, 1e-12),
             refine=int(s["trace.refine"]),
+            pass_by=s["trace.pass_by"] == "on" or (s["trace.pass_by"] == "auto" and not self.features.has_mesh),
         )
 
     def _auto_far(self) -> float:

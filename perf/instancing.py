@@ -1,5 +1,5 @@
-"""Analytic instancing (issue 18 part 4): first frame (build included, cold PoCL cache) and frame time of N
-spheres of 10 distinct shapes at 160x90, with instancing on and off.
+"""Analytic instancing (issue 18 part 4): first frame (scene load and builds included, cold PoCL cache) and frame
+time of N spheres of 10 distinct shapes at 160x90, with instancing on and off.
 
 ``python -m perf.instancing [--counts 10,1000,3000,20000] [--off-max 1000] [--frames 5]`` prints a table and
 writes perf/results/instancing.json. Each point runs in a fresh process with its own empty PoCL cache
@@ -100,14 +100,27 @@ def _point(n: int, instancing: int, frames: int, level: str) -> dict:
     """One point in this process (the caller gives it a fresh process and an empty PoCL cache)."""
     from clsdf.render import Renderer
     from clsdf.settings import Settings
+    from hostsched.program import CACHE
 
     settings = Settings.build(overrides={"accel.instancing": instancing, "accel.level": level})
     t0 = time.perf_counter()
     sc = instanced_scene(n)
     t1 = time.perf_counter()
+    build = [0.0]
+    program = CACHE.program
+
+    def timed_program(*args, **kw):  # the builds' share of the first frame
+        a = time.perf_counter()
+        try:
+            return program(*args, **kw)
+        finally:
+            build[0] += time.perf_counter() - a
+
+    CACHE.program = timed_program
     r = Renderer(sc, device=os.environ.get("CLSDF_DEVICE", "pocl"), settings=settings)
     r.render(("color",))
     t2 = time.perf_counter()
+    CACHE.program = program
     times = []
     for _ in range(frames):
         a = time.perf_counter()
@@ -121,6 +134,7 @@ def _point(n: int, instancing: int, frames: int, level: str) -> dict:
         "scene_h_bytes": len(r.generated["scene.h"]),
         "load_s": t1 - t0,
         "first_frame_s": t2 - t1,
+        "build_s": build[0],
         "frame_ms_median": statistics.median(times),
         "device": str(r.device),
     }
@@ -164,27 +178,33 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     counts = [int(c) for c in a.counts.split(",")]
     rows = []
-    print("| objects | instancing | functions | scene.h | first frame (s) | frame (ms) |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print(
+        "| objects | instancing | functions | scene.h | load (s) | builds (s) | first frame (s) | frame (ms) |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for n in counts:
         for inst in (1, 0) if n <= a.off_max else (1,):
             rec = _run_fresh(n, inst, a.frames, a.level, a.timeout)
             rows.append(rec)
             if "timed_out_s" in rec:
-                print(f"| {n} | {'on' if inst else 'off'} | | | > {a.timeout:.0f} | |", flush=True)
+                print(f"| {n} | {'on' if inst else 'off'} | | | | | > {a.timeout:.0f} | |", flush=True)
                 continue
             print(
                 f"| {n} | {'on' if inst else 'off'} | {rec['functions']} | {rec['scene_h_bytes'] / 1024:.1f} KiB "
-                f"| {rec['first_frame_s']:.2f} | {rec['frame_ms_median']:.1f} |",
+                f"| {rec['load_s']:.2f} | {rec['build_s']:.2f} | {rec['load_s'] + rec['first_frame_s']:.2f} "
+                f"| {rec['frame_ms_median']:.1f} |",
                 flush=True,
             )
-    base = next((r for r in rows if r["objects"] == counts[0] and r["instancing"] == 1), None)
-    big = next((r for r in rows if r["objects"] == counts[-1] and r["instancing"] == 1), None)
-    if base and big and "first_frame_s" in big:
-        print(
-            f"first frame {counts[-1]} / {counts[0]} objects (instancing on): "
-            f"{big['first_frame_s'] / base['first_frame_s']:.2f}x"
-        )
+    for inst in (1, 0):  # first frame and builds of the largest count against the smallest, same run
+        pts = [r for r in rows if r["instancing"] == inst and "first_frame_s" in r]
+        lo = next((r for r in pts if r["objects"] == counts[0]), None)
+        hi = max(pts, key=lambda r: r["objects"], default=None)
+        if lo and hi and hi is not lo:
+            print(
+                f"instancing {'on' if inst else 'off'}: {hi['objects']} vs {lo['objects']} objects: first frame "
+                f"{(hi['load_s'] + hi['first_frame_s']) / (lo['load_s'] + lo['first_frame_s']):.2f}x, "
+                f"builds {hi['build_s'] / lo['build_s']:.2f}x"
+            )
     RESULTS.mkdir(parents=True, exist_ok=True)
     load = os.getloadavg()
     out = {"rows": rows, "loadavg": load, "cpu_count": os.cpu_count(), "level": a.level}

@@ -175,3 +175,15 @@ def test_a_long_build_says_so_once(capsys):
     small = codegen.generate(instanced_scene(3000))
     _warn_long_build(small, {"scene.h": small.header, "scene_cull.h": ""})
     assert capsys.readouterr().err == ""
+
+
+def test_objects_bounds_equal_object_bounds_one_by_one():
+    """The batched bounds that the renderer's per-frame scene bounds use are the per-object ones, bit for bit."""
+    sc = _mixed(200)
+    lo, hi = codegen.objects_bounds(sc.objects)
+    for i, o in enumerate(sc.objects):
+        if o.shape is None:
+            assert np.isnan(lo[i]).all() and np.isnan(hi[i]).all()
+            continue
+        rlo, rhi = codegen.object_bounds(o)
+        assert np.array_equal(lo[i], rlo) and np.array_equal(hi[i], rhi), i
