@@ -148,12 +148,15 @@ def bounds_table(bounds: list[tuple[np.ndarray, np.ndarray] | None], origin: np.
     """
     out = np.zeros((max(1, len(bounds)), 2, 4), np.float32)
     out[:, 0, :3], out[:, 1, :3] = -UNBOUNDED, UNBOUNDED
-    for i, b in enumerate(bounds):
-        if b is None:
-            continue
-        lo, hi = (np.asarray(v, np.float64) - origin for v in b)
-        out[i, 0, :3] = np.where(np.isfinite(lo), np.clip(lo, -UNBOUNDED, UNBOUNDED), -UNBOUNDED)
-        out[i, 1, :3] = np.where(np.isfinite(hi), np.clip(hi, -UNBOUNDED, UNBOUNDED), UNBOUNDED)
+    known = [i for i, b in enumerate(bounds) if b is not None]
+    if not known:
+        return out
+    # Whole arrays at once (a loop over objects cost 0.8 s at 20,000 objects: perf/instancing.py).
+    lo = np.array([bounds[i][0] for i in known], np.float64).reshape(-1, 3) - origin
+    hi = np.array([bounds[i][1] for i in known], np.float64).reshape(-1, 3) - origin
+    with np.errstate(invalid="ignore"):  # inf - inf is NaN and ends up UNBOUNDED, as in the loop it replaces
+        out[known, 0, :3] = np.where(np.isfinite(lo), np.clip(lo, -UNBOUNDED, UNBOUNDED), -UNBOUNDED)
+        out[known, 1, :3] = np.where(np.isfinite(hi), np.clip(hi, -UNBOUNDED, UNBOUNDED), UNBOUNDED)
     return out
 
 

@@ -47,18 +47,27 @@ def bounds_table(centers: np.ndarray, axes: np.ndarray, halves: np.ndarray) -> n
     """
     n = len(centers)
     out = np.zeros(max(n, 1), BOUNDS_DTYPE)
-    for i in range(n):
-        h = np.asarray(halves[i], np.float64)
-        c = np.asarray(centers[i], np.float64)
-        if not (np.all(np.isfinite(h)) and np.all(np.isfinite(c))):
-            out[i]["sphere"] = [0.0, 0.0, 0.0, -1.0]
-            continue
-        # float32 rounding of the centre must not shrink the sphere: pad by a few ulps of the magnitudes.
-        slack = 4e-7 * (np.abs(c).max() + np.abs(h).max())
-        out[i]["sphere"] = [*c, float(np.linalg.norm(h)) + slack]
-        out[i]["center"] = [*c, 0.0]
-        for k in range(3):
-            out[i]["axis"][k] = [*axes[i][k], h[k] + slack]
+    if n == 0:
+        return out
+    # Whole arrays at once (a loop over objects cost 1.6 s at 20,000 objects: perf/instancing.py).
+    h = np.asarray(halves, np.float64).reshape(n, 3)
+    c = np.asarray(centers, np.float64).reshape(n, 3)
+    ok = np.all(np.isfinite(h), 1) & np.all(np.isfinite(c), 1)
+    out["sphere"][~ok] = [0.0, 0.0, 0.0, -1.0]
+    h, c = h[ok], c[ok]
+    # float32 rounding of the centre must not shrink the sphere: pad by a few ulps of the magnitudes.
+    slack = 4e-7 * (np.abs(c).max(1, initial=0.0) + np.abs(h).max(1, initial=0.0))  # per box
+    sphere = np.empty((len(c), 4))
+    sphere[:, :3] = c
+    sphere[:, 3] = np.sqrt((h * h).sum(1)) + slack
+    out["sphere"][ok] = sphere
+    center = np.zeros((len(c), 4))
+    center[:, :3] = c
+    out["center"][ok] = center
+    axis = np.empty((len(c), 3, 4))
+    axis[:, :, :3] = np.asarray(axes, np.float64).reshape(n, 3, 3)[ok]
+    axis[:, :, 3] = h + slack[:, None]
+    out["axis"][ok] = axis
     return out
 
 
