@@ -12,12 +12,19 @@ each entry to the scene (``SCENE_AT`` in kernels/include/scene_eval.h), so a cam
 
 The generated header defines, over the packet types of ``platform.h``:
 
-- ``VF obj_<i>(V3 p, xf)`` for each analytic object ``i`` (its scene index, which is also its object ID);
-  ``xf`` is the transform table of the moving ones (:func:`dynamic_table`; SCENE_PARAMS ``obj_xf``);
+- ``VF obj_<i>(V3 p, xf)`` for each unique analytic object ``i`` (its scene index, which is also its object ID);
+  ``xf`` is the transform table (:func:`transform_table`; SCENE_PARAMS ``obj_xf``) holding the moving ones' poses;
+- ``VF grp_<g>(V3 p, r)`` for each instance group: analytic objects whose shape code is equal (two or more;
+  pose and material may differ) share one function, posed by their record ``r`` in the same table, so that the
+  code, and the build time, follow the distinct shapes and not the objects (issue 18; ``accel.instancing``);
 - ``VF scene_analytic_id(V3 p, VI *id, xf)``: the union over analytic objects and the ID of the nearest one (ties:
-  lowest index). It is the only entry point, so that each kernel inlines the scene's code once;
-- ``VF scene_analytic_obj(V3 p, int oid, xf)``: one object by its ID (a ``switch``; MAXFLOAT for a non-analytic
-  ID), for walking a tile's object list (kernels/include/scene_listed.h). A kernel calls one of the two.
+  lowest index), each group a loop over its records. It is the only entry point, so that each kernel inlines
+  the scene's code once;
+- ``VF scene_analytic_obj(V3 p, int oid, xf)``: one object by its ID (instanced ones through the table's object
+  map, the others through a ``switch``; MAXFLOAT for a non-analytic ID), for walking a tile's object list
+  (kernels/include/scene_listed.h). A kernel calls one of the two;
+- ``VF scene_analytic_masked(V3 p, m, d, xf)``: the instanced objects whose bit is set in a light-cull mask
+  (hostsched/stages/light_cull.py emits the unique ones).
 """
 
 from __future__ import annotations

@@ -3,7 +3,9 @@
  * SCENE_PARAMS / SCENE_ARGS are the kernel parameters that the distance needs (mesh fields and their
  * instances, the moving analytic objects' transform table obj_xf, the camera's offset scene_eye); they are
  * present in every build so kernel signatures do not depend on the scene.
- * Analytic objects come from the generated scene.h (clsdf/codegen.py).
+ * Analytic objects come from the generated scene.h (clsdf/codegen.py). obj_xf also holds the instance table:
+ * objects of equal shapes are one function looped over their records there (codegen.transform_table), so a
+ * scene's code follows its distinct shapes and an instanced object moves by a table write.
  *
  * Two spaces: the tracing stages work in camera space (rays leave the origin); the generated literals and
  * the mesh instances are in scene space, relative to the renderer's anchor (a recent camera position, in

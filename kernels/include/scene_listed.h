@@ -8,7 +8,8 @@
  *
  * The list is walked in ascending object order with a strict "closer" test, so the distance equals the
  * unculled union's over the same objects, and ties pick the lowest index as scene_analytic_id does. Each object
- * is evaluated at one place (the generated switch in scene_analytic_obj), keeping one call site per object.
+ * is evaluated at one place (the generated switch in scene_analytic_obj), keeping one call site per object;
+ * an instanced object goes through obj_xf's object map to its group's function, one call site per group.
  *
  * Needs: TILE_CULL, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, N_OBJECTS.
  */
