@@ -1,11 +1,14 @@
 """Bake speed: clsdf's device bake against ``trimesh.proximity.signed_distance``, per mesh and resolution.
 
-    python -m perf.bake [--quick] [--json PATH] [--meshes DIR]
+    python -m perf.bake [--quick] [--json PATH] [--meshes DIR] [--peers]
 
 For each mesh the repository ships (``scenes/assets``; ``--meshes`` another folder) at 64^3 and 128^3
 (``--quick``: 64^3 only, smaller trimesh sample): the bake's wall time (warm: the program is built once before
 timing; best of ``--repeat``), nodes per second, and trimesh's time on a random sample of the same grid's
 nodes, extrapolated per point. Prints a table and writes JSON (default ``perf/results/bake.json``).
+``--peers`` adds the rows of :mod:`perf.bake_peers` (Open3D, libigl, pysdf where installed, each on the whole
+grid, interleaved with clsdf, signs against an exact winding number) for the same meshes and resolutions,
+under ``"peers"`` in the JSON.
 """
 
 from __future__ import annotations
@@ -97,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
         "--meshes", default=str(DEFAULT_MESHES), help="folder of .ply meshes (default scenes/assets)"
     )
     ap.add_argument("--repeat", type=int, default=3, help="bakes per case; the best is reported")
+    ap.add_argument(
+        "--peers", action="store_true", help="also the mesh-SDF tools' rows (perf.bake_peers), same grids"
+    )
     args = ap.parse_args(argv)
     meshes = sorted(Path(args.meshes).glob("*.ply"))
     if not meshes:
@@ -105,6 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     res = [64] if args.quick else [64, 128]
     result = run(meshes, res, sample=300 if args.quick else 1000, repeat=1 if args.quick else args.repeat)
     print(f"device: {result['device']} ({result['platform']}), packet {result['packet']}")
+    if args.peers:
+        from perf import bake_peers
+
+        result["peers"] = bake_peers.run(
+            meshes, res, repeat=1 if args.quick else args.repeat, sample=1000 if args.quick else 3000
+        )
     from clsdf.atomic import write_bytes
 
     write_bytes(args.json, json.dumps(result, indent=2).encode())
