@@ -43,6 +43,13 @@ SPEC: dict[str, Knob] = {
         "hit refinement (kernels/include/march.h): 0 off; 1 the secant of the march's last two samples; "
         "n > 1 that and n - 1 more samples of the distance, each with its secant step",
     ),
+    "trace.pass_by": Knob(
+        ("auto", "on", "off"),
+        "auto",
+        doc="refinement (trace.refine > 1) that finds a ray passing a silhouette by lets it march on; auto: on "
+        "without mesh fields (a thin part of a field, whose distance need not reach zero, would be passed by "
+        "too: tests/test_extremes.py::test_thin_mesh)",
+    ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
     "trace.reanchor": Knob(

@@ -67,7 +67,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
     V3 g = v3s(0.0f, 0.0f, 0.0f);
     VF t = VF_(0.0f);
     VI hit = VI_(0), id = VI_(ID_NONE), nsteps = VI_(0);
-    const int max_iter = max_steps + refine + N_NORMAL;
+    const int max_iter = max_steps + MARCH_SAMPLES(refine) + N_NORMAL;
     int trace_i = 0;
 
     /* Surface, after the trace. */
@@ -202,7 +202,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
         } else {
             p = v3_add(start, v3_scale(l, s));
         }
-        VI did;
+        VI did = VI_(ID_NONE);
         VF d = scene_dist_id(p, &did, SCENE_ARGS);
 
         if (phase == PH_TRACE) {

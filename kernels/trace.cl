@@ -30,7 +30,8 @@
 /* cam: right, up (pre-scaled by tan(fov/2), times aspect for right), forward.
  * jit: x, y sub-pixel jitter in pixels; z unused; w unused.
  * tp:  x eps_hit, y eps_fallback (both footprint-scaled, per unit t), z t_far, w omega (relaxation).
- * refine: hit refinement (march.h): 0 off, 1 the march's own secant, n > 1 with n - 1 more samples.
+ * refine: hit refinement (march.h): samples in the low 8 bits (0 off, 1 the march's own secant, n > 1 with
+ *         n - 1 more samples), bit 8 pass-by (MARCH_SAMPLES).
  * np_: x normal step per unit t, y minimal normal step (scene units). */
 __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
                     int max_steps, int refine, __global float *depth, __global uint *normal, __global obj_id_t *ids,
@@ -62,7 +63,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 #endif
     V3 g = v3s(0.0f, 0.0f, 0.0f);
     VF h = VF_(0.0f);
-    const int max_iter = max_steps + refine + N_NORMAL;
+    const int max_iter = max_steps + MARCH_SAMPLES(refine) + N_NORMAL;
 #if TILE_CULL
     TILE_LIST_BEGIN(bx, by, width, height)
 #endif

@@ -151,7 +151,7 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     const int box_world = b.sphere.w > 2.0f * w_switch;
     VF last_d = VF_(MAXFLOAT);
 #endif
-    for (int i = 0; i < max_steps + refine; ++i) {
+    for (int i = 0; i < max_steps + MARCH_SAMPLES(refine); ++i) {
         const VI live = m.marching | m.refining;
         if (!VANY(live)) break;
         V3 p = v3_scale(dir, m.t);

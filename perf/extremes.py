@@ -303,21 +303,21 @@ def scaled_settings(s: float) -> dict:
 
 
 def case_scale(dev) -> dict:
-    """The small scene at 1e-4 and 1e4 times its size, settings scaled alike: the same image and depth / s."""
+    """The small scene at 1e-4 and 1e4 times its size, settings scaled alike: the same image and depth / s.
+    ``moved``: the largest share of pixels whose depth / s moved by more than 1e-5 relative (silhouette pixels
+    whose refinement decision, passing the edge by or not, flips on float rounding); ``depth_rel_max`` over
+    the rest."""
     run = Run(dev)
     _, f0 = run.render(small_scene(), **scaled_settings(1.0))
-    worst, rel = float("inf"), 0.0
+    worst, rel, moved = float("inf"), 0.0, 0.0
     for s in (1e-4, 1e4):
         _, f = run.render(small_scene(0.0, s), **scaled_settings(s))
         worst = min(worst, _psnr(f, f0))
         both = (f.aovs["depth"] >= 0) & (f0.aovs["depth"] >= 0)
-        rel = max(
-            rel,
-            float(
-                np.max(np.abs(f.aovs["depth"][both] / s - f0.aovs["depth"][both]) / f0.aovs["depth"][both])
-            ),
-        )
-    return run.result(worst, "dB PSNR vs size 1 (min)", depth_rel_max=rel)
+        e = np.abs(f.aovs["depth"][both] / s - f0.aovs["depth"][both]) / f0.aovs["depth"][both]
+        moved = max(moved, float(np.sum(e > 1e-5)) / e.size)
+        rel = max(rel, float(np.max(e[e <= 1e-5], initial=0.0)))
+    return run.result(worst, "dB PSNR vs size 1 (min)", depth_rel_max=rel, moved=moved)
 
 
 def case_scale_mixed(dev) -> dict:

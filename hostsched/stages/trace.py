@@ -22,7 +22,8 @@ class TraceParams:
     """Per-frame parameters (runtime arguments: changing them never rebuilds the program).
 
     hit_epsilon, fallback_epsilon and normal_epsilon are in pixel footprints; far and normal_min in scene units;
-    refine: hit refinement (kernels/include/march.h), 0 off, 1 the march's secant, n > 1 with n - 1 samples.
+    refine: hit refinement (kernels/include/march.h), 0 off, 1 the march's secant, n > 1 with n - 1 samples;
+    pass_by: a refined ray found passing a surface by marches on.
     """
 
     max_steps: int = 250
@@ -33,6 +34,12 @@ class TraceParams:
     normal_epsilon: float = 0.5
     normal_min: float = 1e-6
     refine: int = 0
+    pass_by: bool = False
+
+    @property
+    def refine_arg(self) -> int:
+        """The kernels' ``refine`` argument: the sample count, bit 8 for pass-by (march.h MARCH_SAMPLES)."""
+        return int(self.refine) | (256 if self.pass_by else 0)
 
 
 def gbuffer_dtypes(features: FeatureSet) -> dict[str, np.dtype]:
@@ -133,7 +140,7 @@ class Trace:
             f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax]),
             f4([p.normal_epsilon * fp, p.normal_min, 0.0, 0.0]),
             np.int32(p.max_steps),
-            np.int32(p.refine),
+            np.int32(p.refine_arg),
             out["depth"],
             out["normal"],
             out["id"],

@@ -304,7 +304,7 @@ class TraceBox:
                     jit,
                     tp,
                     np.int32(p.max_steps),
-                    np.int32(p.refine),
+                    np.int32(p.refine_arg),
                     boxes,
                     items,
                     np.int32(first),

@@ -26,9 +26,18 @@
 #ifndef CLSDF_MARCH_H
 #define CLSDF_MARCH_H
 
+/* The kernels' refine argument: the sample count in the low 8 bits (trace.refine), and bit 8 set where a ray
+ * found passing a surface by may march on (trace.pass_by: off in scenes with mesh fields by default, whose
+ * thin parts have distances that need not reach zero and would be passed by too). */
+#define MARCH_SAMPLES(arg) ((arg) & 255)
+#define MASK_ALL (PW == 1 ? 1 : -1)
+
 /* The farthest refinement step, in units of the remaining distance |d|. */
 #define MARCH_REACH 64.0f
-/* The hit test's scale for a ray that refinement found passing a surface by. */
+/* ... and of the last one, which no sample checks: on a curved surface the secant's root leaves it. */
+#define MARCH_REACH_LAST 4.0f
+/* Refinement stops once |d| is below this fraction of the hit band; a ray passing a surface by marches on with
+ * its hit test this much tighter until it leaves the band. */
 #define MARCH_FINE 0.25f
 
 typedef struct {
@@ -42,7 +51,7 @@ typedef struct {
     VI best_id;
     VF pt, pd; /* the previous sample (t, d): the secant's other end; pt == t means none */
     VI nref;   /* refinement samples left */
-    VF es;     /* the hit test's scale: 1, or MARCH_FINE once the ray passed a surface by */
+    VF es;      /* the hit test's scale: 1, or MARCH_FINE once the ray passed a surface by */
 #if RELAX
     VF omega, prev_r, prev_step;
 #endif
@@ -73,42 +82,51 @@ inline March march_begin(VF t0, VI marching, float omega) {
 
 /* The rate at which the distance falls along the ray between (pt, pd) and (t, d), clamped to
  * [1 / MARCH_REACH, 1]; 1 when none is known (the same t, or a distance that does not fall). */
-inline VF march_slope(VF pt, VF pd, VF t, VF d) {
+inline VF march_slope(VF pt, VF pd, VF t, VF d, float reach) {
     const VF dt = t - pt;
     const VI known = dt != 0.0f;
     VF s = (pd - d) / select(VF_(1.0f), dt, known);
     s = select(VF_(1.0f), s, known & (s > 0.0f));
-    return vclamp(s, 1.0f / MARCH_REACH, 1.0f);
+    return vclamp(s, 1.0f / reach, 1.0f);
 }
 
 /* The secant's root t + d / s (the step by the remaining distance when no slope is known); never below 0. */
-inline VF march_secant(VF pt, VF pd, VF t, VF d) { return vmax(t + d / march_slope(pt, pd, t, d), VF_(0.0f)); }
+inline VF march_secant(VF pt, VF pd, VF t, VF d, float reach) {
+    return vmax(t + d / march_slope(pt, pd, t, d, reach), VF_(0.0f));
+}
 
 /* One step of every lane. d, did: the distance and object ID at dir * m->t (read only on marching and refining
  * lanes); wl: marching lanes whose d is a world-field step; t_lim: where a ray leaves (far plane, box exit).
  * Returns the lanes whose t became final in this step (hits, refined): the caller samples their normals. */
 inline VI march_step(March *m, VF d, VI did, VI wl, float eps_hit, float eps_fb, VF t_lim, int max_steps,
-                     int refine) {
+                     int refine_arg) {
+    const int refine = MARCH_SAMPLES(refine_arg);
+    const int pass_by = (refine_arg >> 8) != 0 ? MASK_ALL : 0;
     const VF ad = vabs(d);
 
     /* Refinement samples: keep going while each sample is nearer the surface than the last. A sample that
      * is farther out than an outside one before it, and outside the tighter hit band below, shows the ray
      * passing the surface by (a grazing ray that the hit test stopped within eps_hit of a silhouette or an
      * edge): the lane marches on, from the sample when the two spheres cover the segment between them
-     * (nothing was crossed), else from the last safe step, with a hit test MARCH_FINE times tighter (so a
-     * sample at the float noise of a surface never resumes, and the band a resumed ray hits in is the band
-     * it resumes outside). Out of steps, it keeps the hit. */
+     * (nothing was crossed), else from the last safe step, with a hit test MARCH_FINE times tighter until
+     * it leaves the band (so a sample at the float noise of a surface never resumes, and the band a resumed
+     * ray hits in is the band it resumes outside). Out of steps, it keeps the hit. Only with pass-by on
+     * (MARCH_SAMPLES): a thin part of a mesh field, whose distance need not reach zero, looks the same. */
     const VI r = m->refining;
     const VI worse = r & (ad >= vabs(m->pd));
-    const VI resume = worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
+    const VI resume = VI_(pass_by) & worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
                      (m->nsteps + 2 <= max_steps);
     const VI converged = ad < eps_hit * MARCH_FINE * m->t;
     const VI done_r = r & !resume & (worse | converged | (m->nref <= 1) | (m->nsteps + 1 >= max_steps));
     const VF t_safe = select(m->pt + m->pd, m->t, m->pd + d > vabs(m->t - m->pt));
-    VF tn = select(march_secant(m->pt, m->pd, m->t, d), m->pt, worse);
+    /* A step that no sample will check (the last) goes at most MARCH_REACH_LAST * |d|. */
+    const VF tv = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH);
+    const VF tl = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH_LAST);
+    VF tn = select(select(tv, tl, done_r), m->pt, worse);
     tn = select(tn, t_safe, resume);
     m->pt = select(m->pt, select(m->t, tn, resume), r & (!worse | resume));
     m->pd = select(m->pd, d, r & !worse);
+    m->id = select(m->id, did, r & !worse & !resume & (did != ID_NONE)); /* nearest the accepted sample */
     m->t = select(m->t, tn, r);
     m->nref = select(m->nref, m->nref - 1, r);
     m->nsteps += select(VI_(0), VI_(1), r);
@@ -168,10 +186,11 @@ inline VI march_step(March *m, VF d, VI did, VI wl, float eps_hit, float eps_fb,
 
     VI final = newhit;
     if (refine > 0) {
-        const VF tr = march_secant(m->pt, m->pd, m->t, d);
+        const VF tr = march_secant(m->pt, m->pd, m->t, d, refine > 1 ? MARCH_REACH : MARCH_REACH_LAST);
         if (refine > 1) {
             /* Samples count as steps, within max_steps: the last step's hit keeps the secant alone. */
-            const VI check = hnow & (m->nsteps < max_steps);
+            /* ... and a hit at t = 0 (the eye on or inside a surface) is exact. */
+            const VI check = hnow & (m->nsteps < max_steps) & (m->t > 0.0f);
             m->pt = select(m->pt, m->t, check);
             m->pd = select(m->pd, d, check);
             m->nref = select(m->nref, VI_(refine - 1), check);
