@@ -607,6 +607,9 @@ def objects_bounds(objects) -> tuple[np.ndarray, np.ndarray]:
     """World-space axis-aligned bounds of many objects at once, (n, 3) lo and hi float64, equal to
     :func:`object_bounds` object by object (the same products in the same order; tests/test_instancing.py);
     non-analytic objects get NaN. For scenes of many objects, where a loop over them costs seconds a frame."""
+    last = _last_bounds[0]
+    if last is not None and last[0] is objects:  # the renderer asks twice a frame for one unchanged scene
+        return last[1].copy(), last[2].copy()
     n = len(objects)
     lo, hi = np.full((n, 3), np.nan), np.full((n, 3), np.nan)
     by_shape: dict[Shape, list[int]] = {}
@@ -625,7 +628,12 @@ def objects_bounds(objects) -> tuple[np.ndarray, np.ndarray]:
         c = _box_corners(slo, shi)[None] * s[:, None, None]
         c = np.matmul(c, rt) + t[:, None, :]
         lo[idx], hi[idx] = c.min(1), c.max(1)
+    if isinstance(objects, tuple):  # immutable: its identity names its contents while the reference is held
+        _last_bounds[0] = (objects, lo.copy(), hi.copy())
     return lo, hi
+
+
+_last_bounds: list = [None]
 
 
 @functools.lru_cache(maxsize=1 << 12)
