@@ -227,34 +227,34 @@ PRESETS: dict[str, dict[str, object]] = {
 # Each preset's measured error, with margin: the documented bound (tests/test_presets.py checks it on a scene
 # the presets were not chosen on). Measured by `python -m perf.tradeoff --only preset` (and `--size 160x90`)
 # on scenes/room.toml and clsdf.scenegen.family(10) at 320x180 and 160x90, PoCL 8-lane (AVX2) on the shared
-# 2-core CPU, 2026-12-18, with hit refinement (trace.refine 4): the worst of those four, x1.5 (PSNR: minus
-# 3 dB). The worst depth is the room at 160x90 (10.9 px: a pixel there spans twice the band of 320x180, where
-# balanced measures 0.38 px; 62.5 unrefined). No silhouette bound: in the closed hall every ray hits, so the
-# study cannot measure it. Metric names as clsdf.metrics.METRICS (psnr a lower bound, the rest upper) against
-# the exact G-buffer and the reference preset's image (float fields at 2x); id_mismatch is the tie-aware
-# count (perf.tradeoff.id_wrong), since the study scenes' coplanar floor and hall make ~17 % of either ID
-# right. Frame time: see README's presets table (python -m perf.refine --preset, interleaved).
+# 2-core CPU, 2026-12-18 at c25c6ba (trace.refine 4, trace.pass_by auto: off, both scenes having mesh fields):
+# the worst of those four, x1.5 (PSNR: minus 3 dB). The depth p99 (62 px at 320x180) is the grazing rays that
+# the hit test stops within its band of a silhouette; with trace.pass_by=on it is 0.38-0.45 px (perf/README.md,
+# Hit refinement). No silhouette bound: in the closed hall every ray hits, so the study cannot measure it.
+# Metric names as clsdf.metrics.METRICS (psnr a lower bound, the rest upper) against the exact G-buffer and
+# the reference preset's image (float fields at 2x); id_mismatch is the tie-aware count (perf.tradeoff.
+# id_wrong), since the study scenes' coplanar floor and hall make ~17 % of either ID right.
 PRESET_BOUNDS: dict[str, dict[str, float]] = {
     "fast": {
-        "depth_px_p99": 16.6,
-        "normal_deg_p99": 76.6,
-        "id_mismatch": 0.0193,
-        "psnr": 18.0,
-        "flip": 0.193,
+        "depth_px_p99": 93.0,
+        "normal_deg_p99": 75.9,
+        "id_mismatch": 0.078,
+        "psnr": 15.8,
+        "flip": 0.256,
     },
     "balanced": {
-        "depth_px_p99": 16.4,
-        "normal_deg_p99": 61.7,
-        "id_mismatch": 0.0199,
-        "psnr": 20.7,
-        "flip": 0.0952,
+        "depth_px_p99": 93.0,
+        "normal_deg_p99": 67.3,
+        "id_mismatch": 0.0774,
+        "psnr": 16.8,
+        "flip": 0.192,
     },
     "reference": {
-        "depth_px_p99": 0.209,
-        "normal_deg_p99": 59.1,
-        "id_mismatch": 0.0075,  # kept from 2026-12-13: the study's 0.0012 x1.5 < the test scene's 0.0027
-        "psnr": 32.6,
-        "flip": 0.0149,
+        "depth_px_p99": 0.236,
+        "normal_deg_p99": 60.6,
+        "id_mismatch": 0.0075,
+        "psnr": 28.9,
+        "flip": 0.0229,
     },
 }
 
