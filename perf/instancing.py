@@ -2,7 +2,8 @@
 time of N spheres of 10 distinct shapes at 160x90, with instancing on and off.
 
 ``python -m perf.instancing [--counts 10,1000,3000,20000] [--off-max 1000] [--frames 5]`` prints a table and
-writes perf/results/instancing.json. Each point runs in a fresh process with its own empty PoCL cache
+writes perf/results/instancing.json; ``--ab N --frames 7`` instead builds both renderers of N objects in one process
+and prints their interleaved frames' per-stage medians and paired ratios (perf/results/instancing_ab.json). Each point runs in a fresh process with its own empty PoCL cache
 (POCL_CACHE_DIR in a temporary folder) and clsdf field cache, so the first frame includes every kernel build.
 """
 
@@ -163,6 +164,48 @@ def _run_fresh(n: int, instancing: int, frames: int, level: str, timeout: float)
         return rec
 
 
+def _ab(n: int, frames: int, level: str) -> dict:
+    """Run-time cost of instancing: both renderers of one scene in this process, frames interleaved."""
+    from clsdf.render import Renderer
+    from clsdf.settings import Settings
+
+    sc = instanced_scene(n)
+    dev = os.environ.get("CLSDF_DEVICE", "pocl")
+    rs = {}
+    for inst in (1, 0):
+        st = Settings.build(overrides={"accel.instancing": inst, "accel.level": level})
+        rs[inst] = Renderer(sc, device=dev, settings=st, profile=True)
+        rs[inst].render(("color",))
+    wall: dict[int, list[float]] = {1: [], 0: []}
+    stages: dict[int, dict[str, list[float]]] = {1: {}, 0: {}}
+    for _ in range(frames):
+        for inst, r in rs.items():
+            a = time.perf_counter()
+            f = r.render(("color",))
+            wall[inst].append(1e3 * (time.perf_counter() - a))
+            for k, v in f.timings.items():
+                stages[inst].setdefault(k, []).append(v)
+    med = statistics.median
+    out = {
+        "objects": n,
+        "device": str(rs[1].device),
+        "wall_ms": {str(i): med(w) for i, w in wall.items()},
+        "wall_ratio": med([a / b for a, b in zip(wall[1], wall[0], strict=True)]),
+        "stages_ms": {str(i): {k: med(v) for k, v in s.items()} for i, s in stages.items()},
+        "stage_ratio": {
+            k: med([a / b for a, b in zip(stages[1][k], stages[0][k], strict=True)]) for k in stages[1]
+        },
+    }
+    print(f"{n} objects, {frames} interleaved frames each, {out['device']}")
+    print(
+        f"wall ms: on {out['wall_ms']['1']:.1f}, off {out['wall_ms']['0']:.1f}, paired ratio {out['wall_ratio']:.3f}"
+    )
+    for k, v in out["stage_ratio"].items():
+        on, off = out["stages_ms"]["1"][k], out["stages_ms"]["0"][k]
+        print(f"  {k}: on {on:.2f} ms, off {off:.2f} ms, paired ratio {v:.3f}")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--counts", default="10,1000,3000,20000")
@@ -171,7 +214,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--level", default="culled")
     ap.add_argument("--timeout", type=float, default=600.0, help="seconds per point before it is given up")
     ap.add_argument("--point", help=argparse.SUPPRESS)
+    ap.add_argument("--ab", type=int, metavar="N", help="instead: frame cost on against off at N objects")
     a = ap.parse_args(argv)
+    if a.ab:
+        out = _ab(a.ab, a.frames, a.level)
+        out["loadavg"] = os.getloadavg()
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / "instancing_ab.json").write_text(json.dumps(out, indent=1))
+        print(f"load average {out['loadavg'][0]:.1f}; perf/results/instancing_ab.json")
+        return 0
     if a.point:
         n, inst, frames, level = a.point.split(",")
         print(json.dumps(_point(int(n), int(inst), int(frames), level)))
