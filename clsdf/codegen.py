@@ -352,6 +352,10 @@ def generate(
 # The nearest object, ties to the lowest ID whatever the order of evaluation (groups, then unique objects):
 # the same (distance, ID) as a walk in ascending ID with a strict "closer", as before instancing.
 _CLOSER = "VI closer = (di < d) | ((di == d) & (VI_({oid}) < best));"
+# Without groups the walk is in ascending ID, where a strict "closer" gives that already. Oclgrind 21.10 ran
+# the tie test wrong at 8-lane packets (the room's floor got ID 254, an out-of-range read in naive.cl); the
+# generated code of scenes without instances is what it was before instancing.
+_STRICT = "VI closer = di < d;"
 
 
 def _group_loop(g: int, dirrow: int, inner: list[str]) -> list[str]:
@@ -376,7 +380,8 @@ def _union_function(gen: GeneratedScene) -> str:
         "    VF d = VF_(MAXFLOAT);",
         "    VI best = VI_(ID_NONE);",
     ]
-    closer = _CLOSER.format(oid="oid")
+    rule = _CLOSER if gen.groups else _STRICT
+    closer = rule.format(oid="oid")
     for g in range(len(gen.groups)):
         lines += _group_loop(
             g,
@@ -392,7 +397,7 @@ def _union_function(gen: GeneratedScene) -> str:
         lines += [
             "    {",
             f"        VF di = obj_{i}(p, xf);",
-            f"        {_CLOSER.format(oid=i)}",
+            f"        {rule.format(oid=i)}",
             "        d = select(d, di, closer);",
             f"        best = select(best, VI_({i}), closer);",
             "    }",

@@ -150,8 +150,13 @@ def test_intel_bake_matches_pocl():
 
 
 # ---------------------------------------------------------------------------------------------- Oclgrind
-# The simulator runs a frame of 8x5 in seconds: the room on the levels with their own kernels, both forms.
-OCLGRIND = [("room", lvl, p) for lvl in ("naive", "deferred", "tight", "perbox") for p in (1, 8)]
+# The simulator runs a frame of 8x5 in seconds: the room on the levels with their own kernels, in the one-ray
+# form. Its 8-lane packet form is checked for memory safety only (tests/test_oclgrind.py): there Oclgrind 21.10
+# computed other values than PoCL at p8, PoCL at p1 and itself at p1, which agree with each other (the room's
+# shadow and AO factors flipped at some pixels; in the tie rule of codegen's union it gave the floor ID 254),
+# so the difference is the simulator's vector execution, not the kernels. Velocity differs by float rounding
+# (4.8e-7 measured; its divisions and square roots are not PoCL's), held to 2e-6.
+OCLGRIND = [("room", lvl, 1) for lvl in ("naive", "deferred", "tight", "perbox")]
 
 
 @pytest.mark.oclgrind
@@ -159,4 +164,8 @@ OCLGRIND = [("room", lvl, p) for lvl in ("naive", "deferred", "tight", "perbox")
 def test_oclgrind_matches_pocl(scene, level, packet):
     sim = _device_or_skip("oclgrind", packet)
     pocl = hd.shared_device("pocl", packet=packet)
-    _compare(_render(pocl, scene, level, 8, 5), _render(sim, scene, level, 8, 5), level)
+    a, b = _render(pocl, scene, level, 8, 5), _render(sim, scene, level, 8, 5)
+    if "velocity" in a.aovs:
+        assert float(np.max(np.abs(a.aovs["velocity"] - b.aovs["velocity"]))) <= 2e-6
+        a.aovs.pop("velocity"), b.aovs.pop("velocity")
+    _compare(a, b, level)

@@ -19,7 +19,7 @@ from tests.conftest import REPO, assert_oclgrind_clean, oclgrind_device
 
 
 @pytest.mark.oclgrind
-@pytest.mark.parametrize("packet", [1, 16])
+@pytest.mark.parametrize("packet", [1, 8, 16])
 def test_room_frame_clean(capfd, packet):
     """Every stage of a frame, with invalid-access and data-race checks."""
     dev = oclgrind_device(packet)
