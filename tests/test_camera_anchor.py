@@ -19,7 +19,7 @@ import pytest
 from clsdf.render import Renderer
 from clsdf.settings import Settings
 from perf.extremes import translated
-from tests.util import scene
+from tests.util import MARCH_ONLY, scene
 
 RTOL = 2e-6
 COLOR_ATOL = 2.0 / 255.0
@@ -72,7 +72,7 @@ def _equal(moved, fresh, color: bool = True) -> None:
 
 @pytest.mark.parametrize("level", ["deferred", "culled", "world", "perbox", "naive"])
 def test_camera_moves_rebuild_nothing_and_match_a_fresh_renderer(device, level):
-    settings = Settings.build(overrides={"accel.level": level, "world.resolution": 16})
+    settings = Settings.build(overrides={"accel.level": level, "world.resolution": 16, **MARCH_ONLY})
     sc = _scene()
     r = Renderer(sc, device=device, settings=settings)
     r.render(("color",))
@@ -92,7 +92,7 @@ def test_far_from_the_origin(device):
     """At 1e7 the anchor is what keeps float32 meaningful: a 2-unit camera move still matches a fresh renderer
     anchored at the new camera, and the offset the kernels add stays small."""
     sc = _scene(1e7)
-    r = Renderer(sc, device=device)
+    r = Renderer(sc, device=device, settings=Settings.build(scene_settings=sc.settings, overrides=MARCH_ONLY))
     r.render(("depth",))
     pos = np.asarray(sc.camera.position) + [2.0, -0.5, -1.0]
     r.set_camera(position=pos)
@@ -104,7 +104,7 @@ def test_far_from_the_origin(device):
 
 def test_reanchor_beyond_the_limit(device):
     sc = _scene(**{"trace.reanchor": 0.5})
-    r = Renderer(sc, device=device)
+    r = Renderer(sc, device=device, settings=Settings.build(scene_settings=sc.settings, overrides=MARCH_ONLY))
     r.render(("depth",))
     start = r.anchor.copy()
     r.set_camera(position=start + [0.3, 0.0, 0.0])  # within 0.5: kept
@@ -127,7 +127,7 @@ def test_automatic_limit_covers_the_scene(device):
 # -- analytic objects: the first move puts the pose in a table, later moves rewrite the table --------------
 @pytest.mark.parametrize("level", ["culled", "world", "perbox"])
 def test_analytic_moves_rebuild_once_and_match_a_fresh_renderer(device, level):
-    settings = Settings.build(overrides={"accel.level": level, "world.resolution": 16})
+    settings = Settings.build(overrides={"accel.level": level, "world.resolution": 16, **MARCH_ONLY})
     sc = _scene()
     r = Renderer(sc, device=device, settings=settings)
     r.render(("color",))
@@ -156,7 +156,7 @@ def test_animated_objects_read_their_pose_from_the_table(device):
         Key(10.0, (("position", (o.position[0] + 1.0, 0.0, 0.0)),)),
     )
     sc = dataclasses.replace(sc, objects=(dataclasses.replace(o, animation=keys), *sc.objects[1:]))
-    r = Renderer(sc, device=device)
+    r = Renderer(sc, device=device, settings=Settings.build(scene_settings=sc.settings, overrides=MARCH_ONLY))
     assert r.dynamic == (0,) and "xf[0]" in r.generated["scene.h"]
     r.render(("depth",))
     trace = r.trace

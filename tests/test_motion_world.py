@@ -15,6 +15,7 @@ from clsdf.render import Renderer
 from clsdf.scene import Scene
 from clsdf.settings import Settings
 from tests.conftest import REPO
+from tests.util import MARCH_ONLY
 
 FRAMES = 200
 
@@ -26,7 +27,7 @@ def test_moving_dragon_with_budget_matches_full_rebuild(device):
     size = {"width": 48, "height": 27}
 
     def renderer(budget: int) -> Renderer:
-        s = Settings.build(overrides={"accel.level": "world", "world.budget": budget})
+        s = Settings.build(overrides={"accel.level": "world", "world.budget": budget, **MARCH_ONLY})
         return Renderer(sc, device=device, settings=s, **size)
 
     limited, full = renderer(3000), renderer(1 << 30)

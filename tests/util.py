@@ -4,6 +4,13 @@ from __future__ import annotations
 
 from clsdf.scene import Scene
 
+# Settings for the tests that hold two paths to the same hits ("lossless": tile lists, the world field, a moved
+# camera against a fresh renderer). Those claims are the march's: hit refinement (trace.refine, on by default)
+# starts from the march's last two samples, so a march that takes other steps within the hit band can refine to
+# a point farther away, measured up to 5.8 hit bands at 18 of 5,184 pixels (room 96x54, deferred against
+# culled; 0.98 bands without refinement). Refinement itself is tested against exact depth in test_refine.py.
+MARCH_ONLY = {"trace.refine": 0}
+
 
 def scene(
     objects: list[dict],

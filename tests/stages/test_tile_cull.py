@@ -27,7 +27,7 @@ from hostsched.features import FeatureSet
 from hostsched.profile import Profiler
 from hostsched.stages.tile_cull import TILE_OVERFLOW, TileCull, bounds_table, tiles_of
 from tests.conftest import REPO
-from tests.util import scene
+from tests.util import MARCH_ONLY, scene
 
 GBUF = ("depth", "normal", "id", "steps")
 
@@ -231,7 +231,7 @@ def render_levels(sc, dev, **settings):
     out = {}
     for lvl in ("deferred", "culled"):
         # Without the start pass (on by level from culled up): what is compared is the lists alone.
-        over = {"trace.start_tile": 0, **settings, "accel.level": lvl}
+        over = {"trace.start_tile": 0, **MARCH_ONLY, **settings, "accel.level": lvl}
         r = Renderer(sc, device=dev, settings=Settings.build(overrides=over))
         out[lvl] = (r, r.render(GBUF))
     return out
@@ -288,7 +288,7 @@ def test_lossless_room(device, size):
         r = Renderer(
             sc,
             device=device,
-            settings=Settings.build(overrides={"accel.level": lvl, "trace.start_tile": 0}),
+            settings=Settings.build(overrides={"accel.level": lvl, "trace.start_tile": 0, **MARCH_ONLY}),
             width=size[0],
             height=size[1],
         )

@@ -13,7 +13,7 @@ from hostsched.profile import Profiler
 from hostsched.stages.upsample import METHODS, Upsample, UpsampleParams
 from tests.conftest import REPO
 from tests.stages import effects_ref as ref
-from tests.util import scene
+from tests.util import MARCH_ONLY, scene
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -61,7 +61,10 @@ def test_error_against_full_resolution_room(device):
     sc = Scene.load(REPO / "scenes" / "room.toml")
     size = dict(width=96, height=54)
     full = Renderer(
-        sc, device=device, settings=Settings.build(overrides={"shadow.divisor": 1, "ao.divisor": 1}), **size
+        sc,
+        device=device,
+        settings=Settings.build(overrides={"shadow.divisor": 1, "ao.divisor": 1, **MARCH_ONLY}),
+        **size,
     ).render(("depth", "shadow", "ao"))
     d = full.aovs["depth"]
     # Object edges: a depth jump of more than 5% to a neighbour.
@@ -71,7 +74,9 @@ def test_error_against_full_resolution_room(device):
     assert edge.sum() > 50
     errs = {}
     for m in METHODS:
-        s = Settings.build(overrides={"shadow.divisor": 2, "ao.divisor": 2, "upsample.method": m})
+        s = Settings.build(
+            overrides={"shadow.divisor": 2, "ao.divisor": 2, "upsample.method": m, **MARCH_ONLY}
+        )
         f = Renderer(sc, device=device, settings=s, **size).render(("shadow", "ao"))
         e = np.concatenate([np.abs(f.aovs[k] - full.aovs[k]).ravel() for k in ("shadow", "ao")])
         ee = np.concatenate([np.abs(f.aovs[k] - full.aovs[k])[edge] for k in ("shadow", "ao")])

@@ -32,7 +32,7 @@ from hostsched.profile import Profiler
 from hostsched.world import ID_AMBIGUOUS, DirtyQueue, World, WorldGrid
 from tests.conftest import REPO
 from tests.stages.test_tile_cull import random_scene
-from tests.util import scene
+from tests.util import MARCH_ONLY, scene
 
 GBUF = ("depth", "normal", "id", "steps")
 KNOT = str(REPO / "scenes" / "assets" / "knot.ply")
@@ -71,7 +71,9 @@ def _mixed_scene(seed: int) -> Scene:
 
 
 def _renderer(sc, dev, **settings) -> Renderer:
-    return Renderer(sc, device=dev, settings=Settings.build(overrides={"accel.level": "world", **settings}))
+    return Renderer(
+        sc, device=dev, settings=Settings.build(overrides={"accel.level": "world", **MARCH_ONLY, **settings})
+    )
 
 
 # -- float64 twins ------------------------------------------------------------------------------------------
@@ -299,6 +301,7 @@ def _world_on_off(sc, dev, **kw):
     # Without the start pass, so that what differs is the world field alone (with it the two step sequences
     # differ twice over: 0.31 % of IDs on random scene 0, at grazing rays).
     st = {"trace.start_tile": 0}
+    st = {**MARCH_ONLY, **st}
     off = Renderer(sc, device=dev, settings=Settings.build(overrides={"accel.level": "culled", **st}), **kw)
     on = Renderer(sc, device=dev, settings=Settings.build(overrides={"accel.level": "world", **st}), **kw)
     return off, off.render(GBUF), on, on.render(GBUF)
@@ -329,10 +332,12 @@ def test_mixed_scene_after_moves_lossless(device):
     r_on = Renderer(
         sc,
         device=device,
-        settings=Settings.build(overrides={"accel.level": "world", "world.resolution": 32}),
+        settings=Settings.build(overrides={"accel.level": "world", "world.resolution": 32, **MARCH_ONLY}),
         **kw,
     )
-    r_off = Renderer(sc, device=device, settings=Settings.build(overrides={"accel.level": "culled"}), **kw)
+    r_off = Renderer(
+        sc, device=device, settings=Settings.build(overrides={"accel.level": "culled", **MARCH_ONLY}), **kw
+    )
     r_on.render(("depth",))
     rng = np.random.default_rng(9)
     _random_moves(r_on, rng, 6, mesh_only=True)
@@ -355,7 +360,7 @@ def test_oclgrind_clean(capfd, packet):
         sc,
         device=dev,
         settings=Settings.build(
-            overrides={"accel.level": "world", "world.resolution": 6, "world.budget": 20}
+            overrides={"accel.level": "world", "world.resolution": 6, "world.budget": 20, **MARCH_ONLY}
         ),
         width=9,
         height=3,
