@@ -440,3 +440,25 @@ def test_world_field_chunk_matches_with_default_warmup():
         got = dict(chunk_frames(Renderer(sc, device=dev), sc, 20 - w, 23, 0, ("color",)))
         same = all(np.array_equal(got[f].color, straight[f]) for f in range(20, 24))
         assert same == (w == warm), w
+
+
+def test_mp4_on_workers_matches_one_process(tmp_path, capsys):
+    """The workers' hidden PNG frames encode to the same MP4 as one process's (both through imageio-ffmpeg)."""
+    ffmpeg = pytest.importorskip("imageio_ffmpeg", reason="MP4 output needs imageio-ffmpeg (the video extra)")
+    scene_file = _scene_file(tmp_path, 3, BLUR)
+    one, dist = tmp_path / "one.mp4", tmp_path / "dist.mp4"
+    assert main(["render", str(scene_file), "--frames", "0:3", "-o", str(one)]) == 0
+    assert main(["render", str(scene_file), "--frames", "0:3", "-o", str(dist), "--workers", "2"]) == 0
+    capsys.readouterr()
+    frames = {}
+    for p in (one, dist):
+        reader = ffmpeg.read_frames(str(p))
+        meta = next(reader)
+        frames[p] = [np.frombuffer(f, np.uint8) for f in reader]
+        assert meta["size"][0] > 0 and len(frames[p]) == 4  # frames 0 to 3 inclusive
+    assert all(np.array_equal(a, b) for a, b in zip(frames[one], frames[dist], strict=True))
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "anim.toml",
+        "dist.mp4",
+        "one.mp4",
+    ]  # no frames left
