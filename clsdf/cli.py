@@ -43,10 +43,6 @@ def _cmd_render(args) -> int:
     from .render import AOVS, Renderer
     from .scene import Scene
 
-    if args.frames is not None and getattr(args, "display_server", None):
-        raise UserError(
-            "--display-server: single frames only for now; a sequence (--frames) cannot stream yet"
-        )
     if args.frames is not None:  # a sequence: clsdf/sequence.py
         from .sequence import cli_render
 

@@ -89,6 +89,7 @@ def render_sequence(
     aovs: tuple[str, ...] = (),
     progress=None,
     on_frame: Callable[[int, Path], None] | None = None,
+    display=None,
 ) -> list[Path]:
     """Render ``frames`` of ``scene`` with ``renderer`` (built from ``scene``) to ``pattern``'s files.
 
@@ -99,6 +100,8 @@ def render_sequence(
     aovs : extra EXR channels
     progress : a stream for the progress bar (stderr when None; ``False``: none)
     on_frame : called as ``on_frame(frame, path)`` after each written frame
+    display : a :class:`clsdf.view.tev.TevStream` (``--display-server``): every written frame updates its one
+        image in place
 
     Returns
     -------
@@ -127,6 +130,8 @@ def render_sequence(
             fr = renderer.render(("color", *aovs))
             if not done[i]:
                 write_image(paths[i], fr.color, {k: fr.aovs[k] for k in aovs})
+                if display is not None:
+                    display.send(fr.color, {k: fr.aovs[k] for k in aovs})
                 if on_frame is not None:
                     on_frame(f, paths[i])
             bar.update(1)
@@ -188,12 +193,28 @@ def cli_render(args, settings_of) -> int:
         raise UserError(f"{out}: AOVs ({', '.join(aovs)}) need .exr frames; a video holds colour only")
     scene = Scene.load(args.scene)
     settings = settings_of(args, scene)
-    if getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None:
+    distributed = getattr(args, "workers", None) is not None or getattr(args, "scheduler", None) is not None
+    address = getattr(args, "display_server", None)
+    if address and (distributed or out.suffix.lower() == ".mp4"):
+        raise UserError(
+            f"--display-server: streams a sequence rendered in this process to image frames; "
+            f"not {'with --workers/--scheduler' if distributed else 'to an .mp4'}"
+        )
+    if distributed:
         from .dist.sequence import cli_sequence
 
         return cli_sequence(args, scene, settings, frames, out, aovs)
+    display = None
+    if address:  # connect first, so a wrong address costs no render
+        from .view.tev import TevStream
+
+        display = TevStream(address, scene.path.stem if scene.path else "clsdf")
     r = Renderer(scene, device=args.device, settings=settings, width=args.width, height=args.height)
-    paths = render_sequence(r, scene, frames, out, aovs)
+    try:
+        paths = render_sequence(r, scene, frames, out, aovs, display=display)
+    finally:
+        if display is not None:
+            display.close()
     print(
         f"wrote {len(frames)} frames: {paths[0]} .. {paths[-1]} ({r.width}x{r.height})"
         if len(paths) > 1

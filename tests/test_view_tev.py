@@ -17,6 +17,7 @@ pytest.importorskip("tevclient")
 
 from clsdf.render import Renderer  # noqa: E402
 from clsdf.scene import Scene  # noqa: E402
+from tests.conftest import REPO  # noqa: E402
 from tests.view_util import write_scene  # noqa: E402
 
 
@@ -119,3 +120,31 @@ def test_bad_display_server_one_line(tmp_path, address, words):
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert r.returncode == 2 and words in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert not out.exists()
+
+
+def test_sequence_updates_one_image_in_place(tmp_path):
+    """--frames with --display-server: one image, created once and updated with every frame written."""
+    from clsdf.image import read_image
+
+    tev = FakeTev()
+    out = tmp_path / "f_##.exr"
+    cmd = [sys.executable, "-m", "clsdf.cli", "render", "scenes/animated.toml", "--frames", "0:2", "-o", str(out),
+           "--width", "32", "--height", "18", "--display-server", f"127.0.0.1:{tev.port}"]  # fmt: skip
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    tev.thread.join(30)
+    assert list(tev.images) == ["animated"]
+    assert tev.packets == [4, 6, 6, 6]  # CreateImage once, then an UpdateImage per frame
+    last = read_image(tmp_path / "f_02.exr")[0]
+    assert np.allclose(tev.images["animated"]["px"][..., :4], last, atol=1e-6)
+    first = read_image(tmp_path / "f_00.exr")[0]
+    assert not np.allclose(first, last)  # the frames differ: the image really was updated
+
+
+def test_display_server_refuses_workers_and_mp4(tmp_path):
+    for extra in (["-o", str(tmp_path / "v.mp4")], ["-o", str(tmp_path / "f_#.png"), "--workers", "2"]):
+        cmd = [sys.executable, "-m", "clsdf.cli", "render", "scenes/animated.toml", "--frames", "0:1", *extra,
+               "--display-server", "127.0.0.1:1"]  # fmt: skip
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=REPO)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and "--display-server" in r.stderr, r.stderr
+        assert list(tmp_path.iterdir()) == []
