@@ -85,11 +85,11 @@ def channels(path) -> dict[str, np.ndarray]:
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
-    """A golden of the tiny scene and a render from a camera moved 0.5 to the side, both EXR with AOVs."""
+    """A golden of the tiny scene and a render from a camera moved 1.5 to the side, both EXR with AOVs."""
     d = tmp_path_factory.mktemp("gates")
     golden, moved = d / "golden.exr", d / "moved.exr"
     assert main(["render", str(tiny(d / "a.toml")), "--check", str(golden), "--update-golden"]) == 0
-    assert main(["render", str(tiny(d / "b.toml", x=0.5)), "--check", str(moved), "--update-golden"]) == 0
+    assert main(["render", str(tiny(d / "b.toml", x=1.5)), "--check", str(moved), "--update-golden"]) == 0
     return golden, moved
 
 
@@ -168,9 +168,10 @@ def test_shifted_camera_fails_flip_and_depth(tmp_path, capsys):
     assert main(["render", str(tiny(tmp_path / "a.toml")), "--check", str(golden), *budgets]) == 0
     assert "ok: 3 budgets hold" in capsys.readouterr().out
     assert not (tmp_path / "g_actual.exr").exists()
-    # ...a camera moved half a unit to the side does not: flip and depth fail, the ID budget holds
+    # ...a camera moved 1.5 units to the side does not: flip and depth fail, the ID budget holds (0.5 units
+    # gave depth p99 0.80 px and no ID change once hits were refined: too close to the budgets to test them)
     assert (
-        main(["render", str(tiny(tmp_path / "b.toml", x=0.5)), "--check", str(golden), *budgets, "--json"])
+        main(["render", str(tiny(tmp_path / "b.toml", x=1.5)), "--check", str(golden), *budgets, "--json"])
         == 1
     )
     rep = json.loads(capsys.readouterr().out)

@@ -38,8 +38,8 @@ def test_update_then_match_then_fail(device, tmp_path, monkeypatch):
     m = assert_frame_matches(frame, golden, flip=0.0, depth_px_p99=0.0, normal_deg_p99=0.0, psnr=1000.0)
     assert m["flip"] == 0.0 and m["depth_px_p99"] == 0.0 and m["psnr"] == float("inf")
     assert not (golden.parent / "tiny_actual.exr").exists()
-    # a camera moved half a unit: the message names both failed metrics with value and budget
-    moved, _ = render(device, x=0.5)
+    # a camera moved 1.5 units: the message names both failed metrics with value and budget
+    moved, _ = render(device, x=1.5)
     with pytest.raises(AssertionError) as exc:
         assert_frame_matches(moved, golden, flip=0.02, depth_px_p99=1.0, id_mismatch=0.5, hint="regen: X")
     msg = str(exc.value)
@@ -61,7 +61,7 @@ def test_artifacts_elsewhere_and_env_update(device, tmp_path, monkeypatch):
     art = tmp_path / "artifacts"
     monkeypatch.setenv("CLSDF_ARTIFACTS", str(art))
     assert_frame_matches(frame, golden, psnr=1000.0)
-    moved, _ = render(device, x=0.5)
+    moved, _ = render(device, x=1.5)
     with pytest.raises(AssertionError, match="psnr = .* < 40"):
         assert_frame_matches(moved, golden, psnr=40.0)
     assert sorted(p.name for p in art.iterdir()) == ["tiny_actual.png", "tiny_err.png"]
