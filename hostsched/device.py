@@ -1,14 +1,14 @@
 """Choosing the OpenCL device, without ever prompting.
 
 Order: an explicit spec (``--device``), then ``CLSDF_DEVICE``, then PyOpenCL's ``PYOPENCL_CTX``, then the
-first GPU of any platform (not the Oclgrind simulator, which calls itself a GPU), then PoCL (the embedded
-default from ``pocl-binary-distribution`` that every install has), then any other CPU device (Intel's OpenCL
-CPU runtime among them), then whatever there is.
+first GPU of any platform (not the Oclgrind simulator, which calls itself a GPU), then Intel's OpenCL CPU
+runtime where it is installed (``clsdf[intel]``), then PoCL (the embedded default from
+``pocl-binary-distribution`` that every install has), then any other CPU device, then whatever there is.
 
-Intel's runtime (``clsdf[intel]``) is chosen by name only (``--device intel``): measured side by side on the
-2-core AVX2 EPYC (perf/README.md, "CPUs and implementations"), it was no faster than PoCL at the default
-level (culled: 0.99-1.04x PoCL's time on the family(20) room at 640x360; 2x slower at 160x90), faster only
-at the world-field levels (0.72-0.85x), and loading it costs every process about 125 MB and 30 ms.
+Intel's runtime comes before PoCL because it was faster at every level measured on a quiet 2-core AVX2 EPYC
+(``python -m perf.realtime``, same run: the room at the default level 49.7 against 58.8 ms at 640x360, 5.1
+against 6.6 ms at 160x90; perf/README.md, "CPUs and implementations"); installing it is the user's choice,
+and loading it costs each process about 125 MB. PoCL stays what every install has; ``--device pocl`` picks it.
 
 Intel's runtime is found without an ICD file written by hand (:func:`register_optional_icds`).
 
@@ -390,9 +390,10 @@ def select_device(spec: str | None = None) -> cl.Device:
     for _pi, _di, plat, dev in entries:
         if dev.type & cl.device_type.GPU and not _is_simulator(plat):
             return dev
-    for _pi, _di, plat, dev in entries:
-        if "portable computing language" in plat.name.lower():
-            return dev
+    for pref in ("intel(r) opencl", "portable computing language"):
+        for _pi, _di, plat, dev in entries:
+            if plat.name.strip().lower() == pref and dev.type & cl.device_type.CPU:
+                return dev
     for _pi, _di, plat, dev in entries:
         if dev.type & cl.device_type.CPU and not _is_simulator(plat):
             return dev

@@ -110,7 +110,9 @@ def test_automatic_choice_never_oclgrind(clean_env):
     if POCL is not None and not any(
         d.type & cl.device_type.GPU and "oclgrind" not in p.name.lower() for _, _, p, d in ENTRIES
     ):
-        assert _same(dev, POCL[2])  # no real GPU: the embedded PoCL, also where Intel's runtime is installed
+        intel = _find(lambda p, d: p.name.strip() == "Intel(R) OpenCL")
+        # no real GPU: Intel's CPU runtime where installed, else the embedded PoCL
+        assert _same(dev, intel[2] if intel else POCL[2])
 
 
 def _fake(plat: str, name: str, kind: int, vendor: str = "") -> tuple:
@@ -132,7 +134,7 @@ def test_automatic_order_on_fake_platforms(clean_env):
         return select_device().name
 
     assert pick(og, intel_cpu, pocl, nv) == "H100"
-    assert pick(og, intel_cpu, pocl) == "pthread-cpu"  # PoCL before Intel's CPU runtime (by name only)
+    assert pick(og, pocl, intel_cpu) == "Xeon"  # Intel's CPU runtime, where installed, before PoCL
     assert pick(og, pocl) == "pthread-cpu"
     assert pick(og, intel_cpu) == "Xeon"
     other_cpu = _fake("Other CL", "cpu0", cpu)

@@ -177,6 +177,18 @@ def open_client(
             silence_logs=logging.ERROR,
         )
         client = Client(cluster, set_as_default=False)
+        if device is None and workers > 1:
+            # Local workers split this machine's cores, which only PoCL can be told (the env above); the
+            # automatic choice would be Intel's runtime where installed, every worker then on every core.
+            import pyopencl as cl
+
+            from hostsched.device import list_devices
+
+            gpu = any(
+                d.type & cl.device_type.GPU and "oclgrind" not in p.name.lower()
+                for *_, p, d in list_devices()
+            )
+            device = None if gpu else "pocl"
     try:
         client.register_plugin(DevicePlugin(device), name=PLUGIN)
         link = dashboard_link(client)
