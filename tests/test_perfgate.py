@@ -205,8 +205,12 @@ def test_ab_interleaves_two_checkouts(grazing, tmp_path):
     assert rep["a"]["clsdf"].startswith(str(a)) and rep["b"]["clsdf"].startswith(str(b))
     assert len(rep["a"]["frame_ms"]) == len(rep["b"]["frame_ms"]) == 12
     assert "trace" in rep["gate"]["slower"]
-    # the other way round B is faster: it passes (a ratio below 1 is never a failure)
-    p = ab(a, b)
-    assert p.returncode == 0, p.stdout + p.stderr
+    # the other way round B is faster: its trace passes (a ratio below 1 is never a failure). The small
+    # stages are not asserted: in one cold CI run the fast build's readback read 11.3x and light_cull 1.6x
+    # the slow build's (a copy of 48 KiB timed after a 16x shorter trace), which the gate then flagged.
+    p = ab(a, b, "--json", str(out))
+    assert p.returncode in (0, 1), p.stdout + p.stderr
+    rep = json.loads(out.read_text())
+    assert "trace" not in rep["gate"]["slower"], p.stdout
     trace = next(ln for ln in p.stdout.splitlines() if ln.startswith("trace "))
     assert float(trace.split()[3]) < 1.0 and not math.isnan(float(trace.split()[3]))
