@@ -23,7 +23,7 @@ from hostsched.camera import camera_frame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, expand_includes
 from hostsched.stages.tile_cull import bounds_table
-from hostsched.stages.trace_box import screen_rects, widen, work_list
+from hostsched.stages.trace_box import environment, screen_rects, widen, work_list
 from tests.conftest import REPO
 from tests.util import scene
 
@@ -159,13 +159,46 @@ def test_camera_inside_on_face_on_edge(device, scalar_device, case):
 
 
 def test_dispatch_per_object_equals_one_launch(device):
+    """One launch and one launch per object write the same depth, normal and ID everywhere; steps agree
+    wherever one box covers the tile. Where boxes overlap, the steps are the scheduling's: each box's march
+    stops at the key stored when it starts (the depth test), and which boxes wrote first in one launch is the
+    device's choice (the fresh-machine CI's many-core PoCL differed from this 2-core host's order). There,
+    the two counts differ by at most the box objects' steps each traced alone (nothing in front of it)."""
     sc = scene(_OVERLAP)
-    frames = []
+    frames, rs = [], []
     for d in ("list", "object"):
         st = Settings.build(overrides={"accel.level": "perbox", "trace_box.dispatch": d})
-        frames.append(Renderer(sc, device=device, settings=st, width=40, height=30).render(GBUF))
-    for k in GBUF:
+        r = Renderer(sc, device=device, settings=st, width=40, height=30)
+        frames.append(r.render(GBUF))
+        rs.append(r)
+    for k in ("depth", "normal", "id"):
         assert np.array_equal(frames[0].aovs[k], frames[1].aovs[k]), k
+    r = rs[0]
+    n = len(r.scene.objects)
+    bounds = r.perbox.bounds[:n]
+    env = environment(r._cam, bounds, r.perbox.analytic[:n], r.perbox.env_fraction)
+    wl = work_list(r._cam, widen(bounds, r._tp.hit_epsilon * r._cam.footprint), env)
+    tw = (40 + 7) // 8
+    cover = np.bincount(wl.items[:, 1], minlength=tw * 4).reshape(4, tw)
+    per_px = np.kron(cover, np.ones((8, 8), int))[:30, :40]
+    one = per_px <= 1
+    many = ~one
+    assert many.mean() > 0.1, "the scene must overlap boxes for this test to mean anything"
+    sa, sb = (f.aovs["steps"].astype(np.int64) for f in frames)
+    assert np.array_equal(sa[one], sb[one])
+    # a frame's steps are the environment pass's (the same in both) plus each box's march, which the depth
+    # test only shortens: the box objects traced alone (nothing stored in front) bound the difference
+    st = Settings.build(overrides={"accel.level": "perbox"})
+    solo = sum(
+        Renderer(scene([o]), device=device, settings=st, width=40, height=30)
+        .render(GBUF)
+        .aovs["steps"]
+        .astype(np.int64)
+        for o, e in zip(_OVERLAP, env, strict=True)
+        if not e
+    ).astype(np.int64)
+    assert sa.max() < 65535 and sb.max() < 65535
+    assert np.all(np.abs(sa - sb) <= solo), "the orders differ by more than the boxes' untested marches"
 
 
 def test_screen_rects_hold_every_ray_that_meets_the_box():
