@@ -24,12 +24,17 @@ The levels are cumulative, as in the talk's chart.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import pyopencl as cl
 
 from hostsched.stages.tile_cull import TileCull, bounds_table, cull_margin
 
-from . import codegen
+from . import codegen, transform
+
+if TYPE_CHECKING:
+    from .scene import Scene
 
 LEVELS = ("naive", "deferred", "culled", "undersampled", "world", "tight", "perbox", "hybrid")
 CULLED = ("culled", "undersampled", "world", "tight")  # levels with tile lists
@@ -61,7 +66,7 @@ def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarra
             continue
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             continue
-        r = codegen.rotation_matrix(o.rotation)
+        r = transform.rotation_matrix(o.rotation)
         s = float(o.scale)
         centers[i] = r @ (s * 0.5 * (lo + hi)) + np.asarray(o.position, np.float64) - cam
         axes[i] = r.T  # rows: the world directions of the local axes
@@ -223,7 +228,7 @@ def _world_state(scene, fields: dict | None) -> tuple[np.ndarray, np.ndarray, np
             lo[i], hi[i] = codegen.object_bounds(o)
         elif fields is not None and i in fields:
             flo, fhi = fields[i].bounds
-            lo[i], hi[i] = codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale)
+            lo[i], hi[i] = transform.transform_box(flo, fhi, o.position, o.rotation, o.scale)
         poses[i] = [*o.position, *o.rotation, o.scale]
     return lo, hi, poses
 
@@ -233,8 +238,6 @@ class WorldLevel:
 
     def __init__(self, renderer):
         from hostsched.world import World, WorldGrid
-
-        from .render import scene_bounds
 
         self.r = renderer
         s, sc = renderer.settings, renderer.scene
@@ -274,3 +277,20 @@ class WorldLevel:
 
     def trace_args(self) -> list:
         return self.world.trace_args(self.r.cam_origin)
+
+
+def scene_bounds(scene: Scene, fields: dict | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Union of the finite object bounds (unbounded objects such as planes are left out), or None.
+
+    ``fields`` maps object indices of mesh objects to their baked :class:`clsdf.bake.Field`.
+    """
+    # All analytic objects at once: a loop over them costs 0.6 s a call at 20,000 objects (perf/instancing.py).
+    lo, hi = codegen.objects_bounds(scene.objects)  # NaN for mesh objects
+    for i, o in enumerate(scene.objects):
+        if o.mesh is not None and fields is not None and i in fields:
+            flo, fhi = fields[i].bounds
+            lo[i], hi[i] = transform.transform_box(flo, fhi, o.position, o.rotation, o.scale)
+    ok = np.all(np.isfinite(lo), 1) & np.all(np.isfinite(hi), 1)
+    if not ok.any():
+        return None
+    return lo[ok].min(0), hi[ok].max(0)

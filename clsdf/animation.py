@@ -35,6 +35,7 @@ import numpy as np
 
 from .errors import UserError
 from .scene_check import Ctx, integer, keys, number, position, string, table, vec3
+from .transform import rotation_matrix
 
 if TYPE_CHECKING:
     from .scene import Camera, Object, Scene
@@ -132,9 +133,7 @@ def parse_keys(ctx: Ctx, v: Any, p: tuple, camera: bool) -> tuple[Key, ...]:
 
 # -- rotations -------------------------------------------------------------------------------------------
 def euler_matrix(deg_xyz) -> np.ndarray:
-    """(3, 3) float64 ``Rz @ Ry @ Rx``: the scene files' convention, clsdf.codegen.rotation_matrix itself."""
-    from .codegen import rotation_matrix  # codegen imports scene, which imports this module
-
+    """(3, 3) float64 ``Rz @ Ry @ Rx``: the scene files' convention, clsdf.transform.rotation_matrix itself."""
     return rotation_matrix(deg_xyz)
 
 

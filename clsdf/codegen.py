@@ -36,6 +36,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from .scene import Object, Op, Prim, Repeat, Scene, Shape, Transform
+from .transform import INF, box_corners, rotation_matrix, rotation_shared, transform_box
 
 _MAX_ABS = 1e30
 
@@ -46,31 +47,6 @@ def fnum(x: float) -> str:
     if not math.isfinite(v) or abs(v) > _MAX_ABS:
         raise ValueError(f"code generation: number {x!r} is not finite or too large")
     return f"({np.float32(v):.9e}f)"
-
-
-def rotation_matrix(deg_xyz) -> np.ndarray:
-    """``world_from_local`` rotation, applied X then Y then Z (``Rz @ Ry @ Rx``), float64 (a new array)."""
-    return _rotation(tuple(float(a) for a in deg_xyz)).copy()
-
-
-# Scenes of many objects ask for the same few rotations (and bounds) every frame, from several host tables:
-# a cache keeps their host time from growing with the object count (20,000 objects: 4.6 s of the first
-# frame before, perf/instancing.py). Both functions are pure; callers get copies.
-@functools.lru_cache(maxsize=1 << 16)
-def _rotation(deg_xyz: tuple[float, float, float]) -> np.ndarray:
-    ax, ay, az = (math.radians(a) for a in deg_xyz)
-    cx, sx, cy, sy, cz, sz = (
-        math.cos(ax),
-        math.sin(ax),
-        math.cos(ay),
-        math.sin(ay),
-        math.cos(az),
-        math.sin(az),
-    )
-    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return rz @ ry @ rx
 
 
 # kind -> (C function, [(param, components, transform)]); transform maps the file's value to the argument.
@@ -467,7 +443,9 @@ def transform_table(scene: Scene, cam: np.ndarray, gen: GeneratedScene) -> np.nd
     rot = [tuple(float(a) for a in o.rotation) for o in objs]
     scale = np.array([float(o.scale) for o in objs], np.float64)
     rec = np.zeros((n_inst, 4, 4), np.float32)
-    rec[:, :3, :3] = np.array([_rotation(r).T for r in rot])  # rounded per entry, as fnum rounds literals
+    rec[:, :3, :3] = np.array(
+        [rotation_shared(r).T for r in rot]
+    )  # rounded per entry, as fnum rounds literals
     rec[:, :3, 3] = -pos
     rec[:, 3, 0] = 1.0 / scale
     rec[:, 3, 1] = scale
@@ -521,23 +499,6 @@ def primitives_used(scene: Scene) -> list[str]:
         if o.shape is not None:
             walk(o.shape)
     return sorted(seen)
-
-
-INF = float("inf")
-
-
-def _box_corners(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-
-
-def transform_box(lo, hi, translate, rotate_deg, scale) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned bounds of a local box after ``world = R (s local) + t``."""
-    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        return np.full(3, -INF), np.full(3, INF)
-    c = _box_corners(lo, hi) * float(scale)
-    c = c @ rotation_matrix(rotate_deg).T + np.asarray(translate, np.float64)
-    return c.min(0), c.max(0)
 
 
 def shape_bounds(node: Shape) -> tuple[np.ndarray, np.ndarray]:
@@ -628,9 +589,9 @@ def objects_bounds(objects) -> tuple[np.ndarray, np.ndarray]:
             continue
         objs = [objects[i] for i in idx]
         s = np.array([float(o.scale) for o in objs], np.float64)
-        rt = np.array([_rotation(tuple(float(a) for a in o.rotation)).T for o in objs])
+        rt = np.array([rotation_shared(tuple(float(a) for a in o.rotation)).T for o in objs])
         t = np.array([o.position for o in objs], np.float64).reshape(-1, 3)
-        c = _box_corners(slo, shi)[None] * s[:, None, None]
+        c = box_corners(slo, shi)[None] * s[:, None, None]
         c = np.matmul(c, rt) + t[:, None, :]
         lo[idx], hi[idx] = c.min(1), c.max(1)
     if isinstance(objects, tuple):  # immutable: its identity names its contents while the reference is held

@@ -28,87 +28,13 @@ import contextlib
 import json
 import math
 import statistics
-from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from . import metrics, perfgate
 from .errors import UserError
+from .measure import Refs, measure, mesh_cell, references, srgb, within
 
 DEFAULT_SLOWDOWN = 1.10
-
-# ---- measuring one setting ---------------------------------------------------------------------------------
-
-
-@dataclass
-class Refs:
-    """What a setting is measured against: the exact G-buffer and the ``reference`` preset's image."""
-
-    geometry: object  # clsdf.reference.Reference
-    image: np.ndarray  # (H, W, 3) float32 sRGB-encoded values in [0, 1]
-    footprint: float
-
-
-def _srgb(color: np.ndarray) -> np.ndarray:
-    from .image import linear_to_srgb8
-
-    return linear_to_srgb8(color[..., :3]).astype(np.float32) / 255.0
-
-
-def references(scene, settings, width: int | None, height: int | None, device=None) -> Refs:
-    """Exact G-buffer and reference image for ``scene`` at this size."""
-    from .reference import reference_frame, reference_renderer
-    from .render import Renderer
-
-    r = Renderer(scene, device=device, settings=settings, width=width, height=height)
-    geo = reference_frame(r)
-    img = reference_renderer(r).render(("color",)).color
-    return Refs(geo, _srgb(img), r.camera().footprint)
-
-
-def mesh_cell(renderer) -> float | None:
-    """The finest mesh field cell of the renderer's scene in world units (None without mesh objects)."""
-    fields = getattr(renderer, "fields", {})
-    cells = [float(f.cell) * float(renderer.scene.objects[i].scale) for i, f in fields.items()]
-    return min(cells) if cells else None
-
-
-def measure(
-    scene, settings, width: int | None, height: int | None, refs: Refs, device=None, frames: int = 3
-) -> dict:
-    """Render ``frames`` frames (after one warm-up) and measure the last against ``refs``.
-
-    Returns ``{"ms": median frame ms (sum of stage times), "stages": {stage: median ms}, metric: value, ...,
-    "steps": step histogram}``.
-    """
-    from .render import Renderer
-
-    r = Renderer(scene, device=device, settings=settings, width=width, height=height)
-    aovs = ("color", "depth", "normal", "id", "steps")
-    r.render(aovs)  # warm-up: first-use costs (buffer allocation, lazy kernel set-up) are not the setting's
-    r.profiler.reset()
-    totals = []
-    for _ in range(max(1, frames)):
-        f = r.render(aovs)
-        totals.append(sum(f.timings.values()))
-    out: dict = {"ms": statistics.median(totals), "stages": r.profiler.stage_medians()}
-    out.update(metrics.geometry_metrics(f.aovs, refs.geometry.aovs(), refs.footprint, mesh_cell(r)))
-    out.update(metrics.image_metrics(_srgb(f.color), refs.image))
-    out["steps"] = metrics.step_histogram(f.aovs["steps"], 16, int(r.settings["trace.max_steps"]))
-    return out
-
-
-def within(m: dict, budget: dict[str, float]) -> bool:
-    """Whether measured metrics ``m`` meet every budget (``psnr`` at least, the others at most)."""
-    for k, v in budget.items():
-        x = m.get(k, float("nan"))
-        if math.isnan(x):
-            return False
-        if (x < v) if not metrics.METRICS[k][1] else (x > v):
-            return False
-    return True
-
 
 # ---- the commands ------------------------------------------------------------------------------------------
 
@@ -173,7 +99,7 @@ def _compare_reference(args, render_cmd) -> int:
     f = r.render(("color", "depth", "normal", "id", "steps"))
     write_image(out, f.color, {k: f.aovs[k] for k in aovs})
     m = metrics.geometry_metrics(f.aovs, refs.geometry.aovs(), refs.footprint, mesh_cell(r))
-    m.update(metrics.image_metrics(_srgb(f.color), refs.image))
+    m.update(metrics.image_metrics(srgb(f.color), refs.image))
     print(f"wrote {out} ({f.width}x{f.height}); {sum(f.timings.values()):.3f} ms on the device")
     print("error against the exact G-buffer and the reference preset's image:")
     print(metrics.format_metrics(m))

@@ -27,8 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import sdf_ref as ref
-from .codegen import rotation_matrix
 from .scene import Object, Op, Prim, Repeat, Scene, Shape, Transform
+from .transform import rotation_matrix
 
 ID_MISS = -1
 

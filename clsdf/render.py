@@ -33,7 +33,7 @@ from hostsched.stages.shade import LIGHT_DTYPE, MATERIAL_DTYPE, Shade, ShadePara
 from hostsched.stages.trace import Trace, TraceParams, gbuffer_dtypes
 from hostsched.stages.velocity import Temporal
 
-from . import accel, codegen
+from . import accel, codegen, transform
 from .errors import UserError
 from .scene import Scene
 from .settings import Settings
@@ -124,23 +124,6 @@ def _packet_list(n: int, settings: Settings, dev: Device) -> int:
 def _uses_sss(scene: Scene) -> bool:
     """Whether some object's material asks for translucency (then the thickness stage runs)."""
     return any(scene.materials[scene.material_index(o.material)].sss is not None for o in scene.objects)
-
-
-def scene_bounds(scene: Scene, fields: dict | None = None) -> tuple[np.ndarray, np.ndarray] | None:
-    """Union of the finite object bounds (unbounded objects such as planes are left out), or None.
-
-    ``fields`` maps object indices of mesh objects to their baked :class:`clsdf.bake.Field`.
-    """
-    # All analytic objects at once: a loop over them costs 0.6 s a call at 20,000 objects (perf/instancing.py).
-    lo, hi = codegen.objects_bounds(scene.objects)  # NaN for mesh objects
-    for i, o in enumerate(scene.objects):
-        if o.mesh is not None and fields is not None and i in fields:
-            flo, fhi = fields[i].bounds
-            lo[i], hi[i] = codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale)
-    ok = np.all(np.isfinite(lo), 1) & np.all(np.isfinite(hi), 1)
-    if not ok.any():
-        return None
-    return lo[ok].min(0), hi[ok].max(0)
 
 
 def _generated_headers(gen: codegen.GeneratedScene) -> dict[str, str]:
@@ -333,7 +316,7 @@ class Renderer:
             idx = atlas.add(
                 Grid(f.values, f.origin, f.cell, margin=float(f.info.get("margin", 0.0))), key=key
             )
-            rot = codegen.rotation_matrix(o.rotation)
+            rot = transform.rotation_matrix(o.rotation)
             records.append(instance_record(rot, o.position, o.scale, idx, i, self.anchor))
         abuf, dbuf = atlas.upload(self.device.context)
         inst = instance_table(records)
@@ -353,7 +336,7 @@ class Renderer:
             o = self.scene.objects[int(r["id"])]
             recs.append(
                 instance_record(
-                    codegen.rotation_matrix(o.rotation),
+                    transform.rotation_matrix(o.rotation),
                     o.position,
                     o.scale,
                     int(r["field"]),
@@ -387,7 +370,7 @@ class Renderer:
                 bounds.append(codegen.object_bounds(o))
             elif i in getattr(self, "fields", {}):
                 flo, fhi = self.fields[i].bounds
-                bounds.append(codegen.transform_box(flo, fhi, o.position, o.rotation, o.scale))
+                bounds.append(transform.transform_box(flo, fhi, o.position, o.rotation, o.scale))
             else:
                 bounds.append(None)  # unknown: always listed
         n = len(sc.objects)
@@ -451,7 +434,7 @@ class Renderer:
         m = np.zeros((len(objs), 4, 4))
         m[:, 3, 3] = 1.0
         if objs:
-            rot = np.array([codegen.rotation_matrix(o.rotation) for o in objs])
+            rot = np.array([transform.rotation_matrix(o.rotation) for o in objs])
             m[:, :3, :3] = rot * np.array([float(o.scale) for o in objs])[:, None, None]
             m[:, :3, 3] = np.array([o.position for o in objs], np.float64)
         return m
@@ -516,7 +499,7 @@ class Renderer:
         limit = float(self.settings["trace.reanchor"])
         if limit > 0.0:
             return limit
-        b = scene_bounds(self.scene, getattr(self, "fields", None))
+        b = accel.scene_bounds(self.scene, getattr(self, "fields", None))
         if b is None:  # only unbounded objects (planes): their code is small, regenerate freely
             return 1.0
         lo, hi = b
@@ -546,7 +529,7 @@ class Renderer:
         )
 
     def _auto_far(self) -> float:
-        b = scene_bounds(self.scene, getattr(self, "fields", None))
+        b = accel.scene_bounds(self.scene, getattr(self, "fields", None))
         if b is None:
             return 1000.0
         lo, hi = b

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .codegen import rotation_matrix
 from .scene import Scene
+from .transform import rotation_matrix
 
 ASSETS = Path(__file__).resolve().parent.parent / "scenes" / "assets"
 ROOM = ASSETS.parent / "room.toml"

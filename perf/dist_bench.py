@@ -103,9 +103,9 @@ def fps(quick: bool, tmp: Path) -> dict:
 
     from clsdf.dist.cluster import open_client
     from clsdf.dist.sequence import SequenceJob, chunk_frames, run_sequence
+    from clsdf.frames import frame_path
     from clsdf.image import write_image
     from clsdf.scene import Scene
-    from clsdf.sequence import frame_path
     from hostsched.device import shared_device
 
     n = 16 if quick else 48

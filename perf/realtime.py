@@ -10,7 +10,7 @@ Every row (implementation x packet form x level) renders one frame per round, ro
 so that all see the same machine state; the figure is the median over rounds of the frame's device time
 (the sum of its stages' OpenCL event times, readback excluded), with the per-stage medians. The errors are
 measured once per (implementation, level) at ``--error-size`` (the presets table's size) against the exact
-G-buffer and the reference image (``clsdf.measure_cmd.measure``), and checked with ``within``.
+G-buffer and the reference image (``clsdf.measure.measure``), and checked with ``within``.
 
 ``--packets`` lists the kernel forms per implementation: ``native`` (the device profile's width), or a width.
 Times are comparable within one run only; the JSON records the device, the CPU and the commit.
@@ -59,7 +59,7 @@ def _frame_ms(f) -> float:
 
 
 def run(args) -> dict:
-    from clsdf.measure_cmd import measure, references, within
+    from clsdf.measure import measure, references, within
     from clsdf.render import Renderer
 
     w, h = _size(args.size)

@@ -31,7 +31,7 @@ import numpy as np
 
 from clsdf import metrics
 from clsdf.atomic import write_bytes
-from clsdf.measure_cmd import Refs, _srgb, mesh_cell, references
+from clsdf.measure import Refs, mesh_cell, references, srgb
 from clsdf.reference import object_distance, scene_with_fields
 from clsdf.render import Renderer
 from clsdf.scene import Scene
@@ -134,7 +134,7 @@ def id_wrong(
 def measure_paired(
     scene: Scene, settings: Settings, width: int, height: int, refs: Refs, dev, frames: int, base: Renderer
 ) -> dict:
-    """:func:`clsdf.measure_cmd.measure`, with each timed frame followed by a frame of ``base`` (the defaults)
+    """:func:`clsdf.measure.measure`, with each timed frame followed by a frame of ``base`` (the defaults)
     so that load from other processes hits both alike: ``x_default`` is the median of the per-pair ratios.
 
     Returns measure's dict (``ms``, ``stages``, the metrics, ``steps``) plus ``x_default``, ``base_ms``,
@@ -155,7 +155,7 @@ def measure_paired(
         "stages": r.profiler.stage_medians(),
     }
     out.update(metrics.geometry_metrics(f.aovs, refs.geometry.aovs(), refs.footprint, mesh_cell(r)))
-    out.update(metrics.image_metrics(_srgb(f.color), refs.image))
+    out.update(metrics.image_metrics(srgb(f.color), refs.image))
     out["id_wrong"] = id_wrong(f.aovs["id"], f.aovs["depth"], refs, scene, r)
     out["steps"] = metrics.step_histogram(f.aovs["steps"], 16, int(r.settings["trace.max_steps"]))
     out["steps_total"] = int(np.asarray(f.aovs["steps"], np.int64).sum())
@@ -194,7 +194,7 @@ def run_scene(
     """Measure every point of the study on one scene.
 
     Returns ``{"width", "height", "points": [measurement + label, knob, value], "pareto": {metric: labels}}``;
-    each measurement is :func:`clsdf.measure_cmd.measure`'s dict (``ms``, the metrics, ``steps``).
+    each measurement is :func:`clsdf.measure.measure`'s dict (``ms``, the metrics, ``steps``).
     """
     base = Settings.build(scene_settings=scene.settings)
     t0 = time.time()

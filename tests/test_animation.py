@@ -8,10 +8,10 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from clsdf.animation import euler_matrix, matrix_euler, sample, scene_at
-from clsdf.codegen import rotation_matrix
 from clsdf.errors import UserError
 from clsdf.render import Renderer
 from clsdf.scene import Scene, SceneError
+from clsdf.transform import rotation_matrix
 from tests.conftest import REPO
 
 BASE = """

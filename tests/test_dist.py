@@ -28,10 +28,11 @@ from clsdf.cli import main  # noqa: E402
 from clsdf.dist.chunks import TAA_TOLERANCE, Chunk, plan_chunks, warmup_frames  # noqa: E402
 from clsdf.dist.cluster import open_client  # noqa: E402
 from clsdf.dist.sequence import SequenceJob, run_sequence  # noqa: E402
+from clsdf.frames import frame_path  # noqa: E402
 from clsdf.image import read_image  # noqa: E402
 from clsdf.render import Renderer  # noqa: E402
 from clsdf.scene import Scene  # noqa: E402
-from clsdf.sequence import frame_path, render_sequence  # noqa: E402
+from clsdf.sequence import render_sequence  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 WAIT_S = 120  # the longest any wait here may take

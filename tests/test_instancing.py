@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clsdf import codegen
+from clsdf import codegen, transform
 from clsdf.errors import UserError
 from clsdf.render import Renderer, _warn_long_build
 from clsdf.scene import Scene
@@ -133,7 +133,7 @@ def test_transform_table_layout():
         assert i in gen.groups[g]
         rec = t[first_inst + 4 * k : first_inst + 4 * k + 4]
         assert ti[first_inst + 4 * k + 3, 2] == i
-        np.testing.assert_array_equal(rec[:3, :3], np.float32(codegen.rotation_matrix(o.rotation).T))
+        np.testing.assert_array_equal(rec[:3, :3], np.float32(transform.rotation_matrix(o.rotation).T))
         np.testing.assert_array_equal(rec[:3, 3], np.float32(-(np.asarray(o.position) - cam)))
         assert rec[3, 1] == np.float32(o.scale)
         flags = ti[first_inst + 4 * k + 3, 3]

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from clsdf import measure_cmd, metrics
+from clsdf import measure, measure_cmd, metrics
 from clsdf.cli import main
 from clsdf.image import read_image, write_image
 from tests.util import scene
@@ -50,7 +50,7 @@ def test_compare_images(tmp_path, capsys):
     rep = json.loads(capsys.readouterr().out)
     assert rep["ok"] and rep["budgets"] == [] and rep["heatmap"] == str(tmp_path / "b_err.png")
     m = rep["metrics"]
-    sa, sb = (measure_cmd._srgb(x) for x in (a, b))
+    sa, sb = (measure.srgb(x) for x in (a, b))
     assert m["psnr"] == pytest.approx(metrics.psnr(sb, sa), rel=1e-6)
     assert 0 < m["flip"] < 1
     assert m["depth_rel_median"] == pytest.approx(0.5) and m["id_mismatch"] == 0.0
@@ -99,15 +99,15 @@ def test_tune_stays_within_budget(device):
     )
     budget = {"depth_px_p99": 4.0, "silhouette": 0.05}
     cur, best, hist = measure_cmd.tune(sc, budget, None, None, device, evals=6, frames=1, log=lambda s: None)
-    assert measure_cmd.within(best, budget)
+    assert measure.within(best, budget)
     assert best["ms"] <= min(h["ms"] for h in hist if h["settings"] == {} or h["settings"] == cur)
     assert len(hist) <= 6
     # What tune reports is reproducible: measuring its settings again meets the budget.
     from clsdf.settings import Settings
 
-    refs = measure_cmd.references(sc, Settings(), None, None, device)
-    again = measure_cmd.measure(sc, Settings(cur), None, None, refs, device, frames=1)
-    assert measure_cmd.within(again, budget)
+    refs = measure.references(sc, Settings(), None, None, device)
+    again = measure.measure(sc, Settings(cur), None, None, refs, device, frames=1)
+    assert measure.within(again, budget)
 
 
 def test_tune_bad_budget(tiny, capsys):

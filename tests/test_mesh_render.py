@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from clsdf.codegen import rotation_matrix
 from clsdf.render import Renderer
 from clsdf.settings import Settings
+from clsdf.transform import rotation_matrix
 from tests.conftest import REPO
 from tests.util import scene
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clsdf import measure_cmd
+from clsdf import measure
 from clsdf.scenegen import mesh_object
 from clsdf.settings import PRESET_BOUNDS, PRESETS, Settings
 from perf.tradeoff import id_wrong
@@ -63,11 +63,11 @@ def measured(device):
 
     sc = _scene()
     base = Settings.build(scene_settings=sc.settings)
-    refs = measure_cmd.references(sc, base, W, H, device)
+    refs = measure.references(sc, base, W, H, device)
     out = {}
     for p in PRESETS:
         s = Settings.build(preset=p, scene_settings=sc.settings)
-        m = measure_cmd.measure(sc, s, W, H, refs, device, frames=1)
+        m = measure.measure(sc, s, W, H, refs, device, frames=1)
         r = Renderer(sc, device=device, settings=s, width=W, height=H)
         f = r.render(("depth", "id", "steps"))
         m["id_wrong"] = id_wrong(f.aovs["id"], f.aovs["depth"], refs, sc, r)
@@ -88,7 +88,7 @@ def test_scene_is_not_trivial(measured):
 def test_preset_within_its_bounds(measured, preset):
     m, bounds = measured[preset], PRESET_BOUNDS[preset]
     assert bounds, f"{preset}: no documented bounds"
-    over = {k: (m[k], v) for k, v in bounds.items() if not measure_cmd.within(m, {k: v})}
+    over = {k: (m[k], v) for k, v in bounds.items() if not measure.within(m, {k: v})}
     assert not over, f"{preset}: measured (value, bound) outside the documented bounds: {over}"
 
 

@@ -8,8 +8,8 @@ import pytest
 import trimesh
 
 from clsdf import metrics, reference
-from clsdf.codegen import rotation_matrix
 from clsdf.render import Renderer
+from clsdf.transform import rotation_matrix
 from hostsched.camera import camera_frame
 from tests.util import scene
 

@@ -12,7 +12,7 @@ from clsdf.scenegen import family, mesh_bounds, place_mesh
 def test_place_mesh_puts_bottom_centre_on_point():
     lo, hi = np.array([-1.0, -2.0, 0.0]), np.array([3.0, 2.0, 5.0])
     pos = place_mesh(lo, hi, (-90.0, 0.0, 0.0), 0.5, (1.0, 0.0, 2.0))
-    from clsdf.codegen import transform_box
+    from clsdf.transform import transform_box
 
     wlo, whi = transform_box(lo, hi, pos, (-90.0, 0.0, 0.0), 0.5)
     np.testing.assert_allclose(

@@ -8,9 +8,10 @@ import pytest
 
 from clsdf.cli import main
 from clsdf.errors import UserError
+from clsdf.frames import frame_path, parse_frames
 from clsdf.render import Renderer
 from clsdf.scene import Scene
-from clsdf.sequence import frame_path, parse_frames, render_sequence
+from clsdf.sequence import render_sequence
 
 SCENE = """
 [camera]

@@ -62,7 +62,7 @@ def bake_one(mesh: str, settings: dict, cache: str, device=None) -> dict:
 def cli_bake_many(args) -> int:
     """The handler of ``clsdf bake`` without ``-o``."""
     from clsdf.fieldcache import cache_dir
-    from clsdf.sequence import progress_bar
+    from clsdf.frames import progress_bar
 
     meshes = mesh_files(args.mesh)
     resolution = 64 if args.resolution is None and args.cell is None else args.resolution

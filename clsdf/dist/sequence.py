@@ -68,7 +68,7 @@ def render_chunk(job: SequenceJob, chunk: Chunk) -> dict:
     from clsdf.dist.cluster import worker_state
     from clsdf.image import write_image
     from clsdf.render import Renderer
-    from clsdf.sequence import frame_path
+    from clsdf.frames import frame_path
 
     state = worker_state()
     scene = _scene(state, job)
@@ -115,7 +115,7 @@ def chunk_frames(renderer, scene, start: int, last: int, range_start: int, outpu
     """Yield ``(frame, Frame)`` for frames ``start..last`` rendered by a fresh ``renderer`` as a chunk of the
     sequence that begins at ``range_start``: the jitter sequence starts at the phase a single run's renderer
     has at ``start`` (it counts frames from the range's start)."""
-    from clsdf.sequence import place
+    from clsdf.frames import place
 
     renderer.temporal.frame = start - range_start
     for f in range(start, last + 1):
@@ -158,7 +158,7 @@ def run_sequence(
     from distributed import as_completed
 
     from clsdf.dist.cluster import task_resources, worker_infos
-    from clsdf.sequence import frame_path, progress_bar
+    from clsdf.frames import frame_path, progress_bar
 
     n_workers = max(1, len(client.scheduler_info().get("workers", {})))
     chunk = default_chunk(len(frames), n_workers) if chunk is None else chunk
@@ -222,7 +222,7 @@ def assemble_mp4(frames_dir: Path, frames: range, out: Path, fps: float, progres
     import OpenImageIO as oiio
 
     from clsdf.atomic import atomic_path
-    from clsdf.sequence import frame_path, progress_bar
+    from clsdf.frames import frame_path, progress_bar
 
     pattern = frames_dir / "frame_########.png"
     spec = oiio.ImageInput.open(str(frame_path(pattern, frames.start)))
@@ -253,7 +253,7 @@ def cli_sequence(args, scene, settings, frames: range, out: Path, aovs: tuple[st
 
     from clsdf.atomic import write_bytes
     from clsdf.dist.cluster import open_client
-    from clsdf.sequence import frame_path
+    from clsdf.frames import frame_path
 
     mp4 = out.suffix.lower() == ".mp4"
     frames_dir = out.parent / f".{out.name}.frames"

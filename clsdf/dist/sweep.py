@@ -74,7 +74,7 @@ def map_points(
     from distributed import as_completed
 
     from clsdf.dist.cluster import task_resources
-    from clsdf.sequence import progress_bar
+    from clsdf.frames import progress_bar
 
     res = task_resources(client)
     [refs_f] = client.scatter([refs], broadcast=True)
@@ -110,7 +110,7 @@ def map_points(
 def _tune_point(scene, settings, base_settings, width, height, refs, frames) -> dict:
     """Worker side: ``measure`` the candidate, then the defaults right after on this worker's device."""
     from clsdf.dist.cluster import worker_state
-    from clsdf.measure_cmd import measure
+    from clsdf.measure import measure
 
     st = worker_state()
     m = measure(scene, settings, width, height, refs, st.device, frames)

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clsdf.render import Renderer, scene_bounds
+from clsdf.accel import scene_bounds
+from clsdf.render import Renderer
 from clsdf.scene import Scene
 from clsdf.settings import Settings
 
@@ -304,7 +305,7 @@ class Session:
         """Render and encode one frame; returns its header and JPEG. UserError: the renderer refused the
         snapshot's scene or settings (the caller undoes them)."""
         from clsdf.animation import is_animated, scene_at
-        from clsdf.sequence import place
+        from clsdf.frames import place
 
         t0 = time.perf_counter()
         r = self._renderer(snap)
@@ -364,7 +365,7 @@ class Session:
         """The current view's errors against the reference (clsdf/reference.py, clsdf/metrics.py) and the
         FLIP map as a JPEG heat map."""
         from clsdf import metrics
-        from clsdf.measure_cmd import _srgb, mesh_cell, references
+        from clsdf.measure import mesh_cell, references, srgb
 
         r = self.renderers.get(False)
         if r is None:
@@ -372,7 +373,7 @@ class Session:
         refs = references(r.scene, r.settings, r.width, r.height, device=r.device)
         f = r.render(("color", *PICK_AOVS), jitter=(0.0, 0.0))
         out = metrics.geometry_metrics(f.aovs, refs.geometry.aovs(), refs.footprint, mesh_cell(r))
-        img = _srgb(f.color)
+        img = srgb(f.color)
         out["psnr"] = metrics.psnr(img, refs.image)
         out["flip"], fmap = metrics.flip(img, refs.image)
         return {k: (None if not np.isfinite(v) else float(v)) for k, v in out.items()}, jpeg(heat(fmap))

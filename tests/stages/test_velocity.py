@@ -116,9 +116,9 @@ def test_motion_state():
 def test_renderer_sphere_and_camera_motion(device):
     # A sphere translates and turns while the camera moves: the renderer keeps the previous camera and the
     # previous world_from_object, and the velocity of every surface point follows its analytic motion.
-    from clsdf.codegen import rotation_matrix
     from clsdf.render import Renderer
     from clsdf.settings import Settings
+    from clsdf.transform import rotation_matrix
     from tests.util import scene
 
     w, h = 40, 30

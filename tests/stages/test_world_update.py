@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clsdf import codegen
+from clsdf import transform
 from clsdf.reference import object_distance
 from clsdf.render import Renderer
 from clsdf.scene import Scene
@@ -112,7 +112,7 @@ def _scene_distance(r: Renderer, p: np.ndarray) -> np.ndarray:
         if o.shape is not None:
             di = object_distance(o, p)
         else:
-            rot = codegen.rotation_matrix(o.rotation)
+            rot = transform.rotation_matrix(o.rotation)
             local = (p - np.asarray(o.position)) @ rot / o.scale  # R^T (p - t) / s, rows as points
             di = _field_twin(r.fields[i], local) * o.scale
         d = np.minimum(d, di)
