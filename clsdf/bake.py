@@ -80,6 +80,14 @@ class Field:
     settings: dict
     info: dict = field(default_factory=dict)
 
+    storage = "dense"  # clsdf.bricks.BrickField: "bricks"
+
+    def grid(self):
+        """The atlas form (:class:`hostsched.atlas.Grid`)."""
+        from hostsched.atlas import Grid
+
+        return Grid(self.values, self.origin, self.cell, margin=float(self.info.get("margin", 0.0)))
+
     @property
     def dims(self) -> tuple[int, int, int]:
         """Node counts ``(nx, ny, nz)``."""

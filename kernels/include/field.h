@@ -5,19 +5,32 @@
  * is needed; the host rounded them toward zero, so a stored distance is never larger than the baked one) or
  * float (FIELD_HALF 0).
  *
+ * Brick fields (qstep > 0; clsdf/bricks.py bakes them) live in the same buffer, read through byte and int2
+ * views of it: ``offset`` is the first of the field's indirection entries (int2 units: brick index or -1,
+ * and the bits of the float signed distance at the brick's centre), one per brick of 8 cells a side, x
+ * fastest; ``pool`` the byte offset of the bricks, 9^3 byte codes each (the shared border included, so a
+ * sample reads one brick), value = (code - 127) * qstep, quantized toward zero. The sampler clamps the
+ * brick's trilinear value (0 where the brick is empty) to [dc - r, dc + r], dc the centre distance and r the
+ * distance to the centre: a signed distance is 1-Lipschitz, so the truth lies in that interval. Where the
+ * brick is empty (no point within the band) that is the coarse level, sign(dc) (|dc| - r), never larger in
+ * magnitude than the truth; in a stored brick it only moves the value toward the truth. The stored band's
+ * value is the dense field's minus less than one qstep in magnitude (the codes' rounding toward zero).
+ *
  * FieldDesc (64 bytes; hostsched/atlas.py FIELD_DESC_DTYPE matches it, and a test checks the layout):
  *   origin.xyz  position of node (0, 0, 0) in the field's mesh coordinates   origin.w  cell (node spacing)
  *   hi.xyz      position of the last node, origin + cell * (dims - 1)        hi.w      1 / cell
- *   nx, ny, nz  node counts (each >= 2)                                      offset    first element
+ *   nx, ny, nz  node counts (each >= 2)                                      offset    first element/entry
  *   margin      a distance that the mesh keeps from the box on every side (the bake's border), mesh units
  *   slack       how much trilinear interpolation may exceed the true distance near the box (sqrt(3)/2 cell
  *               for a 1-Lipschitz field: the weighted mean distance to the 8 corners), mesh units
+ *   pool        brick fields: byte offset of the brick pool           qstep  brick code step; 0: dense
  *
  * field_dist(atlas, desc, field, p): p in the field's mesh coordinates, per lane (PW 1 or 16; the 8 corners
  * are gathered lane by lane). Inside the box: trilinear interpolation in float32. Outside, with e the distance
  * from p to the box and q the clamped point, the conservative max(e + margin, sample(q) - slack - e): the mesh
  * is at least margin beyond the box (e + margin <= true distance, L1 >= L2 per axis), and the true distance
- * is at least true(q) - e >= sample(q) - slack - e (1-Lipschitz). It is never more than the true distance
+ * is at least true(q) - e >= sample(q) - slack - e (1-Lipschitz; a brick sample is no larger than the dense one
+ * or is a lower bound itself). It is never more than the true distance
  * (up to the field's own error), and it is continuous across the box's faces up to slack. The caller applies
  * the object's inverse transform and multiplies the result by the object's scale.
  *
@@ -48,8 +61,51 @@ typedef struct {
     int nx, ny, nz;
     uint offset;
     float margin, slack;
-    float pad0, pad1;
+    uint pool;
+    float qstep;
 } FieldDesc;
+
+#define BRICK_CELLS 8
+#define BRICK_N 9 /* nodes per brick side */
+#define BRICK_BYTES 729
+#define BRICK_ZERO 127
+
+/* Brick sample of one lane at grid coordinates g (clamped to the box). */
+inline float brick_sample1(__global const FIELD_T *a, __global const FieldDesc *fd, float gx, float gy,
+                           float gz) {
+    const int nbx = (fd->nx + 6) / BRICK_CELLS, nby = (fd->ny + 6) / BRICK_CELLS, nbz = (fd->nz + 6) / BRICK_CELLS;
+    int bi = (int)(gx * 0.125f), bj = (int)(gy * 0.125f), bk = (int)(gz * 0.125f);
+    bi = bi < 0 ? 0 : (bi > nbx - 1 ? nbx - 1 : bi);
+    bj = bj < 0 ? 0 : (bj > nby - 1 ? nby - 1 : bj);
+    bk = bk < 0 ? 0 : (bk > nbz - 1 ? nbz - 1 : bk);
+    const float lx = gx - (float)(bi * BRICK_CELLS), ly = gy - (float)(bj * BRICK_CELLS);
+    const float lz = gz - (float)(bk * BRICK_CELLS);
+    const int2 e = ((__global const int2 *)a)[fd->offset + (uint)((bk * nby + bj) * nbx + bi)];
+    const float dc = as_float(e.y);
+    float tri = 0.0f;
+    if (e.x >= 0) {
+        int i = (int)lx, j = (int)ly, k = (int)lz;
+        i = i < 0 ? 0 : (i > BRICK_CELLS - 1 ? BRICK_CELLS - 1 : i);
+        j = j < 0 ? 0 : (j > BRICK_CELLS - 1 ? BRICK_CELLS - 1 : j);
+        k = k < 0 ? 0 : (k > BRICK_CELLS - 1 ? BRICK_CELLS - 1 : k);
+        const float tx = lx - (float)i, ty = ly - (float)j, tz = lz - (float)k;
+        __global const uchar *b = (__global const uchar *)a + fd->pool + (uint)e.x * BRICK_BYTES +
+                                  (uint)((k * BRICK_N + j) * BRICK_N + i);
+        const float c000 = (float)b[0], c100 = (float)b[1], c010 = (float)b[BRICK_N];
+        const float c110 = (float)b[BRICK_N + 1], c001 = (float)b[BRICK_N * BRICK_N];
+        const float c101 = (float)b[BRICK_N * BRICK_N + 1], c011 = (float)b[BRICK_N * BRICK_N + BRICK_N];
+        const float c111 = (float)b[BRICK_N * BRICK_N + BRICK_N + 1];
+        const float c00 = c000 + (c100 - c000) * tx, c10 = c010 + (c110 - c010) * tx;
+        const float c01 = c001 + (c101 - c001) * tx, c11 = c011 + (c111 - c011) * tx;
+        const float c0 = c00 + (c10 - c00) * ty, c1 = c01 + (c11 - c01) * ty;
+        tri = (c0 + (c1 - c0) * tz - (float)BRICK_ZERO) * fd->qstep;
+    }
+    const float cell = fd->origin.w;
+    const float rx = (lx - 0.5f * BRICK_CELLS) * cell, ry = (ly - 0.5f * BRICK_CELLS) * cell;
+    const float rz = (lz - 0.5f * BRICK_CELLS) * cell;
+    const float r = sqrt(rx * rx + ry * ry + rz * rz);
+    return fmin(fmax(tri, dc - r), dc + r);
+}
 
 /* Trilinear sample of one lane at grid coordinates g (already clamped to the box). */
 inline float field_trilinear1(__global const FIELD_T *a, uint base, int nx, int ny, int nz, float gx, float gy,
@@ -128,6 +184,64 @@ inline VF field_trilinear(__global const FIELD_T *a, uint base, int nx, int ny, 
     const VF c0 = c00 + (c10 - c00) * ty, c1 = c01 + (c11 - c01) * ty;
     return c0 + (c1 - c0) * tz;
 }
+
+/* Packet form of brick_sample1: brick coordinates and the interpolation as packet operations, the entry and
+ * the 8 corner codes lane by lane (an empty lane loads no codes). */
+inline VF brick_sample(__global const FIELD_T *a, __global const FieldDesc *fd, V3 g) {
+    const int nbx = (fd->nx + 6) / BRICK_CELLS, nby = (fd->ny + 6) / BRICK_CELLS, nbz = (fd->nz + 6) / BRICK_CELLS;
+    VI bi = VF_TO_VI(g.x * 0.125f), bj = VF_TO_VI(g.y * 0.125f), bk = VF_TO_VI(g.z * 0.125f);
+    bi = select(bi, VI_(0), bi < 0);
+    bi = select(bi, VI_(nbx - 1), bi > nbx - 1);
+    bj = select(bj, VI_(0), bj < 0);
+    bj = select(bj, VI_(nby - 1), bj > nby - 1);
+    bk = select(bk, VI_(0), bk < 0);
+    bk = select(bk, VI_(nbz - 1), bk > nbz - 1);
+    const VF lx = g.x - VI_TO_VF(bi * BRICK_CELLS), ly = g.y - VI_TO_VF(bj * BRICK_CELLS);
+    const VF lz = g.z - VI_TO_VF(bk * BRICK_CELLS);
+    VI i = VF_TO_VI(lx), j = VF_TO_VI(ly), k = VF_TO_VI(lz);
+    i = select(i, VI_(0), i < 0);
+    i = select(i, VI_(BRICK_CELLS - 1), i > BRICK_CELLS - 1);
+    j = select(j, VI_(0), j < 0);
+    j = select(j, VI_(BRICK_CELLS - 1), j > BRICK_CELLS - 1);
+    k = select(k, VI_(0), k < 0);
+    k = select(k, VI_(BRICK_CELLS - 1), k > BRICK_CELLS - 1);
+    const VF tx = lx - VI_TO_VF(i), ty = ly - VI_TO_VF(j), tz = lz - VI_TO_VF(k);
+    const VI cellidx = (bk * nby + bj) * nbx + bi, inb = (k * BRICK_N + j) * BRICK_N + i;
+    __global const int2 *ent = (__global const int2 *)a + fd->offset;
+    __global const uchar *pool = (__global const uchar *)a + fd->pool;
+    VI h000, h100, h010, h110, h001, h101, h011, h111, filled;
+    VF dc;
+    for (int l = 0; l < PW; ++l) {
+        const int2 e = ent[LANEI(cellidx, l)];
+        LANE(dc, l) = as_float(e.y);
+        LANEI(filled, l) = e.x >= 0 ? -1 : 0;
+        if (e.x >= 0) {
+            __global const uchar *b = pool + (uint)e.x * BRICK_BYTES + (uint)LANEI(inb, l);
+            LANEI(h000, l) = b[0];
+            LANEI(h100, l) = b[1];
+            LANEI(h010, l) = b[BRICK_N];
+            LANEI(h110, l) = b[BRICK_N + 1];
+            LANEI(h001, l) = b[BRICK_N * BRICK_N];
+            LANEI(h101, l) = b[BRICK_N * BRICK_N + 1];
+            LANEI(h011, l) = b[BRICK_N * BRICK_N + BRICK_N];
+            LANEI(h111, l) = b[BRICK_N * BRICK_N + BRICK_N + 1];
+        } else {
+            LANEI(h000, l) = LANEI(h100, l) = LANEI(h010, l) = LANEI(h110, l) = BRICK_ZERO;
+            LANEI(h001, l) = LANEI(h101, l) = LANEI(h011, l) = LANEI(h111, l) = BRICK_ZERO;
+        }
+    }
+    const VF c000 = VI_TO_VF(h000), c100 = VI_TO_VF(h100), c010 = VI_TO_VF(h010), c110 = VI_TO_VF(h110);
+    const VF c001 = VI_TO_VF(h001), c101 = VI_TO_VF(h101), c011 = VI_TO_VF(h011), c111 = VI_TO_VF(h111);
+    const VF c00 = c000 + (c100 - c000) * tx, c10 = c010 + (c110 - c010) * tx;
+    const VF c01 = c001 + (c101 - c001) * tx, c11 = c011 + (c111 - c011) * tx;
+    const VF c0 = c00 + (c10 - c00) * ty, c1 = c01 + (c11 - c01) * ty;
+    const VF tri = select(VF_(0.0f), (c0 + (c1 - c0) * tz - (float)BRICK_ZERO) * fd->qstep, filled);
+    const float cell = fd->origin.w;
+    const VF rx = (lx - 0.5f * BRICK_CELLS) * cell, ry = (ly - 0.5f * BRICK_CELLS) * cell;
+    const VF rz = (lz - 0.5f * BRICK_CELLS) * cell;
+    const VF r = vsqrt(rx * rx + ry * ry + rz * rz);
+    return vmin(vmax(tri, dc - r), dc + r);
+}
 #endif
 
 /* field_dist_below: field_dist times ``scale`` (an instance's), or, in BOUND_SKIP builds, where every lane's
@@ -152,11 +266,19 @@ inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDe
 #endif
     V3 g = v3_scalef(v3_addf(q, -o.x, -o.y, -o.z), h.w);
     VF s;
+    if (fd->qstep > 0.0f) { /* a brick field (the same for every lane) */
 #if PW == 1
-    s = field_trilinear1(atlas, base, nx, ny, nz, g.x, g.y, g.z);
+        s = brick_sample1(atlas, fd, g.x, g.y, g.z);
 #else
-    s = field_trilinear(atlas, base, nx, ny, nz, g);
+        s = brick_sample(atlas, fd, g);
 #endif
+    } else {
+#if PW == 1
+        s = field_trilinear1(atlas, base, nx, ny, nz, g.x, g.y, g.z);
+#else
+        s = field_trilinear(atlas, base, nx, ny, nz, g);
+#endif
+    }
     VF outside = vmax(lower, s - fd->slack - e);
     return select(s, outside, e > 0.0f) * scale;
 }

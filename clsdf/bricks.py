@@ -1,0 +1,280 @@
+"""Sparse brick fields: a narrow band of 8-bit distances in 8^3-cell bricks, a conservative coarse level elsewhere.
+
+Layout (kernels/include/field.h samples it; hostsched/atlas.py packs it):
+
+- The field's grid is the dense bake's (:func:`clsdf.bake.grid_for`: same origin, cell, nodes). It is cut into
+  bricks of ``BRICK_CELLS`` = 8 cells a side; a brick stores its 9^3 nodes, the shared border included, so
+  every trilinear sample reads one brick and the brick grid lines up with the power-of-two resolutions (8
+  cells as 9^3 = 729 bytes is 1.42 bytes a cell; 7 cells as 8^3 = 512 bytes would be 1.49).
+- An indirection entry per brick cell: the brick's index in the shared pool, or -1 (empty), and ``centre``:
+  the exact signed distance at the brick's centre (magnitude shrunk by float32 rounding's worth).
+- Nodes of a stored brick hold 8-bit codes: value = (code - 127) * step, step = band / 127, quantized
+  toward zero (|value| <= |distance|, same sign), so the error is below one step; distances beyond the band
+  clamp to +-band, a smaller magnitude again.
+- The coarse level is the centre distance: a signed distance is 1-Lipschitz, so with r the distance from p to
+  the brick's centre c, d(c) - r <= d(p) <= d(c) + r. The sampler clamps the brick's trilinear value (0 for an
+  empty brick) to that interval: in an empty brick (no point within the band) that is the cone bound
+  sign(d(c)) (|d(c)| - r), never larger in magnitude than the truth; in a stored brick it only moves the
+  value toward the truth (far from the surface it lifts the band's clamp).
+
+The bake (:func:`bake_bricks`) scales with the surface: a coarse pass computes exact distances and robust
+signs at the brick centres only; bricks whose centre lies within the band plus the brick's half diagonal
+(the only ones that can hold a point within the band) get their 9^3 nodes computed, and a computed brick
+whose nodes all lie beyond band + sqrt(3)/2 cell is dropped again (no point in it is within the band).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clsdf.errors import UserError
+
+BRICK_CELLS = 8  # cells per brick side
+BRICK_NODES = BRICK_CELLS + 1  # nodes per brick side, the shared border included
+BRICK_BYTES = BRICK_NODES**3
+CODE_ZERO = 127  # code of distance 0; codes 0..254 stand for -band..band
+BAND_CELLS = 2.0  # default half width of the band in cells (perf/bricks.py measured memory and trace time)
+ENTRY_BYTES = 8  # an indirection entry: int32 brick index, float32 centre distance
+BRICKS_VERSION = 1  # bump when brick contents change, so cached brick fields go stale
+_SHRINK_REL = 2.0**-20  # codes lose this relative magnitude, so float32 decoding never exceeds the distance
+
+
+@dataclass(frozen=True, eq=False)
+class BrickField:
+    """A baked sparse brick field.
+
+    Attributes
+    ----------
+    index : (bz, by, bx) int32, pool index of each brick cell's brick, -1 where empty
+    centre : (bz, by, bx) float32, signed distance at each brick's centre (never larger in magnitude)
+    codes : (n_bricks, 9, 9, 9) uint8, node codes (z, y, x), value = (code - 127) * band / 127
+    origin : (3,) float64, node (0, 0, 0) in mesh coordinates
+    cell : node spacing
+    dims : (nx, ny, nz) node counts of the field's box (the dense grid's)
+    band : half width of the stored band, mesh units
+    precision, mesh_hash, settings, info : as :class:`clsdf.bake.Field`
+    """
+
+    index: np.ndarray
+    centre: np.ndarray
+    codes: np.ndarray
+    origin: np.ndarray
+    cell: float
+    dims: tuple[int, int, int]
+    band: float
+    precision: str
+    mesh_hash: str
+    settings: dict
+    info: dict = field(default_factory=dict)
+
+    storage = "bricks"
+
+    @property
+    def step(self) -> float:
+        """Quantization step of the codes (mesh units): the error bound of the band's values."""
+        return self.band / CODE_ZERO
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)``: the first and the last node of the field's box."""
+        lo = np.asarray(self.origin, np.float64)
+        return lo, lo + self.cell * (np.array(self.dims, np.float64) - 1)
+
+    @property
+    def n_bricks(self) -> int:
+        return int(self.codes.shape[0])
+
+    @property
+    def brick_dims(self) -> tuple[int, int, int]:
+        bz, by, bx = self.index.shape
+        return bx, by, bz
+
+    @property
+    def nbytes(self) -> int:
+        """Device bytes: the bricks' codes plus the indirection entries."""
+        return self.codes.size + self.index.size * ENTRY_BYTES
+
+    def grid(self):
+        """The atlas form (:class:`hostsched.atlas.BrickGrid`)."""
+        from hostsched.atlas import BrickGrid
+
+        return BrickGrid(
+            self.index, self.centre, self.codes, self.origin, self.cell, self.dims, self.band, self.margin
+        )
+
+    @property
+    def margin(self) -> float:
+        return float(self.info.get("margin", 0.0))
+
+
+def brick_dims(dims: tuple[int, int, int]) -> tuple[int, int, int]:
+    """Bricks per axis covering ``dims`` nodes (``dims - 1`` cells)."""
+    return tuple(max(1, -(-(int(n) - 1) // BRICK_CELLS)) for n in dims)
+
+
+def quantize(d: np.ndarray, band: float) -> np.ndarray:
+    """Signed distances -> uint8 codes, toward zero (``|decode(code)| <= |d|``, same sign), clamped to the band."""
+    step = band / CODE_ZERO
+    k = np.floor(np.abs(np.asarray(d, np.float64)) / step * (1 - _SHRINK_REL))
+    k = np.minimum(k, CODE_ZERO)
+    return (CODE_ZERO + np.sign(d) * k).astype(np.uint8)
+
+
+def decode(codes: np.ndarray, band: float) -> np.ndarray:
+    """uint8 codes -> float32 values, as the device computes them."""
+    return (codes.astype(np.int32) - CODE_ZERO).astype(np.float32) * np.float32(band / CODE_ZERO)
+
+
+def sample(bf: BrickField, p: np.ndarray) -> np.ndarray:
+    """float64 twin of field.h's brick sampler at points ``p`` (n, 3) inside the field's box.
+
+    Returns
+    -------
+    (n,) float64
+    """
+    lo, hi = bf.bounds
+    q = np.clip(np.asarray(p, np.float64), lo, hi)
+    g = (q - lo) / bf.cell
+    bxyz = np.array(bf.brick_dims)
+    b = np.clip(np.floor(g / BRICK_CELLS).astype(np.int64), 0, bxyz - 1)
+    loc = g - BRICK_CELLS * b
+    i = np.clip(np.floor(loc).astype(np.int64), 0, BRICK_CELLS - 1)
+    t = loc - i
+    idx = bf.index[b[:, 2], b[:, 1], b[:, 0]]
+    dc = bf.centre[b[:, 2], b[:, 1], b[:, 0]].astype(np.float64)
+    vals = decode(bf.codes, bf.band).astype(np.float64) if bf.n_bricks else np.zeros((1, 9, 9, 9))
+    safe = np.maximum(idx, 0)
+    tri = np.zeros(len(q))
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                w = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
+                w = w * (t[:, 2] if dz else 1 - t[:, 2])
+                tri = tri + w * vals[safe, i[:, 2] + dz, i[:, 1] + dy, i[:, 0] + dx]
+    tri = np.where(idx >= 0, tri, 0.0)
+    c = lo + bf.cell * (BRICK_CELLS * b + BRICK_CELLS / 2)
+    r = np.linalg.norm(q - c, axis=1)
+    return np.clip(tri, dc - r, dc + r)
+
+
+def _chunked_points(runner, pts: np.ndarray, chunk: int = 1 << 21) -> tuple[np.ndarray, np.ndarray]:
+    from clsdf.bake import BETA, _refine
+
+    d = np.empty(len(pts), np.float32)
+    w = np.empty(len(pts), np.float32)
+    for s in range(0, len(pts), chunk):
+        d[s : s + chunk], w[s : s + chunk] = runner.points(pts[s : s + chunk], want_dist=True, beta=BETA)
+    refined = _refine(runner, lambda idx: pts[idx], w)
+    return np.where(w > 0.5, -d, d).astype(np.float32), refined
+
+
+def bake_bricks(
+    mesh,
+    *,
+    resolution: int | None = 64,
+    cell: float | None = None,
+    border: int = 3,
+    band_cells: float = BAND_CELLS,
+    precision: str = "half",
+    device=None,
+    source: str = "<mesh>",
+) -> BrickField:
+    """Bake ``mesh`` into a :class:`BrickField` on the grid :func:`clsdf.bake.bake` would use.
+
+    Parameters
+    ----------
+    band_cells : half width of the band of stored bricks, in cells (> 0, at most 6.35: 8-bit codes then
+        keep the quantization step below 1/20 cell)
+    precision : recorded for the settings (the atlas's half/float choice applies to dense fields only)
+
+    Raises
+    ------
+    UserError : bad mesh or settings
+    """
+    from clsdf.bake import (
+        _F32_SLACK,
+        PRECISIONS,
+        _device,
+        _prepare,
+        _Runner,
+        build_tree,
+        grid_for,
+        mesh_hash,
+    )
+
+    if cell is not None:
+        resolution = None
+    if precision not in PRECISIONS:
+        raise UserError(f"bake: precision {precision!r} is unknown; expected one of: {', '.join(PRECISIONS)}")
+    if not (isinstance(band_cells, int | float) and 0 < band_cells <= 0.05 * CODE_ZERO):
+        raise UserError(
+            f"bake: band {band_cells!r} cells is not valid; expected a number in (0, {0.05 * CODE_ZERO:.2f}]"
+        )
+    t0 = time.perf_counter()
+    vertices, faces, lo, hi, centre, tri = _prepare(mesh, source)
+    origin, cell_, dims = grid_for(lo, hi, resolution=resolution, cell=cell, border=border)
+    dev = _device(device)
+    runner = _Runner(dev, build_tree(tri))
+    rel_origin = origin - centre
+    band = float(band_cells) * cell_
+    shrink = _F32_SLACK * float((hi - lo).max())
+    bx, by, bz = brick_dims(dims)
+    # coarse pass: exact distance and robust sign at every brick centre
+    kz, ky, kx = np.meshgrid(np.arange(bz), np.arange(by), np.arange(bx), indexing="ij")
+    bidx = np.stack([kx.ravel(), ky.ravel(), kz.ravel()], axis=1)
+    cpts = (rel_origin + cell_ * (BRICK_CELLS * bidx + BRICK_CELLS / 2)).astype(np.float32)
+    dc, refined = _chunked_points(runner, cpts)
+    t_coarse = time.perf_counter() - t0
+    half_diag = math.sqrt(3) * BRICK_CELLS / 2 * cell_
+    cand = np.flatnonzero(np.abs(dc) <= band + half_diag + shrink)
+    # the candidates' nodes, brick by brick, x fastest (neighbouring points share tree traversals)
+    n = np.arange(BRICK_NODES)
+    lz, ly, lx = np.meshgrid(n, n, n, indexing="ij")
+    local = np.stack([lx.ravel(), ly.ravel(), lz.ravel()], axis=1)
+    nodes = (BRICK_CELLS * bidx[cand])[:, None, :] + local[None, :, :]
+    npts = (rel_origin + cell_ * nodes.reshape(-1, 3)).astype(np.float32)
+    dn, refined_n = _chunked_points(runner, npts)
+    dn = dn.reshape(len(cand), BRICK_BYTES)
+    keep = np.abs(dn).min(axis=1, initial=np.inf) <= band + math.sqrt(3) / 2 * cell_ + shrink
+    kept = cand[keep]
+    mag = np.maximum(np.abs(dn[keep]) - shrink, 0.0)
+    codes = quantize(np.sign(dn[keep]) * mag, band).reshape(-1, BRICK_NODES, BRICK_NODES, BRICK_NODES)
+    index = np.full(bx * by * bz, -1, np.int32)
+    index[kept] = np.arange(len(kept), dtype=np.int32)
+    dcs = (np.sign(dc) * np.maximum(np.abs(dc) - shrink, 0.0)).astype(np.float32)
+    settings = {
+        "resolution": resolution,
+        "cell": None if cell is None else float(cell),
+        "border": border,
+        "precision": precision,
+        "storage": "bricks",
+        "band_cells": float(band_cells),
+        "version": BRICKS_VERSION,
+    }
+    info = {
+        "triangles": len(faces),
+        "seconds": time.perf_counter() - t0,
+        "coarse_seconds": t_coarse,
+        "candidates": int(len(cand)),
+        "points": int(len(cpts) + len(npts)),
+        "refined_points": int(refined + refined_n),
+        "margin": float(min((lo - origin).min(), (origin + cell_ * (np.array(dims) - 1) - hi).min())),
+        "device": dev.profile.name,
+    }
+    return BrickField(
+        index.reshape(bz, by, bx),
+        dcs.reshape(bz, by, bx),
+        codes,
+        np.asarray(origin, np.float64),
+        cell_,
+        dims,
+        band,
+        precision,
+        mesh_hash(vertices, faces),
+        settings,
+        info,
+    )

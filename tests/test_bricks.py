@@ -1,0 +1,135 @@
+"""Sparse brick fields (clsdf/bricks.py, field.h's brick sampler): quantized nodes against the dense bake of
+the same grid, the device sampler (PW 1 and packets) against its float64 twin, and both against exact float64
+distances (Ericson closest points, exact winding numbers): within the quantization step in the band, never
+above the truth on the coarse level."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from clsdf.bake import bake
+from clsdf.bricks import BRICK_CELLS, CODE_ZERO, bake_bricks, decode, quantize, sample
+from hostsched.atlas import Atlas
+from tests.test_bake import ref_unsigned, ref_winding
+from tests.test_field import _sample, trilinear_twin
+
+ASSETS = __import__("pathlib").Path(__file__).resolve().parents[1] / "scenes" / "assets"
+
+
+@pytest.fixture(scope="module")
+def teapot():
+    return trimesh.load(str(ASSETS / "teapot.ply"), process=False)
+
+
+@pytest.fixture(scope="module")
+def baked(teapot, device):
+    """The teapot at 48 nodes: bricks, and the dense float field of the same grid."""
+    bf = bake_bricks(teapot, resolution=48, device=device)
+    dense = bake(teapot, resolution=48, precision="float", device=device)
+    return bf, dense
+
+
+def test_quantize_toward_zero():
+    band = 0.25
+    d = np.linspace(-0.4, 0.4, 10001)
+    v = decode(quantize(d, band), band).astype(np.float64)
+    assert (np.abs(v) <= np.abs(d)).all() and (np.sign(v) * np.sign(d) >= 0).all()
+    inside = np.abs(d) <= band
+    assert np.abs(v - d)[inside].max() < band / CODE_ZERO
+    assert np.abs(v[~inside]).max() <= band
+
+
+def test_nodes_against_dense(baked):
+    """Every stored node is the dense bake's node (another kernel, the same grid) quantized toward zero."""
+    bf, dense = baked
+    assert bf.dims == dense.dims and np.allclose(bf.origin, dense.origin) and bf.cell == dense.cell
+    nx, ny, nz = bf.dims
+    kz, ky, kx = np.nonzero(bf.index >= 0)
+    n = np.arange(BRICK_CELLS + 1)
+    lz, ly, lx = np.meshgrid(n, n, n, indexing="ij")
+    gx, gy, gz = (BRICK_CELLS * b[:, None, None, None] + loc for b, loc in ((kx, lx), (ky, ly), (kz, lz)))
+    inside = (gx < nx) & (gy < ny) & (gz < nz)
+    v = decode(bf.codes[bf.index[kz, ky, kx]], bf.band)[inside].astype(np.float64)
+    d = dense.values[gz[inside], gy[inside], gx[inside]].astype(np.float64)
+    # two kernels' float32 node coordinates: distances agree to a few ulps of the mesh's extent
+    ulps = 8 * 2.0**-24 * float(np.ptp(np.asarray(dense.bounds), axis=0).max())
+    assert np.abs(v - np.clip(d, -bf.band, bf.band)).max() <= bf.step + ulps
+    assert (np.abs(v) <= np.abs(d) + ulps).all()
+    # the band is covered: every dense node within the band lies in a stored brick
+    per_axis = [
+        np.minimum(np.arange(s) // BRICK_CELLS, m - 1)
+        for s, m in zip((nz, ny, nx), bf.index.shape, strict=True)
+    ]
+    zz, yy, xx = np.meshgrid(*per_axis, indexing="ij")
+    near = np.abs(dense.values) <= bf.band
+    assert (bf.index[zz, yy, xx][near] >= 0).all()
+    occupancy = bf.n_bricks / bf.index.size
+    assert 0 < occupancy < 1
+
+
+def _points(bf, n, seed):
+    rng = np.random.default_rng(seed)
+    lo, hi = bf.bounds
+    return lo + (hi - lo) * rng.random((n, 3))
+
+
+@pytest.mark.parametrize("form", ["packet", "scalar"])
+@pytest.mark.parametrize("precision", ["half", "float"])
+def test_device_sampler_against_twin_and_exact(request, baked, teapot, form, precision):
+    """field.h's brick sampler equals the float64 twin; against exact distances it is within the step (plus
+    the dense field's own interpolation error) in the band, and never above the truth on the coarse level."""
+    dev = request.getfixturevalue("device" if form == "packet" else "scalar_device")
+    bf, dense = baked
+    atlas = Atlas(precision)
+    atlas.add(dense.grid())  # a dense field first: the brick sections follow its elements
+    fi = atlas.add(bf.grid())
+    surf, tri_i = trimesh.sample.sample_surface(teapot, 2000, seed=2)
+    off = np.random.default_rng(3).uniform(-0.25, 0.25, (2000, 1)) * bf.cell
+    pts = np.concatenate([_points(bf, 3000, 1), surf + off * teapot.face_normals[tri_i]])
+    got = _sample(dev, atlas, fi, pts.astype(np.float32)).astype(np.float64)
+    twin = sample(bf, pts)
+    assert np.abs(got - twin).max() <= 1e-5 * max(1.0, float(np.abs(twin).max()))
+    v, f = np.asarray(teapot.vertices, np.float64), np.asarray(teapot.faces)
+    exact = ref_unsigned(v, f, pts) * np.where(ref_winding(v, f, pts) > 0.5, -1.0, 1.0)
+    dense_s = trilinear_twin(dense.values, dense.origin, dense.cell, pts)
+    lo = bf.bounds[0]
+    b = np.clip(((pts - lo) / bf.cell // BRICK_CELLS).astype(int), 0, np.array(bf.brick_dims) - 1)
+    stored = bf.index[b[:, 2], b[:, 1], b[:, 0]] >= 0
+    interp = np.sqrt(3) / 2 * bf.cell
+    tol = 1e-5
+    # within the quantization step of the dense field where its corners (sqrt(3) cell away at most) are
+    # within the band
+    band_pts = stored & (np.abs(exact) <= bf.band - 2 * interp)
+    assert band_pts.sum() > 1000
+    assert np.abs(got - dense_s)[band_pts].max() <= bf.step + tol
+    # a positive value is never above the truth by more than the dense field's error plus one step; a negative
+    # one never below it (inside, magnitudes are lower bounds too: the SSS march steps by them)
+    pos, neg = got > 0, got < 0
+    assert (got <= np.maximum(dense_s + bf.step, exact) + tol)[pos].all()
+    assert (got <= exact + interp + bf.step + tol)[pos].all()
+    assert (got >= np.minimum(dense_s - bf.step, exact) - tol)[neg].all()
+    # the coarse level (empty bricks) is a bound: never above the truth, never larger in magnitude
+    coarse = ~stored
+    assert coarse.sum() > 100
+    assert (np.abs(got[coarse]) <= np.abs(exact[coarse]) + tol).all()
+    assert (np.sign(got[coarse]) * np.sign(exact[coarse]) >= 0).all()
+    assert (got[coarse & (exact > 0)] <= exact[coarse & (exact > 0)] + tol).all()
+
+
+def test_outside_the_box_is_a_lower_bound(baked, teapot, device):
+    """field.h's outside term on a brick field: never above the exact distance."""
+    bf, _ = baked
+    atlas = Atlas("half")
+    fi = atlas.add(bf.grid())
+    lo, hi = bf.bounds
+    rng = np.random.default_rng(5)
+    c, ext = (lo + hi) / 2, (hi - lo)
+    pts = c + ext * (rng.random((3000, 3)) * 3 - 1.5)
+    got = _sample(device, atlas, fi, pts.astype(np.float32)).astype(np.float64)
+    v, f = np.asarray(teapot.vertices, np.float64), np.asarray(teapot.faces)
+    exact = ref_unsigned(v, f, pts) * np.where(ref_winding(v, f, pts) > 0.5, -1.0, 1.0)
+    out = np.any((pts < lo) | (pts > hi), axis=1)
+    assert out.sum() > 1000
+    assert (got[out] <= exact[out] + bf.step + 1e-5).all()
