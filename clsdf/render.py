@@ -287,7 +287,7 @@ class Renderer:
 
     def _upload_meshes(self) -> None:
         """Bake (or load from the cache) each distinct field once; one instance per mesh object."""
-        from hostsched.atlas import Atlas, Grid
+        from hostsched.atlas import Atlas
         from hostsched.instances import instance_record, instance_table
 
         from .fieldcache import get_field
@@ -303,19 +303,18 @@ class Renderer:
                 f = self._given_fields[i]
                 key = ("given", id(f))
             else:
-                key = (str(m.path), m.resolution, m.cell, m.border, m.precision)
+                key = (str(m.path), m.resolution, m.cell, m.border, m.precision, m.storage)
                 f = get_field(
                     m.path,
                     resolution=m.resolution if m.cell is None else None,
                     cell=m.cell,
                     border=m.border,
                     precision=m.precision,
+                    storage=m.storage,
                     device=self.device,
                 )
             self.fields[i] = f
-            idx = atlas.add(
-                Grid(f.values, f.origin, f.cell, margin=float(f.info.get("margin", 0.0))), key=key
-            )
+            idx = atlas.add(f.grid(), key=key)
             rot = transform.rotation_matrix(o.rotation)
             records.append(instance_record(rot, o.position, o.scale, idx, i, self.anchor))
         abuf, dbuf = atlas.upload(self.device.context)

@@ -13,7 +13,7 @@ reported with the nearest valid name::
                         rotation = [0, 0, 0] (degrees, X then Y then Z); scale = 1 (> 0); and exactly one of
                         shape = SHAPE (see clsdf.scene_shapes) or mesh = "path relative to this file" with
                         field = { resolution = 64 (8..1024) | cell = S (> 0), border = 3 (1..16),
-                                  precision = "half" | "float" }
+                                  precision = "half" | "float", storage = "dense" | "bricks" }
     [sky]               zenith, horizon, ground: colours (>= 0)
     [timeline]          fps = 24 (> 0); frames = [first, last] (integers); camera = [ KEY, ... ]: the
                         camera's keyframes; objects have theirs in animation = [ KEY, ... ]
@@ -91,6 +91,7 @@ MAX_SETTINGS_DEPTH = 8
 MIN_UP_ANGLE_DEG = 0.5  # below this the camera basis (cross of forward and up) is numerically meaningless
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".off", ".ply", ".stl")
 PRECISIONS = ("half", "float")
+STORAGES = ("dense", "bricks")  # clsdf.bricks: sparse 8-bit bricks in a narrow band
 DEFAULT_FIELD_RESOLUTION = 64
 
 _TOP = ("camera", "lights", "materials", "objects", "settings", "sky", "timeline")
@@ -99,7 +100,7 @@ _LIGHT = ("color", "intensity", "position", "radius")
 _MATERIAL = ("color", "specular", "specular_strength", "sss")
 _SSS = ("color", "density", "distortion", "power", "scale")
 _OBJECT = ("animation", "field", "material", "mesh", "name", "position", "rotation", "scale", "shape")
-_FIELD = ("border", "cell", "precision", "resolution")
+_FIELD = ("border", "cell", "precision", "resolution", "storage")
 _SKY = ("ground", "horizon", "zenith")
 _SETTING_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _TOML_POS = re.compile(r"\s*\(at line (\d+), column (\d+)\)\s*$")
@@ -160,6 +161,7 @@ class MeshRef:
     cell: float | None
     border: int = 3
     precision: str = "half"
+    storage: str = "dense"
 
 
 @dataclass(frozen=True)
@@ -508,7 +510,8 @@ def _mesh(ctx: Ctx, d: dict[str, Any], p: KeyPath, base: Path) -> MeshRef:
         res = integer(ctx, f.get("resolution", DEFAULT_FIELD_RESOLUTION), fp + ("resolution",), 8, 1024)
     border = integer(ctx, f.get("border", 3), fp + ("border",), 1, 16)
     precision = string(ctx, f.get("precision", "half"), fp + ("precision",), PRECISIONS)
-    return MeshRef(full, res, cell, border, precision)
+    storage = string(ctx, f.get("storage", "dense"), fp + ("storage",), STORAGES)
+    return MeshRef(full, res, cell, border, precision, storage)
 
 
 def _unique_names(ctx: Ctx, objects: tuple[Object, ...]) -> None:
