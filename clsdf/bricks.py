@@ -197,6 +197,7 @@ def bake_bricks(
     """
     from clsdf.bake import (
         _F32_SLACK,
+        BAKE_VERSION,
         PRECISIONS,
         _device,
         _prepare,
@@ -253,7 +254,8 @@ def bake_bricks(
         "precision": precision,
         "storage": "bricks",
         "band_cells": float(band_cells),
-        "version": BRICKS_VERSION,
+        "version": BAKE_VERSION,
+        "bricks_version": BRICKS_VERSION,
     }
     info = {
         "triangles": len(faces),

@@ -133,3 +133,62 @@ def test_outside_the_box_is_a_lower_bound(baked, teapot, device):
     out = np.any((pts < lo) | (pts > hi), axis=1)
     assert out.sum() > 1000
     assert (got[out] <= exact[out] + bf.step + 1e-5).all()
+
+
+def _mesh_scene(storage: str):
+    from tests.util import scene
+
+    objs = [{"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": -1.0}}}]
+    for name, x, rot in (("teapot.ply", -1.1, (-90.0, 25.0, 0.0)), ("knot.ply", 1.1, (20.0, 30.0, 0.0))):
+        mesh = trimesh.load(str(ASSETS / name), process=False)
+        scale = 1.8 / float(mesh.extents.max())
+        objs.append(
+            {
+                "mesh": str(ASSETS / name),
+                "field": {"resolution": 48, "storage": storage},
+                "position": [x, 0.0, 0.0],
+                "rotation": list(rot),
+                "scale": scale,
+                "material": "skin",
+            }
+        )
+    mats = {
+        "m": {"color": [0.8, 0.8, 0.8]},
+        "skin": {"color": [0.9, 0.6, 0.5], "sss": {"color": [1, 0.3, 0.2], "density": 2.0}},
+    }
+    return scene(
+        objs,
+        camera={"resolution": [64, 36], "position": [0.0, 0.8, 5.0]},
+        lights=[{"position": [2.0, 4.0, 3.0]}],
+        materials=mats,
+    )
+
+
+@pytest.mark.parametrize(
+    "level", ["naive", "deferred", "culled", "undersampled", "world", "tight", "perbox", "hybrid"]
+)
+def test_render_bricks_against_dense(device, level):
+    """Every accel level on bricks against dense (the same grid): depth of mesh hits within a quarter cell for
+    99 % (measured 0.04-0.07 cell), IDs equal at 99 % of pixels (measured 99.96-100 %), colours (shadows, AO
+    and SSS read the same field) within 0.01 on average (measured 0.002). A small hit epsilon, as in
+    test_mesh_render, isolates the fields' difference from where in the hit band a march stops."""
+    from clsdf.render import Renderer
+    from clsdf.settings import Settings
+
+    s = Settings.build(overrides={"accel.level": level, "trace.hit_epsilon": 0.05})
+    out = {}
+    for storage in ("dense", "bricks"):
+        r = Renderer(_mesh_scene(storage), device=device, settings=s)
+        fr = r.render(("color", "depth", "id"))
+        out[storage] = dict(fr.aovs, color=fr.color)
+        assert {r.fields[i].storage for i in r.fields} == {storage}
+        cell = max(r.fields[i].cell * r.scene.objects[i].scale for i in r.fields)
+    d, b = out["dense"], out["bricks"]
+    mesh_px = (d["id"] >= 1) & (d["depth"] >= 0)
+    assert mesh_px.sum() > 150
+    both = mesh_px & (b["depth"] >= 0)
+    assert both.sum() >= 0.99 * mesh_px.sum()
+    err = np.abs(d["depth"][both] - b["depth"][both])
+    assert np.quantile(err, 0.99) <= 0.25 * cell, (np.quantile(err, 0.99), cell)
+    assert (d["id"] == b["id"]).mean() >= 0.99
+    assert np.abs(d["color"] - b["color"]).mean() <= 0.01
