@@ -1,0 +1,122 @@
+"""clsdf/thin.py: the shell around thin parts that a field lost, against analytic plates and boxes.
+
+The fields here are exact distances sampled at nodes in float64 (numpy twins of a baked field), so what the
+shell does is separated from what a bake does; tests/test_extremes.py renders the baked plate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clsdf.thin import thicken, thin_nodes
+
+
+def _grid(n: int, cell: float) -> np.ndarray:
+    """(n, n, n, 3) node positions, centred on the origin, z slowest (the field's (nz, ny, nx) order)."""
+    a = (np.arange(n) - (n - 1) / 2) * cell
+    z, y, x = np.meshgrid(a, a, a, indexing="ij")
+    return np.stack([x, y, z], -1)
+
+
+def _box(p: np.ndarray, half: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """Exact signed distance to a box of half-extents ``half`` rotated by ``rot`` (float64)."""
+    q = np.abs(p @ rot) - half
+    out = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    return out + np.minimum(q.max(-1), 0.0)
+
+
+def _rot(deg_y: float, deg_x: float) -> np.ndarray:
+    a, b = np.radians(deg_y), np.radians(deg_x)
+    ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
+    return ry @ rx
+
+
+def _trilinear(v: np.ndarray, cell: float, q: np.ndarray) -> np.ndarray:
+    """The field's trilinear interpolant at points ``q`` (..., 3), as field.h samples it (float64 here)."""
+    n = v.shape[0]
+    g = q / cell + (n - 1) / 2
+    i0 = np.clip(np.floor(g).astype(int), 0, n - 2)
+    f = g - i0
+    out = np.zeros(q.shape[:-1])
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                w = (
+                    (f[..., 0] if dx else 1 - f[..., 0])
+                    * (f[..., 1] if dy else 1 - f[..., 1])
+                    * (f[..., 2] if dz else 1 - f[..., 2])
+                )
+                out += w * v[i0[..., 2] + dz, i0[..., 1] + dy, i0[..., 0] + dx]
+    return out
+
+
+@pytest.mark.parametrize("s", [0.5, 0.9, 1.0])
+@pytest.mark.parametrize("tilt", [(0.0, 0.0), (30.0, 0.0), (23.0, 41.0)])
+def test_a_plate_the_field_lost_comes_back_within_the_shell(tilt, s):
+    """Lines through the plate's middle along its normal: where the interpolant stays above zero on a line,
+    a ray along it passes through the plate. Before: most lines pass; after: none, and the zero is within the
+    shell of the plate."""
+    cell, t = 0.1, 0.004  # the plate 1/25 of a cell thick
+    p = _grid(24, cell)
+    rot = _rot(*tilt)
+    v = _box(p, np.array([0.8, 0.8, t / 2]), rot).astype(np.float32)
+    rng = np.random.default_rng(7)
+    uv = rng.uniform(-0.6, 0.6, (400, 2))
+    w = np.linspace(-2 * cell, 2 * cell, 161)
+    local = np.concatenate(
+        [np.repeat(uv[:, None], w.size, 1), np.broadcast_to(w[None, :, None], (400, w.size, 1))], -1
+    )
+    lines = local @ rot.T  # plate frame to the grid's
+
+    def crossing(field):
+        """Per line: the |w| of the first sample where the interpolant is <= 0 (inf where none)."""
+        f = _trilinear(field, cell, lines)
+        return np.where(f <= 0, np.abs(w)[None, :], np.inf).min(1)
+
+    before = np.isfinite(crossing(v)).mean()
+    assert before < 0.5, "the sampled field has lost most of the plate"
+    out, info = thicken(v, cell, s)
+    assert info["thin_nodes"] > 0 and info["shell"] == pytest.approx(s * cell)
+    assert (out <= v).all(), "the shell only ever lowers a distance: a lower bound stays one"
+    assert (v - out).max() <= np.float32(s * cell) * (1 + 1e-6)
+    after = crossing(out)
+    # from sqrt(3)/2 cell on the interpolant's overshoot is covered everywhere; a thinner shell leaves a few
+    # lines through (measured at 0.5: none at two tilts, 2 of 400 at (23, 41))
+    need = 1.0 if s >= np.sqrt(3) / 2 else 0.98
+    met = float(np.isfinite(after).mean())
+    assert met >= need, f"{before:.2f} of the lines meet the plate before, {met:.4f} after"
+    assert after[np.isfinite(after)].max() <= s * cell + t / 2 + 1e-9, (
+        "the surface within the shell of the plate"
+    )
+
+
+def test_thick_parts_keep_their_distances_bit_for_bit():
+    cell = 0.1
+    p = _grid(24, cell)
+    v = _box(p, np.array([0.6, 0.4, 0.3]), _rot(17.0, 9.0)).astype(np.float32)
+    out, info = thicken(v, cell, 1.0)
+    assert info["thin_nodes"] == 0
+    assert out is v
+
+
+def test_only_the_thin_part_of_a_mixed_field_moves():
+    """A thick block and, apart from it, a lost sheet: the block's nodes are untouched."""
+    cell = 0.1
+    p = _grid(32, cell)
+    block = _box(p - [-0.8, 0.0, 0.0], np.array([0.4, 0.4, 0.4]), np.eye(3))
+    sheet = _box(p - [0.9, 0.0, 0.0], np.array([0.003, 0.6, 0.6]), np.eye(3))
+    v = np.minimum(block, sheet).astype(np.float32)
+    out, info = thicken(v, cell, 0.5)
+    moved = out != v
+    assert info["thin_nodes"] == int(moved.sum()) > 0
+    assert not moved[p[..., 0] < 0.2].any()
+    assert (out[p[..., 0] > 0.5] <= 0).any()
+
+
+def test_off_is_the_identity():
+    v = np.linspace(-1, 1, 8**3, dtype=np.float32).reshape(8, 8, 8)
+    out, info = thicken(v, 0.1, 0.0)
+    assert out is v and info["thin_nodes"] == 0
+    assert not thin_nodes(v, 0.1, 0.0).any()
