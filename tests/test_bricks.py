@@ -192,3 +192,19 @@ def test_render_bricks_against_dense(device, level):
     assert np.quantile(err, 0.99) <= 0.25 * cell, (np.quantile(err, 0.99), cell)
     assert (d["id"] == b["id"]).mean() >= 0.99
     assert np.abs(d["color"] - b["color"]).mean() <= 0.01
+
+
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("packet", [1, 16])
+def test_brick_frame_oclgrind_clean(capfd, packet):
+    """A frame of a brick scene (both meshes' empty and stored bricks, the box's outside) under Oclgrind:
+    no invalid access through the atlas's byte and int2 views, no data race."""
+    from clsdf.render import Renderer
+    from tests.conftest import assert_oclgrind_clean, oclgrind_device
+
+    dev = oclgrind_device(packet)
+    r = Renderer(_mesh_scene("bricks"), device=dev, width=6, height=4)
+    f = r.render()
+    dev.queue.finish()
+    assert_oclgrind_clean(capfd.readouterr().err)
+    assert np.all(np.isfinite(f.color)) and (f.aovs["id"] >= 1).any()
