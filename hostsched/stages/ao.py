@@ -15,8 +15,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for, tile_of
+from hostsched.stages.common import KernelStage, f4, size_args, view_args
 from hostsched.stages.light_cull import cells, cull_options
 from hostsched.stages.shadow import DIVISORS, low_size
 
@@ -50,16 +49,11 @@ def directions(n: int, angle_deg: float) -> np.ndarray:
     return d
 
 
-class AO:
+class AO(KernelStage):
     name = "ao"
 
     def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str]):
-        self.context = context
-        self.features = features
-        self.program = build(context, "ao", features.options() + cull_options(), generated)
-        self.kernel = CACHE.kernel(self.program, "ao")
-        self.tile = tile_of(features.pw)
-        self.local = local_for(context, features.pw)
+        super().__init__(context, features, generated=generated, options=cull_options())
         self._dirs: dict[tuple[int, float], cl.Buffer] = {}
 
     def _dir_buffer(self, n: int, angle: float) -> cl.Buffer:
@@ -95,16 +89,12 @@ class AO:
             raise ValueError(f"ao divisor {p.divisor}; expected one of 1, 2, 4")
         lw, lh = low_size(cam.width, cam.height, p.divisor)
         cw, _ = cells(cam.width, cam.height)
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
+        args = (
+            *size_args(cam.width, cam.height),
             np.int32(lw),
             np.int32(lh),
             np.int32(p.divisor),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            *view_args(cam),
             f4([p.radius, p.offset * cam.footprint, p.strength, 0.0]),
             np.int32(p.taps),
             self._dir_buffer(p.dirs, p.angle),
@@ -120,5 +110,4 @@ class AO:
             out,
             *scene_args,
         )
-        gsize = grid2d(lw, lh, self.tile, self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name="ao", stage="ao", wait_for=wait_for)
+        return self.launch(prof, queue, args, lw, lh, wait_for=wait_for)

@@ -1,8 +1,20 @@
-"""Small pieces shared by the stage modules."""
+"""What the stage modules share: the build-once, launch-many pattern (:class:`KernelStage`), launch sizes and
+the argument forms every kernel takes (the image size, the camera's basis and jitter).
+
+Each stage (kernels/<name>.cl with hostsched/stages/<name>.py) builds its program once per device and feature
+set through the process-wide cache, keeps its ``cl.Kernel`` objects (a ``program.name`` lookup would make a new
+kernel each time), and enqueues with :meth:`KernelStage.launch`, which names the launch for the profiler.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+import pyopencl as cl
+
+from hostsched.features import FeatureSet
+from hostsched.program import CACHE, build
 
 
 def pad(n: int, local: int) -> int:
@@ -45,3 +57,76 @@ def f4(v) -> np.ndarray:
     v = np.asarray(v, np.float32).ravel()
     a[: v.size] = v[:4]
     return a
+
+
+def view_args(cam) -> tuple:
+    """The camera as the kernels take it, after the image size: ``right, up, fwd`` (float4, camera-relative
+    basis scaled to the image plane) and the sub-pixel jitter ``(jx, jy, 0, 0)`` in pixels."""
+    return (cam.right, cam.up, cam.fwd, f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]))
+
+
+def size_args(width: int, height: int) -> tuple[np.int32, np.int32]:
+    """The image size, the first two arguments of every per-pixel kernel."""
+    return np.int32(width), np.int32(height)
+
+
+class KernelStage:
+    """A stage's program, built once, its kernels and its 2-D launches.
+
+    Parameters
+    ----------
+    context : the device's context
+    features : the scene's feature set (its ``options()`` are the build's defines); ``changes`` adjusts it for
+        this stage, e.g. ``pw=1`` for stages that are one pixel per work-item everywhere
+    source : kernels/<source>.cl (default: the stage's ``name``)
+    kernels : the kernel names to keep (default: the stage's ``name``); the first is ``self.kernel``
+    generated : the generated headers (scene.h, ...) the source includes, if any
+    options : build options beyond the features' own
+    local : the work-group shape (default: the device profile's for the packet width, :func:`local_for`)
+    """
+
+    name = ""
+
+    def __init__(
+        self,
+        context: cl.Context,
+        features: FeatureSet,
+        *,
+        source: str | None = None,
+        kernels: Sequence[str] | None = None,
+        generated: dict[str, str] | None = None,
+        options: Sequence[str] = (),
+        local: tuple[int, int] | None = None,
+        **changes,
+    ):
+        self.context = context
+        self.features = features.with_(**changes) if changes else features
+        self.program = build(context, source or self.name, self.features.options() + list(options), generated)
+        names = tuple(kernels) if kernels else (self.name,)
+        self.kernels = {k: CACHE.kernel(self.program, k) for k in names}
+        self.kernel = self.kernels[names[0]]
+        self.tile = tile_of(self.features.pw)
+        self.local = local if local is not None else local_for(context, self.features.pw)
+
+    def launch(
+        self,
+        prof,
+        queue: cl.CommandQueue,
+        args: Sequence,
+        width: int,
+        height: int,
+        *,
+        kernel: cl.Kernel | None = None,
+        tile: tuple[int, int] | None = None,
+        local: tuple[int, int] | None = None,
+        name: str | None = None,
+        wait_for=None,
+    ) -> cl.Event:
+        """Set ``args`` and enqueue ``kernel`` (default ``self.kernel``) over ``width`` x ``height`` items of
+        ``tile`` pixels (default the packet's) in work-groups of ``local`` (default the stage's); the profiler
+        names it ``name`` (default the stage's) in this stage. Never blocks."""
+        k = self.kernel if kernel is None else kernel
+        k.set_args(*args)
+        lc = self.local if local is None else local
+        gsize = grid2d(width, height, self.tile if tile is None else tile, lc)
+        return prof.kernel(queue, k, gsize, lc, name=name or self.name, stage=self.name, wait_for=wait_for)

@@ -19,8 +19,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d
+from hostsched.stages.common import KernelStage, f4, size_args, view_args
 
 CULL_CELL = 4
 # 63 IDs a cell (64 bytes with the count): with 15, crowded cells overflowed into every object; family scene at
@@ -177,17 +176,14 @@ class CullParams:
     ao_radius: float = 0.0
 
 
-class LightCull:
+class LightCull(KernelStage):
     name = "light_cull"
 
     def __init__(self, context: cl.Context, features: FeatureSet):
         if features.id_bits != 8:
             raise ValueError("light_cull needs 8-bit object IDs (at most 255 objects)")
         # One cell per work-item, a short fixed loop: the scalar form everywhere.
-        self.features = features.with_(pw=1)
-        self.program = build(context, "light_cull", self.features.options() + cull_options())
-        self.kernel = CACHE.kernel(self.program, "light_cull")
-        self.local = (8, 8)
+        super().__init__(context, features, options=cull_options(), local=(8, 8), pw=1)
 
     def enqueue(
         self,
@@ -208,15 +204,11 @@ class LightCull:
         """Enqueue the lists for ``n_lights`` lights (``lights``: (n, 4) float32 camera-relative positions)
         and, when ``ao_lists`` is given, for AO. Never blocks."""
         cw, ch = cells(cam.width, cam.height)
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
+        args = (
+            *size_args(cam.width, cam.height),
             np.int32(cw),
             np.int32(ch),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            *view_args(cam),
             f4([p.shadow_offset, p.bias_max, p.shadow_margin, 0.0]),
             f4([p.ao_offset, p.bias_max, p.ao_radius, 0.0]),
             depth,
@@ -228,7 +220,4 @@ class LightCull:
             ao_lists if ao_lists is not None else dummy,
             np.int32(ao_lists is not None),
         )
-        gsize = grid2d(cw, ch, (1, 1), self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name="light_cull", stage="light_cull", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, cw, ch, wait_for=wait_for)

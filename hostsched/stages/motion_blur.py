@@ -17,8 +17,7 @@ import pyopencl as cl
 
 from hostsched.features import FeatureSet
 from hostsched.graph import FrameGraph
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for
+from hostsched.stages.common import KernelStage, f4, size_args
 
 
 @dataclass(frozen=True)
@@ -28,7 +27,7 @@ class MotionBlurParams:
     tile: int = 16
 
 
-class MotionBlur:
+class MotionBlur(KernelStage):
     name = "motion_blur"
 
     def __init__(
@@ -37,11 +36,8 @@ class MotionBlur:
         if not (params.samples >= 1 and params.tile >= 1 and params.shutter >= 0.0):
             raise ValueError(f"motion blur parameters {params}: samples and tile must be >= 1, shutter >= 0")
         self.params = params
-        self.features = features.with_(pw=1, clsdf_builtins=0)
-        self.program = build(context, "motion_blur", self.features.options())
-        self.k_tiles = CACHE.kernel(self.program, "mb_tile_max")
-        self.k_blur = CACHE.kernel(self.program, "motion_blur")
-        self.local = local_for(context, 1)
+        super().__init__(context, features, kernels=("motion_blur", "mb_tile_max"), pw=1, clsdf_builtins=0)
+        self.k_tiles, self.k_blur = self.kernels["mb_tile_max"], self.kernel
 
     def tiles(self, width: int, height: int) -> tuple[int, int]:
         """(tiles across, tiles down)."""
@@ -88,18 +84,9 @@ class MotionBlur:
         self, prof, queue, width: int, height: int, vel: cl.Buffer, tiles: cl.Buffer, wait_for=None
     ) -> cl.Event:
         tw, th = self.tiles(width, height)
-        self.k_tiles.set_args(
-            np.int32(width),
-            np.int32(height),
-            np.int32(self.params.tile),
-            vel,
-            tiles,
-            np.int32(tw),
-            np.int32(th),
-        )
-        gsize = grid2d(tw, th, (1, 1), self.local)
-        return prof.kernel(
-            queue, self.k_tiles, gsize, self.local, name="mb_tile_max", stage="motion_blur", wait_for=wait_for
+        args = (*size_args(width, height), np.int32(self.params.tile), vel, tiles, np.int32(tw), np.int32(th))
+        return self.launch(
+            prof, queue, args, tw, th, kernel=self.k_tiles, name="mb_tile_max", wait_for=wait_for
         )
 
     def enqueue_blur(
@@ -118,9 +105,8 @@ class MotionBlur:
         """color, out: (H, W, 4) float32; vel: (H, W, 2) float32; depth: (H, W) float32; tiles: mb_tiles."""
         p = self.params
         tw, th = self.tiles(width, height)
-        self.k_blur.set_args(
-            np.int32(width),
-            np.int32(height),
+        args = (
+            *size_args(width, height),
             f4([p.shutter, p.samples, p.tile, 0.0]),
             color,
             vel,
@@ -130,7 +116,4 @@ class MotionBlur:
             np.int32(th),
             out,
         )
-        gsize = grid2d(width, height, (1, 1), self.local)
-        return prof.kernel(
-            queue, self.k_blur, gsize, self.local, name="motion_blur", stage="motion_blur", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, width, height, wait_for=wait_for)

@@ -9,9 +9,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-
-from .common import f4, grid2d, local_for
+from hostsched.stages.common import KernelStage, f4, size_args, view_args
 
 READS = ("depth", "normal", "id")
 WRITES = ("color",)
@@ -37,15 +35,12 @@ class ShadeParams:
     ground: tuple = (0.3, 0.28, 0.25)
 
 
-class Shade:
+class Shade(KernelStage):
     name = "shade"
 
     def __init__(self, context: cl.Context, features: FeatureSet):
         # Shading is one pixel per work-item everywhere: it has no loop for packets to help.
-        self.features = features.with_(pw=1)
-        self.program = build(context, "shade", self.features.options())
-        self.kernel = CACHE.kernel(self.program, "shade")
-        self.local = local_for(context, 1)
+        super().__init__(context, features, pw=1)
 
     def enqueue(
         self,
@@ -59,13 +54,9 @@ class Shade:
         out: cl.Buffer,
         wait_for=None,
     ) -> cl.Event:
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+        args = (
+            *size_args(cam.width, cam.height),
+            *view_args(cam),
             f4([p.ambient, p.attenuation, p.exposure, 0.0]),
             f4(p.zenith),
             f4(p.horizon),
@@ -82,7 +73,4 @@ class Shade:
             factors["thickness"],
             out,
         )
-        gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name="shade", stage="shade", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, cam.width, cam.height, wait_for=wait_for)

@@ -14,13 +14,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import pyopencl as cl
 
 from hostsched.features import FeatureSet
 from hostsched.graph import FrameGraph
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for
+from hostsched.stages.common import KernelStage, f4, size_args
 
 MODES = ("clamp", "clip")
 HISTORY = "taa_history"
@@ -56,17 +54,14 @@ class TaaParams:
     samples: int = 16
 
 
-class Taa:
+class Taa(KernelStage):
     name = "taa"
 
     def __init__(self, context: cl.Context, features: FeatureSet, params: TaaParams = TaaParams()):
         if params.mode not in MODES:
             raise ValueError(f"taa mode {params.mode!r}; expected one of {', '.join(MODES)}")
         self.params = params
-        self.features = features.with_(pw=1, clsdf_builtins=0)
-        self.program = build(context, "taa", self.features.options())
-        self.kernel = CACHE.kernel(self.program, "taa")
-        self.local = local_for(context, 1)
+        super().__init__(context, features, pw=1, clsdf_builtins=0)
 
     def add_passes(self, g: FrameGraph, width: int, height: int, color_in: str, color_out: str, prof) -> None:
         """Declare ``taa_history`` (persistent), ``taa_next`` and the ``taa`` and ``taa_store`` passes.
@@ -123,9 +118,8 @@ class Taa:
     ) -> cl.Event:
         """color, hist, out, nxt: (H, W, 4) float32; vel: (H, W, 2) float32; depth: (H, W) float32."""
         p = self.params
-        self.kernel.set_args(
-            np.int32(width),
-            np.int32(height),
+        args = (
+            *size_args(width, height),
             f4([p.feedback, MODES.index(p.mode), p.gamma, 0.0]),
             color,
             vel,
@@ -134,5 +128,4 @@ class Taa:
             out,
             nxt,
         )
-        gsize = grid2d(width, height, (1, 1), self.local)
-        return prof.kernel(queue, self.kernel, gsize, self.local, name="taa", stage="taa", wait_for=wait_for)
+        return self.launch(prof, queue, args, width, height, wait_for=wait_for)

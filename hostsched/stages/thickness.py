@@ -13,8 +13,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for, tile_of
+from hostsched.stages.common import KernelStage, f4, size_args, view_args
 
 READS = ("depth", "id")
 WRITES = ("thickness",)
@@ -31,15 +30,11 @@ class ThicknessParams:
     cull: bool = True  # per-packet object lists (lossless: kernels/thickness.cl)
 
 
-class Thickness:
+class Thickness(KernelStage):
     name = "thickness"
 
     def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str]):
-        self.features = features
-        self.program = build(context, "thickness", features.options(), generated)
-        self.kernel = CACHE.kernel(self.program, "thickness")
-        self.tile = tile_of(features.pw)
-        self.local = local_for(context, features.pw)
+        super().__init__(context, features, generated=generated)
 
     def enqueue(
         self,
@@ -59,13 +54,9 @@ class Thickness:
         """``gb``: depth and id; ``obj_sss``: (n_objects,) uchar, 1 where the object's material has sss;
         ``obox``: (n_objects, 2) float4 camera-relative bounds (light_cull.bounds_table); ``obj_inst``:
         (n_objects,) int32 mesh instance record per object, -1 for analytic ones."""
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+        args = (
+            *size_args(cam.width, cam.height),
+            *view_args(cam),
             f4([p.max_thickness, p.offset * cam.footprint, 0.0, 0.0]),
             np.int32(p.max_steps),
             gb["depth"],
@@ -78,7 +69,4 @@ class Thickness:
             out,
             *scene_args,
         )
-        gsize = grid2d(cam.width, cam.height, self.tile, self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name="thickness", stage="thickness", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, cam.width, cam.height, wait_for=wait_for)

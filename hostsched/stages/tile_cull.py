@@ -19,8 +19,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, pad
+from hostsched.stages.common import KernelStage, size_args, view_args
 
 TILE = 8
 TILE_OVERFLOW = 0xFFFF
@@ -84,18 +83,15 @@ def cull_margin(cam: CameraFrame, hit_epsilon: float, normal_epsilon: float) -> 
     return math.ceil(2.0 * need * (1.0 + r2)) / 2.0
 
 
-class TileCull:
+class TileCull(KernelStage):
     name = "tile_cull"
 
     def __init__(self, context: cl.Context, features: FeatureSet, tile_max: int):
         hi = 255 if features.id_bits == 8 else 65534  # the count is uint16, TILE_OVERFLOW reserved
         if not 1 <= tile_max <= hi:
             raise ValueError(f"tile_cull.max = {tile_max}; expected 1 to {hi}")
-        self.features = features
+        super().__init__(context, features, local=(8, 1))
         self.tile_max = int(tile_max)
-        self.program = build(context, "tile_cull", features.options())
-        self.kernel = CACHE.kernel(self.program, "tile_cull")
-        self.local = (8, 1)
         self.id_dtype = np.dtype(np.uint8 if features.id_bits == 8 else np.uint16)
 
     def shapes(self, width: int, height: int) -> dict[str, tuple[str, tuple[int, ...]]]:
@@ -117,13 +113,9 @@ class TileCull:
         out: dict,
         wait_for=None,
     ) -> cl.Event:
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+        args = (
+            *size_args(cam.width, cam.height),
+            *view_args(cam),
             np.float32(margin),
             bounds,
             np.int32(n_objects),
@@ -131,8 +123,5 @@ class TileCull:
             out["tile_count"],
             out["tile_ids"],
         )
-        tw, th = tiles_of(cam.width, cam.height)
-        gsize = (pad(tw, self.local[0]), pad(th, self.local[1]))
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name="tile_cull", stage="tile_cull", wait_for=wait_for
-        )
+        tw, th = tiles_of(cam.width, cam.height)  # one work-item per 8x8 tile
+        return self.launch(prof, queue, args, tw, th, tile=(1, 1), wait_for=wait_for)

@@ -10,8 +10,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-
-from .common import f4, grid2d, local_for, pad, tile_of
+from hostsched.stages.common import KernelStage, f4, pad, size_args, view_args
 
 READS = ("scene",)
 WRITES = ("depth", "normal", "id", "steps")
@@ -54,7 +53,7 @@ def gbuffer_dtypes(features: FeatureSet) -> dict[str, np.dtype]:
 START_TILES = (0, 8, 16, 32)  # trace.start_tile: 0 = no start pass
 
 
-class Trace:
+class Trace(KernelStage):
     """Primary tracing, optionally after the start pass (trace_start.cl): ``start_tile`` pixels a side of
     the tiles whose cones it marches (0: every ray starts at the camera)."""
 
@@ -65,12 +64,7 @@ class Trace:
     ):
         if start_tile not in START_TILES:
             raise ValueError(f"start_tile {start_tile}; expected one of {START_TILES}")
-        self.features = features
-        self.context = context
-        self.program = build(context, "trace", features.options(), generated)
-        self.kernel = CACHE.kernel(self.program, "trace")
-        self.tile = tile_of(features.pw)
-        self.local = local_for(context, features.pw)
+        super().__init__(context, features, generated=generated)
         self.start_tile = int(start_tile)
         self._start: tuple[tuple[int, int], cl.Buffer] | None = None
         self._dummy = cl.Buffer(context, cl.mem_flags.READ_ONLY, 4)
@@ -99,7 +93,7 @@ class Trace:
         """``scene_args``: SCENE_PARAMS, then the TILE_PARAMS and WORLD_PARAMS of the build;
         ``start_scene_args``: SCENE_PARAMS alone, for the start pass (none without it)."""
         fp = cam.footprint
-        jit = f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0])
+        view = view_args(cam)
         start, tile = self._dummy, 0
         if self.start_tile and start_scene_args is not None:
             tile = self.start_tile
@@ -108,13 +102,9 @@ class Trace:
             n = -(-((cam.width + tile - 1) // tile) // bw) * -(-((cam.height + tile - 1) // tile) // bh)
             local = 8 if self.features.pw > 1 else 64
             self.start_kernel.set_args(
-                np.int32(cam.width),
-                np.int32(cam.height),
+                *size_args(cam.width, cam.height),
                 np.int32(tile),
-                cam.right,
-                cam.up,
-                cam.fwd,
-                jit,
+                *view,
                 f4([p.far, 0.0, 0.0, 0.0]),
                 np.int32(p.max_steps),
                 start,
@@ -130,13 +120,9 @@ class Trace:
                 wait_for=wait_for,
             )
             wait_for = [ev]
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            jit,
+        args = (
+            *size_args(cam.width, cam.height),
+            *view,
             f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax]),
             f4([p.normal_epsilon * fp, p.normal_min, 0.0, 0.0]),
             np.int32(p.max_steps),
@@ -149,7 +135,4 @@ class Trace:
             np.int32(tile),
             *scene_args,
         )
-        gsize = grid2d(cam.width, cam.height, self.tile, self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name="trace", stage="trace", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, cam.width, cam.height, wait_for=wait_for)

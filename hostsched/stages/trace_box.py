@@ -28,8 +28,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for, pad, tile_of
+from hostsched.stages.common import KernelStage, f4, pad, size_args, view_args
 from hostsched.stages.tile_cull import TILE, tiles_of
 from hostsched.stages.trace import Trace, TraceParams
 
@@ -172,7 +171,7 @@ def work_list(cam: CameraFrame, bounds: np.ndarray, env: np.ndarray) -> WorkList
     return WorkList(items, tuple(ranges))
 
 
-class TraceBox:
+class TraceBox(KernelStage):
     """Programs and per-size buffers of per-box tracing.
 
     Parameters
@@ -192,19 +191,21 @@ class TraceBox:
         key64: bool,
         start_tile: int = 0,
     ):
-        self.ctx = context
-        self.features = features
         self.key64 = bool(key64)
-        opts = features.with_(box_key64=int(self.key64)).options()
-        self.program = build(context, "trace_box", opts, generated)
-        self.k_seed = CACHE.kernel(self.program, "box_seed")
-        self.k_trace = CACHE.kernel(self.program, "trace_box")
-        self.k_resolve = CACHE.kernel(self.program, "box_resolve")
+        super().__init__(
+            context,
+            features,
+            kernels=("trace_box", "box_seed", "box_resolve"),
+            generated=generated,
+            box_key64=int(self.key64),
+        )
+        self.ctx = context
+        self.k_seed, self.k_trace, self.k_resolve = (
+            self.kernels[k] for k in ("box_seed", "trace_box", "box_resolve")
+        )
         # The environment pass is trace.cl over the environment objects alone, without the world field; with
         # start_tile, after the start pass over the whole scene (a start free of every object is free of these).
         self.env_trace = Trace(context, features.with_(tile_cull=1, world_field=0), generated, start_tile)
-        self.tile = tile_of(features.pw)
-        self.local2 = local_for(context, features.pw)
         # One work-group per 8x8 tile of an item: its packets share the object and the keys' cache lines.
         self.per_item = (TILE // self.tile[0]) * (TILE // self.tile[1])
         self._size: tuple[int, int] | None = None
@@ -277,11 +278,8 @@ class TraceBox:
             wait_for=wait_for,
             start_scene_args=scene_args,
         )
-        g2 = grid2d(w, hgt, self.tile, self.local2)
-        self.k_seed.set_args(np.int32(w), np.int32(hgt), out["depth"], out["id"], self.key, self.box_steps)
-        ev = prof.kernel(
-            queue, self.k_seed, g2, self.local2, name="box_seed", stage="trace_box", wait_for=[ev]
-        )
+        seed = (*size_args(w, hgt), out["depth"], out["id"], self.key, self.box_steps)
+        ev = self.launch(prof, queue, seed, w, hgt, kernel=self.k_seed, name="box_seed", wait_for=[ev])
 
         wide = widen(bounds, p.hit_epsilon * fp)
         wl = work_list(cam, wide, env)
@@ -291,17 +289,12 @@ class TraceBox:
             items = cl.Buffer(
                 self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(wl.items)
             )
-            jit = f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0])
             tp = f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax])
             ranges = ((0, 0, len(wl.items)),) if dispatch == "list" else wl.ranges
             for _, first, count in ranges:
                 self.k_trace.set_args(
-                    np.int32(w),
-                    np.int32(hgt),
-                    cam.right,
-                    cam.up,
-                    cam.fwd,
-                    jit,
+                    *size_args(w, hgt),
+                    *view_args(cam),
                     tp,
                     np.int32(p.max_steps),
                     np.int32(p.refine_arg),
@@ -324,13 +317,9 @@ class TraceBox:
                     stage="trace_box",
                     wait_for=[ev],
                 )
-        self.k_resolve.set_args(
-            np.int32(w),
-            np.int32(hgt),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+        resolve = (
+            *size_args(w, hgt),
+            *view_args(cam),
             f4([p.normal_epsilon * fp, p.normal_min, 0.0, 0.0]),
             self.key,
             self.box_steps,
@@ -341,6 +330,6 @@ class TraceBox:
             out["steps"],
             *scene_args,
         )
-        return prof.kernel(
-            queue, self.k_resolve, g2, self.local2, name="box_resolve", stage="trace_box", wait_for=[ev]
+        return self.launch(
+            prof, queue, resolve, w, hgt, kernel=self.k_resolve, name="box_resolve", wait_for=[ev]
         )

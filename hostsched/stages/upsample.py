@@ -14,7 +14,7 @@ import pyopencl as cl
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
 from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for, tile_of
+from hostsched.stages.common import KernelStage, f4, size_args, tile_of, view_args
 
 METHODS = ("nearest", "bilinear", "gaussian", "bilateral")
 
@@ -30,7 +30,7 @@ class UpsampleParams:
     sigma: float = 0.75
 
 
-class Upsample:
+class Upsample(KernelStage):
     name = "upsample"
 
     def __init__(self, context: cl.Context, features: FeatureSet):
@@ -38,18 +38,15 @@ class Upsample:
         # only one with real arithmetic, has its packet form (upsample_bilateral.cl): PoCL does not vectorize
         # the scalar kernel across work-items (its per-pixel loops); the packet form took family(20) at 640x360
         # from 12.8 to 8.5 ms of upsampling (shadow and AO; the per-lane gathers of the taps are what is left).
-        self.features = features.with_(pw=1)
-        self.program = build(context, "upsample", self.features.options())
-        self.kernel = CACHE.kernel(self.program, "upsample_factors")  # upsample() is an OpenCL built-in
-        self.samples_kernel = CACHE.kernel(self.program, "upsample_samples")
-        self.local = local_for(context, 1)
+        # the kernel is upsample_factors: upsample() is an OpenCL built-in
+        super().__init__(context, features, kernels=("upsample_factors", "upsample_samples"), pw=1)
+        self.samples_kernel = self.kernels["upsample_samples"]
         self.packet_kernel = None
         if features.pw > 1:
             prog = build(context, "upsample_bilateral", features.options())
             self.packet_kernel = CACHE.kernel(prog, "upsample_bilateral")
             self.packet_tile = tile_of(features.pw)
             self.packet_local = (4, 4)
-        self.context = context
         # Bilateral only: each low-resolution sample's point and normal (2 x float4), per low-resolution size,
         # owned here (a scratch the two upsample passes of a frame reuse in queue order).
         self._samples: dict[tuple[int, int], tuple[cl.Buffer, cl.Buffer]] = {}
@@ -91,8 +88,8 @@ class Upsample:
         if p.method not in METHODS:
             raise ValueError(f"upsample method {p.method!r}; expected one of {', '.join(METHODS)}")
         lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
-        view = (cam.right, cam.up, cam.fwd, f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]))
-        shape = (np.int32(cam.width), np.int32(cam.height), np.int32(lw), np.int32(lh), np.int32(divisor))
+        view = view_args(cam)
+        shape = (*size_args(cam.width, cam.height), np.int32(lw), np.int32(lh), np.int32(divisor))
         spos = snrm = wtab = self._dummy
         if p.method == "bilateral":
             wtab = self._weights(divisor, p.sigma)
@@ -103,33 +100,32 @@ class Upsample:
                     cl.Buffer(self.context, mf, 16 * lw * lh),
                 )
             spos, snrm = self._samples[(lw, lh)]
-            self.samples_kernel.set_args(*shape, *view, gb["depth"], gb["normal"], spos, snrm)
-            ev = prof.kernel(
+            args = (*shape, *view, gb["depth"], gb["normal"], spos, snrm)
+            ev = self.launch(
+                prof,
                 queue,
-                self.samples_kernel,
-                grid2d(lw, lh, (1, 1), self.local),
-                self.local,
+                args,
+                lw,
+                lh,
+                kernel=self.samples_kernel,
                 name=f"{name} samples",
-                stage="upsample",
                 wait_for=wait_for,
             )
             wait_for = [ev]
         up_p = f4([p.depth_sigma, p.normal_power, p.sigma, 0.0])
         data = (gb["depth"], gb["normal"], lo, np.int32(planes), spos, snrm, wtab, out)
         if p.method == "bilateral" and self.packet_kernel is not None:
-            self.packet_kernel.set_args(*shape, up_p, *view, *data)
-            gsize = grid2d(cam.width, cam.height, self.packet_tile, self.packet_local)
-            return prof.kernel(
+            return self.launch(
+                prof,
                 queue,
-                self.packet_kernel,
-                gsize,
-                self.packet_local,
+                (*shape, up_p, *view, *data),
+                cam.width,
+                cam.height,
+                kernel=self.packet_kernel,
+                tile=self.packet_tile,
+                local=self.packet_local,
                 name=name,
-                stage="upsample",
                 wait_for=wait_for,
             )
-        self.kernel.set_args(*shape, np.int32(METHODS.index(p.method)), up_p, *view, *data)
-        gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name=name, stage="upsample", wait_for=wait_for
-        )
+        args = (*shape, np.int32(METHODS.index(p.method)), up_p, *view, *data)
+        return self.launch(prof, queue, args, cam.width, cam.height, name=name, wait_for=wait_for)

@@ -19,8 +19,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for
+from hostsched.stages.common import KernelStage, size_args, view_args
 
 READS = ("depth", "id")
 WRITES = ("velocity",)
@@ -94,16 +93,12 @@ class MotionState:
         self.prev_cam = self.prev_transforms = self._cur = None
 
 
-class Velocity:
+class Velocity(KernelStage):
     name = "velocity"
 
     def __init__(self, context: cl.Context, features: FeatureSet):
         # One pixel per work-item everywhere: no loop for packets to help.
-        self.features = features.with_(pw=1, clsdf_builtins=0)
-        self.context = context
-        self.program = build(context, "velocity", self.features.options())
-        self.kernel = CACHE.kernel(self.program, "velocity")
-        self.local = local_for(context, 1)
+        super().__init__(context, features, pw=1, clsdf_builtins=0)
 
     def upload(self, table: np.ndarray) -> cl.Buffer:
         """A device copy of a :func:`motion_table` (kept alive by the caller until its frame completes)."""
@@ -128,13 +123,9 @@ class Velocity:
                 f"velocity: previous frame {prev.width}x{prev.height}, this one "
                 f"{cam.width}x{cam.height}; a resize is a cut (MotionState.cut)"
             )
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+        args = (
+            *size_args(cam.width, cam.height),
+            *view_args(cam),
             prev.right,
             prev.up,
             prev.fwd,
@@ -144,10 +135,7 @@ class Velocity:
             np.int32(n_motion),
             out,
         )
-        gsize = grid2d(cam.width, cam.height, (1, 1), self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name="velocity", stage="velocity", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, cam.width, cam.height, wait_for=wait_for)
 
 
 class Temporal:

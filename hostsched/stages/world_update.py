@@ -11,8 +11,7 @@ import numpy as np
 import pyopencl as cl
 
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import pad
+from hostsched.stages.common import KernelStage, pad
 
 READS = ("scene",)
 WRITES = ("world",)
@@ -25,14 +24,12 @@ def _i4(v) -> np.ndarray:
     return a
 
 
-class WorldUpdate:
+class WorldUpdate(KernelStage):
     name = "world_update"
 
     def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str]):
-        self.features = features
-        self.program = build(context, "world_update", features.options(), generated)
-        self.k_update = CACHE.kernel(self.program, "world_update")
-        self.k_invalidate = CACHE.kernel(self.program, "world_invalidate")
+        super().__init__(context, features, kernels=("world_update", "world_invalidate"), generated=generated)
+        self.k_update, self.k_invalidate = self.kernels["world_update"], self.kernels["world_invalidate"]
 
     def update(
         self,
