@@ -118,3 +118,19 @@ def test_cpu_time_is_the_servers_own(server):
     _run(vf.stream(server, SIZE, 1, 0.3, False, warmup=0.05))
     c = server.cpu_s()
     assert 0 < a <= b and b - a < 0.1 and c - b > b - a
+
+
+def test_the_viewer_refuses_deflate(tmp_path):
+    """clsdf view's own server turns permessage-deflate down when a page offers it (as Chromium does): its
+    JPEG frames do not shrink and deflating them was most of the server's CPU per frame (perf/view_framework);
+    the frame still arrives and decodes to the scene's size."""
+    from tests.test_view import Page, run_viewer
+
+    async def body(viewer, client, path):
+        ws = await client.ws_connect(f"/ws?token={viewer.token}", compress=vf.DEFLATE)
+        assert ws.compress == 0
+        header, img = await Page(ws, tmp_path).next_frame()
+        assert img.shape == (54, 96, 3) and header["width"] == 96
+        await ws.close()
+
+    run_viewer(tmp_path, body)

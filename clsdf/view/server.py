@@ -9,6 +9,13 @@ one is answered with one line for the page and changes nothing.
 Backpressure: a page acknowledges each frame it has shown, and the next frame is rendered only then, from the
 newest state (camera moves in between are coalesced), so a slow page gets fewer, newer frames and nothing
 queues. Renders run on one thread, so pages take turns on the device.
+
+Why aiohttp (issue 16 item 1, ``python -m perf.view_framework``): the same frame server on Starlette with
+uvicorn, timed in one interleaved run (5 repetitions, the room's JPEGs at 640x360 and 1280x720, the shared
+2-core EPYC), spent 1.2-1.7x aiohttp's server CPU per frame (same-repetition ratios; aiohttp 0.16-0.42 ms at
+640x360 without deflate), its camera-to-frame latency and frames/s were within the run's noise, and it used
+7 MiB less memory (1.9 against 9.3 MiB imported), which a renderer's buffers dwarf. Neither is worth a switch
+against the viewer's 9 ms encode and 100+ ms render per frame; aiohttp stays, and needs no extra dependency.
 """
 
 from __future__ import annotations
@@ -122,7 +129,10 @@ class Viewer:
         origin = request.headers.get("Origin")
         if origin is not None and urlsplit(origin).netloc != request.host:
             return web.Response(status=403, text="clsdf view: WebSocket from another site refused\n")
-        ws = web.WebSocketResponse(max_msg_size=MAX_WS_MESSAGE, heartbeat=30.0)
+        # No permessage-deflate: Chromium offers it and aiohttp accepts it by default, but JPEG frames do not
+        # shrink (the room at 640x360: 53.0 -> 52.6 KiB) and deflating them cost the server 2.0 against 0.16 ms
+        # of CPU per frame (1280x720: 6.0 against 0.18 ms; python -m perf.view_framework).
+        ws = web.WebSocketResponse(max_msg_size=MAX_WS_MESSAGE, heartbeat=30.0, compress=False)
         await ws.prepare(request)
         spare, self._spare = self._spare, None
         session = Session(self.scene, self.options, renderer=spare)
