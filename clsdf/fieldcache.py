@@ -123,7 +123,8 @@ def load_field(path: str | os.PathLike):
     if not p.is_file():
         raise FieldFileError(f"{p}: no such field file")
     try:
-        with np.load(p, allow_pickle=False) as z:
+        # our own handle: np.load leaves its file open when a truncated zip fails to parse
+        with open(p, "rb") as fh, np.load(fh, allow_pickle=False) as z:
             missing = [k for k in _COMMON if k not in z.files]
             if missing:
                 raise FieldFileError(f"{p}: not a clsdf field (missing {', '.join(missing)}); rebake it")

@@ -5,6 +5,8 @@ above the truth on the coarse level."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import trimesh
@@ -15,7 +17,7 @@ from hostsched.atlas import Atlas
 from tests.test_bake import ref_unsigned, ref_winding
 from tests.test_field import _sample, trilinear_twin
 
-ASSETS = __import__("pathlib").Path(__file__).resolve().parents[1] / "scenes" / "assets"
+ASSETS = Path(__file__).resolve().parents[1] / "scenes" / "assets"
 
 
 @pytest.fixture(scope="module")
@@ -208,3 +210,144 @@ def test_brick_frame_oclgrind_clean(capfd, packet):
     dev.queue.finish()
     assert_oclgrind_clean(capfd.readouterr().err)
     assert np.all(np.isfinite(f.color)) and (f.aovs["id"] >= 1).any()
+
+
+def _same_bricks(a, b) -> bool:
+    return (
+        np.array_equal(a.index, b.index)
+        and np.array_equal(a.centre, b.centre)
+        and np.array_equal(a.codes, b.codes)
+        and a.band == b.band
+        and a.dims == b.dims
+    )
+
+
+def test_cache_versions_and_corruption(tmp_path, monkeypatch, device):
+    """Brick fields in the cache: their own entry beside the dense one; a foreign format and a corrupt file
+    each give one warning line and a rebake; a format-1 (dense, before bricks) file still reads."""
+    from clsdf import fieldcache
+
+    monkeypatch.setenv("CLSDF_CACHE", str(tmp_path / "cache"))
+    mesh = str(ASSETS / "knot.ply")
+    rep: dict = {}
+    b1 = fieldcache.get_field(mesh, resolution=24, storage="bricks", device=device, report=rep)
+    assert rep["baked"] and b1.storage == "bricks"
+    d1 = fieldcache.get_field(mesh, resolution=24, device=device)
+    assert d1.storage == "dense" and len(list((tmp_path / "cache").glob("*.npz"))) == 2
+    b2 = fieldcache.get_field(mesh, resolution=24, storage="bricks", device=device, report=rep)
+    assert not rep["baked"] and _same_bricks(b1, b2)
+    entry = rep["entry"]
+
+    # a foreign (say, newer) format: refused with one line, rebaked, replaced
+    monkeypatch.setattr(fieldcache, "FORMAT", "clsdf-field-99")
+    fieldcache.save_field(entry, b1)
+    monkeypatch.undo()
+    monkeypatch.setenv("CLSDF_CACHE", str(tmp_path / "cache"))
+    with pytest.raises(fieldcache.FieldFileError, match="clsdf-field-99"):
+        fieldcache.load_field(entry)
+    with pytest.warns(fieldcache.CacheWarning) as w:
+        b3 = fieldcache.get_field(mesh, resolution=24, storage="bricks", device=device, report=rep)
+    assert rep["baked"] and _same_bricks(b1, b3) and len(w) == 1 and "\n" not in str(w[0].message)
+    fieldcache.load_field(entry)
+
+    # a corrupt byte in the codes, then a truncated file: each one line and a rebake
+    for damage in ("flip", "truncate"):
+        data = bytearray(Path(entry).read_bytes())
+        if damage == "flip":
+            data[len(data) // 2] ^= 0xFF
+        else:
+            data = data[: len(data) // 3]
+        Path(entry).write_bytes(bytes(data))
+        with pytest.warns(fieldcache.CacheWarning) as w:
+            b4 = fieldcache.get_field(mesh, resolution=24, storage="bricks", device=device)
+        assert _same_bricks(b1, b4) and len(w) == 1 and "\n" not in str(w[0].message), [
+            str(x.message) for x in w
+        ]
+
+    # format 1 (dense only, before bricks) still reads
+    old = tmp_path / "old.npz"
+    monkeypatch.setattr(fieldcache, "FORMAT", "clsdf-field-1")
+    fieldcache.save_field(old, d1)
+    monkeypatch.undo()
+    assert np.array_equal(fieldcache.load_field(old).values, d1.values)
+    with pytest.raises(Exception, match="storage 'sparse' is unknown"):
+        fieldcache.get_field(mesh, resolution=24, storage="sparse", device=device)
+
+
+def _cli(argv):
+    import argparse
+
+    from clsdf.bake_cmd import register
+
+    parser = argparse.ArgumentParser(prog="clsdf")
+    register(parser.add_subparsers(dest="cmd", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_cli_bake_bricks_and_field_info(tmp_path, monkeypatch, capsys, device):
+    """clsdf bake --storage bricks -o, and clsdf field-info on the file, on a mesh and on a scene."""
+    from clsdf import fieldcache
+
+    monkeypatch.setenv("CLSDF_CACHE", str(tmp_path / "cache"))
+    mesh = str(ASSETS / "knot.ply")
+    out = tmp_path / "knot.npz"
+    assert (
+        _cli(["bake", mesh, "-o", str(out), "--resolution", "40", "--storage", "bricks", "--band", "3"]) == 0
+    )
+    f = fieldcache.load_field(out)
+    bx, by, bz = f.brick_dims
+    assert f.storage == "bricks" and f.band == pytest.approx(3 * f.cell)
+    first = capsys.readouterr().out.strip().splitlines()
+    assert len(first) == 1 and f"bricks {f.n_bricks} of {bx * by * bz}" in first[0]
+    assert _cli(["field-info", str(out)]) == 0
+    info = capsys.readouterr().out
+    assert f"{f.n_bricks} of {bx * by * bz} used" in info and "band       +-" in info
+    assert f"bricks {f.codes.size / 2**20:.3f} MiB" in info and "coarse: a bound" in info
+    # a mesh: its cached field with these settings; a scene: each mesh object's
+    assert _cli(["field-info", mesh, "--resolution", "40", "--storage", "bricks", "--band", "3"]) == 0
+    assert f"{f.n_bricks} of {bx * by * bz} used" in capsys.readouterr().out
+    scene = tmp_path / "s.toml"
+    scene.write_text(
+        "[camera]\nposition = [0, 1, 5]\ntarget = [0, 0, 0]\n[materials.m]\ncolor = [0.8, 0.8, 0.8]\n"
+        f'[[objects]]\nmaterial = "m"\nmesh = "{mesh}"\nfield = {{ resolution = 24, storage = "bricks" }}\n'
+        f'[[objects]]\nmaterial = "m"\nmesh = "{mesh}"\nfield = {{ resolution = 24 }}\n'
+    )
+    assert _cli(["field-info", str(scene)]) == 0
+    text = capsys.readouterr().out
+    assert text.count("field      objects[") == 2 and text.count("storage    bricks") == 1
+
+
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["field-info", "{tmp}/none.npz"], "no such field file, mesh or scene"),
+        (["field-info", "{tmp}/x.txt"], "not a field file, mesh or scene"),
+        (["field-info", "{tmp}/bad.npz"], "not a clsdf field"),
+        (
+            ["bake", "{mesh}", "-o", "{tmp}/o.npz", "--band", "2"],
+            "--band 2: applies to --storage bricks only",
+        ),
+        (
+            ["bake", "{mesh}", "-o", "{tmp}/o.npz", "--storage", "bricks", "--band", "9"],
+            "expected a number in",
+        ),
+        (["bake", "{mesh}", "-o", "{tmp}/o.npz", "--storage", "brick"], "invalid choice: 'brick'"),
+    ],
+)
+def test_cli_bad_input_one_line(tmp_path, monkeypatch, capsys, argv, needle):
+    """Bad input: exit 2, one line on stderr naming the problem, no traceback, nothing written."""
+    from clsdf.cli import main
+
+    monkeypatch.setenv("CLSDF_CACHE", str(tmp_path / "cache"))
+    (tmp_path / "x.txt").write_text("x")
+    np.savez(tmp_path / "bad.npz", a=np.zeros(3))  # noqa: TID251
+    try:
+        rc = main([a.format(tmp=tmp_path, mesh=ASSETS / "knot.ply") for a in argv])
+    except SystemExit as exc:  # argparse's own errors
+        rc = exc.code
+    err = capsys.readouterr().err
+    assert rc == 2, err
+    lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith(("warning:", "usage:", "  "))]
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
+    assert not (tmp_path / "o.npz").exists()
