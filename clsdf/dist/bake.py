@@ -71,6 +71,8 @@ def cli_bake_many(args) -> int:
         "cell": args.cell,
         "border": args.border,
         "precision": args.precision,
+        "storage": getattr(args, "storage", "dense"),
+        "band_cells": getattr(args, "band", None),
     }
     cache = cache_dir()
     cache.mkdir(parents=True, exist_ok=True)
