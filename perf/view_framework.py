@@ -545,6 +545,8 @@ def main(argv: list[str] | None = None) -> int:
     except ImportError as exc:
         print(f"view_framework: needs the viewbench extra (pip install -e '.[view,viewbench]'): {exc}")
         return 2
+    from clsdf.errors import UserError
+    from hostsched.device import DeviceError
     from perf.realtime import _cpu
     from perf.trace_bench import git_state
 
@@ -555,13 +557,24 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError:
             print(f"view_framework: --sizes {text!r}: expected WxH[,WxH...], e.g. 640x360,1280x720")
             return 2
+        if w < 1 or h < 1:
+            print(f"view_framework: --sizes {text!r}: width and height must be at least 1")
+            return 2
         sizes.append((w, h))
+    for name, value in (("--reps", args.reps), ("--shots", args.shots), ("--seconds", args.seconds)):
+        if not value > 0:
+            print(f"view_framework: {name} {value}: must be positive")
+            return 2
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory(prefix="clsdf-view-framework-") as tmp:
         frames_dir = Path(tmp)
-        encode = render_frames(args.scene, sizes, frames_dir, device=args.device)
+        try:
+            encode = render_frames(args.scene, sizes, frames_dir, device=args.device)
+        except (UserError, DeviceError) as exc:  # the scene file or the device: its one line
+            print(f"view_framework: {exc}")
+            return 2
         names = [f"{w}x{h}" for w, h in sizes]
         recs = []
         for rep in range(args.reps):

@@ -13,9 +13,10 @@ queues. Renders run on one thread, so pages take turns on the device.
 Why aiohttp (issue 16 item 1, ``python -m perf.view_framework``): the same frame server on Starlette with
 uvicorn, timed in one interleaved run (5 repetitions, the room's JPEGs at 640x360 and 1280x720, the shared
 2-core EPYC), spent 1.2-1.7x aiohttp's server CPU per frame (same-repetition ratios; aiohttp 0.16-0.42 ms at
-640x360 without deflate), its camera-to-frame latency and frames/s were within the run's noise, and it used
-7 MiB less memory (1.9 against 9.3 MiB imported), which a renderer's buffers dwarf. Neither is worth a switch
-against the viewer's 9 ms encode and 100+ ms render per frame; aiohttp stays, and needs no extra dependency.
+640x360 without deflate), its camera-to-frame latency and frames/s were within the run's noise or worse, and it
+used 7 MiB less memory (1.9 against 9.3 MiB imported), which a renderer's buffers dwarf. Nothing here pays for a
+switch: the framework's 0.2-0.7 ms a frame is small beside the viewer's 9 ms encode and 100+ ms render; aiohttp
+stays (perf/README, "Viewer: web framework").
 """
 
 from __future__ import annotations
