@@ -118,7 +118,7 @@ def _field_flags(p) -> None:
         type=_positive_float,
         default=None,
         metavar="CELLS",
-        help="bricks: half width of the stored band in cells (default 2, at most 6.35)",
+        help="bricks: half width of the stored band in cells (default 3, at most 6.35)",
     )
 
 

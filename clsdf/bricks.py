@@ -37,7 +37,7 @@ BRICK_CELLS = 8  # cells per brick side
 BRICK_NODES = BRICK_CELLS + 1  # nodes per brick side, the shared border included
 BRICK_BYTES = BRICK_NODES**3
 CODE_ZERO = 127  # code of distance 0; codes 0..254 stand for -band..band
-BAND_CELLS = 2.0  # default half width of the band in cells (perf/bricks.py measured memory and trace time)
+BAND_CELLS = 3.0  # default half width of the band in cells: perf/bricks.py (README, perf/README) measured 2-6
 ENTRY_BYTES = 8  # an indirection entry: int32 brick index, float32 centre distance
 BRICKS_VERSION = 1  # bump when brick contents change, so cached brick fields go stale
 _SHRINK_REL = 2.0**-20  # codes lose this relative magnitude, so float32 decoding never exceeds the distance
@@ -172,6 +172,79 @@ def _chunked_points(runner, pts: np.ndarray, chunk: int = 1 << 21) -> tuple[np.n
     return np.where(w > 0.5, -d, d).astype(np.float32), refined
 
 
+_PACKET = {1: (1, 1, 1), 4: (4, 1, 1), 8: (4, 2, 1), 16: (4, 2, 2)}  # bake.cl's BX, BY, BZ per PW
+
+
+def _block_order(pw: int) -> np.ndarray:
+    """(512, 3) local (x, y, z) of an 8^3 block in packet order: each PW consecutive nodes form bake.cl's
+    grid packet (4x2x2 at PW 16), so they share one tree traversal as the dense bake's do."""
+    px, py, pz = _PACKET.get(pw, (1, 1, 1))
+    c = BRICK_CELLS
+    a = np.arange(c)
+    z, y, x = np.meshgrid(a, a, a, indexing="ij")
+    x, y, z = x.ravel(), y.ravel(), z.ravel()
+    key = (
+        (((z // pz) * (c // py) + y // py) * (c // px) + x // px) * (px * py * pz)
+        + ((z % pz) * py + y % py) * px
+        + x % px
+    )
+    order = np.argsort(key, kind="stable")
+    return np.stack([x[order], y[order], z[order]], axis=1)
+
+
+def _brick_nodes(runner, rel_origin, cell: float, bidx: np.ndarray, cand: np.ndarray, bdims) -> tuple:
+    """Signed distances at the 9^3 nodes of each candidate brick, each node computed once.
+
+    A brick's own 8^3 block (local 0..7) is computed in packet order; a border node (local 8 on some axis)
+    comes from the block of the brick it starts (local 0) where that is a candidate, else it is computed
+    once among the region's outer border nodes. Returns ``(values (n, 729) float32, refined, points)``.
+    """
+    bx, by, bz = bdims
+    n_c = len(cand)
+    if n_c == 0:
+        return np.zeros((0, BRICK_BYTES), np.float32), 0, 0
+    slot = np.full(bx * by * bz, -1, np.int64)  # brick cell -> candidate number
+    slot[cand] = np.arange(n_c)
+    base = BRICK_CELLS * bidx[cand]  # (n_c, 3) node coordinates of each brick's local 0
+    order = _block_order(runner.pw)
+    bpts = (rel_origin + cell * (base[:, None, :] + order[None, :, :]).reshape(-1, 3)).astype(np.float32)
+    # border nodes: local 8 on at least one axis
+    n = np.arange(BRICK_NODES)
+    lz, ly, lx = np.meshgrid(n, n, n, indexing="ij")
+    local = np.stack([lx.ravel(), ly.ravel(), lz.ravel()], axis=1)  # (729, 3) in storage order
+    on_border = (local == BRICK_CELLS).any(axis=1)
+    bl = local[on_border]  # (217, 3)
+    prim = bidx[cand][:, None, :] + (bl == BRICK_CELLS)[None, :, :]  # the brick each border node starts
+    inside = (prim < np.array([bx, by, bz])).all(axis=2)
+    pc = np.where(inside, (prim[..., 2] * by + prim[..., 1]) * bx + prim[..., 0], 0)
+    pslot = np.where(inside, slot[pc], -1)  # (n_c, 217)
+    glob = base[:, None, :] + bl[None, :, :]
+    nx_all, ny_all = BRICK_CELLS * bx + 1, BRICK_CELLS * by + 1
+    gid = (glob[..., 2] * ny_all + glob[..., 1]) * nx_all + glob[..., 0]
+    lone = pslot < 0
+    uniq, inv = np.unique(gid[lone], return_inverse=True)
+    upts = np.stack([uniq % nx_all, (uniq // nx_all) % ny_all, uniq // (nx_all * ny_all)], axis=1)
+    upts = (rel_origin + cell * upts).astype(np.float32)
+    d, refined = _chunked_points(runner, np.concatenate([bpts, upts]))
+    dblock, dlone = d[: len(bpts)].reshape(n_c, -1), d[len(bpts) :]
+    # storage order (z, y, x) of the block's packet-ordered nodes
+    pos = (order[:, 2] * BRICK_NODES + order[:, 1]) * BRICK_NODES + order[:, 0]
+    out = np.empty((n_c, BRICK_BYTES), np.float32)
+    out[:, pos] = dblock
+    # a border node from its starting brick's block: that block's node at local % 8
+    inv_pos = np.empty(BRICK_CELLS**3, np.int64)
+    inv_pos[((order[:, 2] * BRICK_CELLS + order[:, 1]) * BRICK_CELLS + order[:, 0])] = np.arange(len(order))
+    bl8 = bl % BRICK_CELLS
+    src = inv_pos[(bl8[:, 2] * BRICK_CELLS + bl8[:, 1]) * BRICK_CELLS + bl8[:, 0]]  # (217,)
+    border_pos = np.flatnonzero(on_border)
+    vals = np.empty(pslot.shape, np.float32)
+    shared = ~lone
+    vals[shared] = dblock[pslot[shared], np.broadcast_to(src, pslot.shape)[shared]]
+    vals[lone] = dlone[inv]
+    out[:, border_pos] = vals
+    return out, refined, len(bpts) + len(upts)
+
+
 def bake_bricks(
     mesh,
     *,
@@ -232,14 +305,7 @@ def bake_bricks(
     t_coarse = time.perf_counter() - t0
     half_diag = math.sqrt(3) * BRICK_CELLS / 2 * cell_
     cand = np.flatnonzero(np.abs(dc) <= band + half_diag + shrink)
-    # the candidates' nodes, brick by brick, x fastest (neighbouring points share tree traversals)
-    n = np.arange(BRICK_NODES)
-    lz, ly, lx = np.meshgrid(n, n, n, indexing="ij")
-    local = np.stack([lx.ravel(), ly.ravel(), lz.ravel()], axis=1)
-    nodes = (BRICK_CELLS * bidx[cand])[:, None, :] + local[None, :, :]
-    npts = (rel_origin + cell_ * nodes.reshape(-1, 3)).astype(np.float32)
-    dn, refined_n = _chunked_points(runner, npts)
-    dn = dn.reshape(len(cand), BRICK_BYTES)
+    dn, refined_n, n_node_pts = _brick_nodes(runner, rel_origin, cell_, bidx, cand, (bx, by, bz))
     keep = np.abs(dn).min(axis=1, initial=np.inf) <= band + math.sqrt(3) / 2 * cell_ + shrink
     kept = cand[keep]
     mag = np.maximum(np.abs(dn[keep]) - shrink, 0.0)
@@ -262,7 +328,7 @@ def bake_bricks(
         "seconds": time.perf_counter() - t0,
         "coarse_seconds": t_coarse,
         "candidates": int(len(cand)),
-        "points": int(len(cpts) + len(npts)),
+        "points": int(len(cpts) + n_node_pts),
         "refined_points": int(refined + refined_n),
         "margin": float(min((lo - origin).min(), (origin + cell_ * (np.array(dims) - 1) - hi).min())),
         "device": dev.profile.name,
