@@ -30,6 +30,7 @@
 #include "normals.h"
 
 #include "shading.h"
+#include "penumbra.h"
 
 #define PH_TRACE 0
 #define PH_SSS 1
@@ -37,9 +38,10 @@
 #define PH_SHADOW 3
 #define PH_DONE 4
 
-/* tp, np_, refine: as trace.cl. shp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the
- * light (shadow.cl). ap: x radius, y start offset per unit t, z strength (ao.cl). thp: x max thickness, y start
- * offset per unit t (thickness.cl). sp: x ambient, y attenuation, z exposure (shade.cl). */
+/* tp, np_, refine: as trace.cl. shp: x least angular radius of a light, y start offset per unit t, z step clamp
+ * per unit distance to the light (shadow.cl, penumbra.h; each light's radius is lights[i].pos_radius.w). ap: x
+ * radius, y start offset per unit t, z strength (ao.cl). thp: x max thickness, y start offset per unit t
+ * (thickness.cl). sp: x ambient, y attenuation, z exposure (shade.cl). */
 __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
                     int max_steps, int refine, float4 shp, int shadow_steps, float4 ap, int taps,
                     __global const float4 *dirs, int n_dirs, float4 thp, int sss_steps, float4 sp, float4 zen,
@@ -75,7 +77,8 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
     VF bias = VF_(0.0f);
     /* Effects. */
     VI run = VI_(0);
-    VF s = VF_(0.0f), res = VF_(1.0f), ph = VF_(1e20f), dist = VF_(0.0f), clamp_h = VF_(0.0f), eps_in = VF_(0.0f);
+    VF s = VF_(0.0f), res = VF_(1.0f), dist = VF_(0.0f), clamp_h = VF_(0.0f), eps_in = VF_(0.0f);
+    VF inv_a = VF_(1.0f), min_step = VF_(0.0f);
     V3 start = v3s(0.0f, 0.0f, 0.0f), l = v3s(0.0f, 0.0f, 0.0f), tu = v3s(0.0f, 0.0f, 0.0f);
     V3 tv = v3s(0.0f, 0.0f, 0.0f);
     VF thick = VF_(0.0f), occ = VF_(0.0f), ao_f = VF_(1.0f), off = VF_(0.0f);
@@ -158,7 +161,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             it = 0;
         }
         while (phase == PH_SHADOW && (!VANY(run) || it >= shadow_steps)) {
-            if (light >= 0) vis[light] = select(VF_(1.0f), vclamp(res, 0.0f, 1.0f), hit);
+            if (light >= 0) vis[light] = select(VF_(1.0f), penumbra_cover_v(res), hit);
             ++light;
             if (light >= n_lights || light >= NAIVE_MAX_LIGHTS) {
                 phase = PH_DONE;
@@ -175,8 +178,10 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             dist = v3_len(tl);
             l = v3_scale(tl, 1.0f / vmax(dist, VF_(1e-30f)));
             clamp_h = VF_(shp.z) * dist;
+            const VF ang = vmax(vmin(VF_(lp.w) / vmax(dist, VF_(1e-30f)), VF_(1.0f)), VF_(shp.x));
+            inv_a = 1.0f / ang;
+            min_step = PENUMBRA_MIN_STEP * ang;
             res = VF_(1.0f);
-            ph = VF_(1e20f);
             s = VF_(0.0f);
             run = hit;
             it = 0;
@@ -228,16 +233,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             w *= 0.75f;
             ++it;
         } else {
-            VF hh = vmin(d, clamp_h);
-            VF y = hh * hh / (2.0f * ph);
-            VI circle = y < hh;
-            VF dd = select(hh, vsqrt(vmax(hh * hh - y * y, VF_(0.0f))), circle);
-            VF along = select(s, s - y, circle);
-            VF r = select(shp.x * dd / vmax(along, VF_(1e-30f)), VF_(0.0f), hh <= 0.0f);
-            res = select(res, vmin(res, r), run);
-            ph = select(ph, hh, run);
-            s = select(s, s + hh, run);
-            run &= (res > 1e-3f) & (s < dist);
+            penumbra_step(vmin(d, clamp_h), clamp_h, inv_a, min_step, dist, &res, &s, &run);
             ++it;
         }
     }

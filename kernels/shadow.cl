@@ -13,19 +13,19 @@
  * Low-resolution pixel (x, y) stands for the full-resolution pixel (x * div + div / 2, y * div + div / 2)
  * (clamped to the image), whose G-buffer it reads; upsample.cl uses the same correspondence.
  *
- * The march is the "improved" soft shadow of S. Aaltonen (GDC 2018) as written up by I. Quilez: with the
- * previous and current distances ph and h, the closest approach to the occluder is estimated at y = h^2/(2 ph)
- * behind the current point, at distance sqrt(h^2 - y^2), and the factor is min(k * d / (t - y)). The first
- * step has ph = 1e20 (y = 0: the plain estimate k * h / t); when h > 2 ph the previous sphere lies inside the
- * current one and there is no intersection circle, so that step uses the plain estimate too.
+ * The march and the factor are penumbra.h's: a sphere light of radius light.w whose angular radius seen from
+ * the start, at least sp.x (a light of radius 0: a hard shadow), sets the penumbra; x = h / (a s) per sample,
+ * the least x through the disc's visible fraction.
  *
  * Start offset (no acne): the ray starts at p + n * (offset * t + bias[id]): a few pixel footprints at the
  * hit's distance, plus a per-object bias (scene units) that is the hook for mesh fields (their cell size;
  * 0 for analytic objects).
  *
  * Every step is clamped to margin * |light - start|: this makes light culling lossless (an object farther than
- * that from the path never changes any sample) and, with margin = 2 / k, it never darkens a lit point
- * (k * margin * distance / t >= 2 along the whole path).
+ * that from the path never changes any sample), and clamped samples count as lit (penumbra.h): for a light of
+ * angular radius a up to the margin they are (x = margin * distance / (a s) >= margin / a); beyond it, a
+ * blocker farther than the clamp from the ray does not dim the light. The least step (penumbra.h) never
+ * exceeds the clamp (0.25 a s <= margin * distance for a <= 1 and margin 0.25).
  *
  * World field (WORLD_FIELD builds, world_field.h): where its sample, a lower bound of the distance to every
  * object, already reaches the clamp, the clamped distance is the clamp whatever the scene's exact distance,
@@ -42,8 +42,10 @@
 #endif
 #include "world_field.h"
 #include "packet_cull.h"
+#include "penumbra.h"
 
-/* sp: x penumbra k, y start offset per unit t, z step clamp per unit distance to the light. */
+/* sp: x least angular radius of a light (radians), y start offset per unit t, z step clamp per unit distance
+ * to the light. light: camera-relative position, w radius (scene units). */
 __kernel void shadow(int width, int height, int lw, int lh, int div, float4 right, float4 up, float4 fwd,
                      float4 jit, float4 sp, int max_steps, float4 light, int plane,
                      __global const float *depth, __global const uint *normal, __global const obj_id_t *ids,
@@ -90,7 +92,8 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
     const VF dist = v3_len(tl);
     const V3 l = v3_scale(tl, 1.0f / vmax(dist, VF_(1e-30f)));
     const VF clamp_h = VF_(sp.z) * dist;
-    const float k = sp.x;
+    const VF ang = vmax(vmin(VF_(light.w) / vmax(dist, VF_(1e-30f)), VF_(1.0f)), VF_(sp.x));
+    const VF inv_a = 1.0f / ang, min_step = PENUMBRA_MIN_STEP * ang;
 
 #if CULL_PACKET
     /* No cell lists (more than 255 objects): the packet's own list, by light_cull.cl's shadow test on the
@@ -111,7 +114,7 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
 #endif
 
     VI run = hit;
-    VF res = VF_(1.0f), ph = VF_(1e20f), s = VF_(0.0f);
+    VF res = VF_(1.0f), s = VF_(0.0f);
 #if WORLD_FIELD
     /* The field is read only while every running lane took a full (clamped) step a step ago: the start
      * points lie on surfaces, and near them 16 grid reads a step cost more than the evaluations they save. */
@@ -127,17 +130,9 @@ __kernel void shadow(int width, int height, int lw, int lh, int div, float4 righ
 #else
         VF h = vmin(SHADOW_SCENE(q), clamp_h);
 #endif
-        VF y = h * h / (2.0f * ph);
-        VI circle = y < h;
-        VF d = select(h, vsqrt(vmax(h * h - y * y, VF_(0.0f))), circle);
-        VF along = select(s, s - y, circle);
-        VF r = select(k * d / vmax(along, VF_(1e-30f)), VF_(0.0f), h <= 0.0f);
-        res = select(res, vmin(res, r), run);
-        ph = select(ph, h, run);
-        s = select(s, s + h, run);
-        run &= (res > 1e-3f) & (s < dist);
+        penumbra_step(h, clamp_h, inv_a, min_step, dist, &res, &s, &run);
     }
-    res = select(VF_(1.0f), vclamp(res, 0.0f, 1.0f), hit);
+    res = select(VF_(1.0f), penumbra_cover_v(res), hit);
 
     const size_t base = (size_t)plane * (size_t)lw * (size_t)lh;
     for (int l2 = 0; l2 < PW; ++l2) {

@@ -48,6 +48,7 @@ class EffectTables:
     """Per-scene host tables.
 
     lights : (n_lights, 3) float64 camera-relative light positions
+    light_radius : (n_lights,) float64 light radii (scene units; None: every light a point, radius 0)
     bounds : (n_objects, 2, 4) float32 camera-relative object bounds (light_cull.bounds_table)
     obj_bias : (n_objects,) float32 start bias per object, scene units (the hook for mesh field cell sizes)
     obj_sss : (n_objects,) uint8, 1 where the object's material has sss
@@ -59,6 +60,7 @@ class EffectTables:
     obj_bias: np.ndarray
     obj_sss: np.ndarray
     obj_inst: np.ndarray
+    light_radius: np.ndarray | None = None
 
 
 def effect_config(settings: Mapping[str, object], n_lights: int, has_sss: bool) -> EffectConfig:
@@ -67,7 +69,6 @@ def effect_config(settings: Mapping[str, object], n_lights: int, has_sss: bool) 
     shadow = None
     if n_lights > 0 and int(s["shadow.enabled"]):
         shadow = ShadowParams(
-            k=float(s["shadow.k"]),
             divisor=int(s["shadow.divisor"]),
             max_steps=int(s["shadow.max_steps"]),
             offset=float(s["shadow.offset"]),
@@ -154,6 +155,8 @@ class Effects:
         self.obj_inst = upload(np.asarray(tables.obj_inst, np.int32).reshape(-1))
         self.n_obj = n_obj
         self.light_pos = np.asarray(tables.lights, np.float64).reshape(-1, 3)
+        radius = tables.light_radius if tables.light_radius is not None else np.zeros(n_lights)
+        self.light_radius = np.asarray(radius, np.float64).reshape(-1)
         lp = np.zeros((max(1, n_lights), 4), np.float32)
         lp[:n_lights, :3] = self.light_pos
         self.lights = upload(lp)
@@ -280,7 +283,7 @@ class Effects:
                     ctx.queue,
                     cam,
                     p,
-                    self.light_pos[i],
+                    [*self.light_pos[i], self.light_radius[i]],
                     i,
                     self._gb(ctx),
                     self.obj_bias,

@@ -83,7 +83,7 @@ class Naive:
             f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
             f4([tp.hit_epsilon * fp, tp.fallback_epsilon * fp, tp.far, tp.relax]),
             f4([tp.normal_epsilon * fp, tp.normal_min, 0.0, 0.0]), np.int32(tp.max_steps), np.int32(tp.refine_arg),
-            f4([sw.k, sw.offset * fp, sw.margin, 0.0]), np.int32(sw.max_steps if p.shadow else 0),
+            f4([sw.least_angle, sw.offset * fp, sw.margin, 0.0]), np.int32(sw.max_steps if p.shadow else 0),
             f4([ao.radius, ao.offset * fp, ao.strength, 0.0]), np.int32(ao.taps),
             self._dir_buffer(ao.dirs, ao.angle), np.int32(ao.dirs),
             f4([th.max_thickness, th.offset * fp, 0.0, 0.0]), np.int32(th.max_steps),

@@ -1,7 +1,8 @@
-"""The ``shadow`` stage: soft shadows toward each point light at 1/divisor resolution (kernels/shadow.cl).
+"""The ``shadow`` stage: the visible fraction of each sphere light at 1/divisor resolution (kernels/shadow.cl).
 
-One launch per shadowing light writes that light's plane of an (n_lights, lh, lw) uchar buffer (255 lit).
-Parameters are run-time arguments: changing k, steps or offsets never rebuilds the program.
+One launch per shadowing light writes that light's plane of an (n_lights, lh, lw) uchar buffer (255 lit). The
+penumbra follows each light's radius and distance (kernels/include/penumbra.h); a light of radius 0 casts a
+hard shadow. Parameters are run-time arguments: changing a radius, steps or offsets never rebuilds the program.
 """
 
 from __future__ import annotations
@@ -20,22 +21,35 @@ from hostsched.stages.light_cull import cells, cull_options
 READS = ("depth", "normal", "id", "shadow_lists")
 WRITES = ("shadow_lo",)
 DIVISORS = (1, 2, 4)
+# Step clamp per unit distance to the light (shadow.cl): lossless light culling, and the largest angular radius
+# (radians, 14 degrees) whose whole penumbra the march sees. 0.25 is what the penumbra parameter k = 8 of before
+# gave (2 / k), so the cull lists are those of before.
+MARGIN = 0.25
+# The least angular radius of a light (radians): what a light of radius 0 gets, a hard shadow. Its edge is
+# 2e-4 D wide on a surface D behind the blocker (0.7 px at 3840x2160 and 60 degrees where D is the camera's
+# distance), and a wall of thickness w still hides the light from a ray that crosses it up to 5,000 w away
+# (x >= -w / (2 a s), penumbra.h).
+LEAST_ANGLE = 1e-4
 
 
 @dataclass(frozen=True)
 class ShadowParams:
-    """k: penumbra parameter (larger is harder); divisor: 1, 2 or 4; max_steps per shadow ray;
-    offset: start offset along the normal in pixel footprints at the hit's distance."""
+    """divisor: 1, 2 or 4; max_steps per shadow ray; offset: start offset along the normal in pixel
+    footprints at the hit's distance. The penumbra is each light's own (its radius)."""
 
-    k: float = 8.0
     divisor: int = 2
     max_steps: int = 64
     offset: float = 1.0
 
     @property
     def margin(self) -> float:
-        """Step clamp per unit distance to the light (shadow.cl): 2 / k never darkens a lit point."""
-        return 2.0 / self.k
+        """Step clamp per unit distance to the light (shadow.cl, :data:`MARGIN`)."""
+        return MARGIN
+
+    @property
+    def least_angle(self) -> float:
+        """The least angular radius of a light (radians, :data:`LEAST_ANGLE`): a hard shadow's."""
+        return LEAST_ANGLE
 
 
 def low_size(width: int, height: int, divisor: int) -> tuple[int, int]:
@@ -72,7 +86,8 @@ class Shadow:
         objects: tuple[cl.Buffer, cl.Buffer] | None = None,
         packet_lists: bool = False,
     ) -> cl.Event:
-        """Enqueue light ``plane`` (camera-relative position ``light_pos``, (3,) floats) into ``out``.
+        """Enqueue light ``plane`` into ``out``: ``light_pos`` its camera-relative position and radius, (4,)
+        floats (a (3,) position is a light of radius 0).
 
         ``gb`` holds depth, normal, id; ``lists`` every light's cull lists (this one's plane is used), or None
         to use every object; ``world_args`` the world field's WORLD_PARAMS (hostsched/world.py
@@ -94,7 +109,7 @@ class Shadow:
             cam.up,
             cam.fwd,
             f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
-            f4([p.k, p.offset * cam.footprint, p.margin, 0.0]),
+            f4([p.least_angle, p.offset * cam.footprint, p.margin, 0.0]),
             np.int32(p.max_steps),
             f4(light_pos),
             np.int32(plane),

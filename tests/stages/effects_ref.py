@@ -10,6 +10,9 @@ import numpy as np
 
 from hostsched.stages.ao import directions
 from hostsched.stages.light_cull import CULL_CELL
+from hostsched.stages.shadow import MARGIN
+
+MIN_STEP = 0.25  # penumbra.h PENUMBRA_MIN_STEP
 
 
 def sd_sphere(c, r):
@@ -43,32 +46,36 @@ def rep_pixels(width: int, height: int, div: int) -> tuple[np.ndarray, np.ndarra
     return np.meshgrid(ys, xs, indexing="ij")
 
 
-def shadow_twin(p, n, t, light, sdf, k, offset_t, max_steps):
-    """Soft-shadow factor in [0, 1] for points p (..., 3), normals n, depths t; 1 where t < 0."""
+def disc_cover(x):
+    """Visible fraction of a disc cut by a straight edge ``x`` radii from its centre (penumbra.h)."""
+    c = np.clip(x, -1.0, 1.0)
+    return 0.5 + (c * np.sqrt(1.0 - c * c) + np.arcsin(c)) / np.pi
+
+
+def shadow_twin(p, n, t, light, sdf, radius, offset_t, max_steps, least_angle):
+    """Visible fraction in [0, 1] of a sphere light of ``radius`` for points p (..., 3), normals n, depths t;
+    1 where t < 0. ``least_angle``: the kernels' floor of the light's angular radius (shadow.py)."""
     hit = t >= 0
     start = p + n * (offset_t * t)[..., None]
     tl = np.asarray(light, np.float64) - start
     dist = np.linalg.norm(tl, axis=-1)
     ldir = tl / np.maximum(dist, 1e-30)[..., None]
-    clamp_h = 2.0 / k * dist
+    clamp_h = MARGIN * dist
+    ang = np.maximum(np.minimum(radius / np.maximum(dist, 1e-30), 1.0), least_angle)
     res = np.ones(t.shape)
-    ph = np.full(t.shape, 1e20)
     s = np.zeros(t.shape)
     run = hit.copy()
     for _ in range(max_steps):
         if not run.any():
             break
         h = np.minimum(sdf(start + ldir * s[..., None]), clamp_h)
-        y = h * h / (2 * ph)
-        circle = y < h
-        d = np.where(circle, np.sqrt(np.maximum(h * h - y * y, 0)), h)
-        along = np.where(circle, s - y, s)
-        r = np.where(h <= 0, 0.0, k * d / np.maximum(along, 1e-30))
-        res = np.where(run, np.minimum(res, r), res)
-        ph = np.where(run, h, ph)
-        s = np.where(run, s + h, s)
-        run &= (res > 1e-3) & (s < dist)
-    return np.where(hit, np.clip(res, 0, 1), 1.0)
+        x = h / (ang * np.maximum(s, 1e-30))
+        x = np.where((h <= 0) & (s <= 0), -1.0, x)
+        x = np.where(h >= clamp_h, 1.0, x)
+        res = np.where(run, np.minimum(res, x), res)
+        s = np.where(run, s + np.maximum(h, MIN_STEP * ang * s), s)
+        run &= (res > -1) & (s < dist)
+    return np.where(hit, disc_cover(res), 1.0)
 
 
 def ao_twin(p, n, t, sdf, radius, taps, dirs, strength, offset_t, angle=50.0):

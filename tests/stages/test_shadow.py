@@ -8,6 +8,7 @@ import pytest
 from clsdf.errors import UserError
 from clsdf.render import Renderer
 from clsdf.settings import Settings
+from hostsched.stages.shadow import LEAST_ANGLE
 from tests.stages import effects_ref as ref
 from tests.util import scene
 
@@ -40,7 +41,7 @@ def test_sphere_over_plane_twin_and_umbra(dev):
     cam, p, n, t = _geometry(r, f)
     o = cam.position
     sdf = ref.union(ref.sd_plane_y(-o[1]), ref.sd_sphere(centre - o, rad))
-    twin = ref.shadow_twin(p, n, t, light - o, sdf, 8.0, 1.0 * cam.footprint, 128)
+    twin = ref.shadow_twin(p, n, t, light - o, sdf, 0.0, 1.0 * cam.footprint, 128, LEAST_ANGLE)
     got = f.aovs["shadow"]
     assert got.shape == t.shape and got.min() >= 0 and got.max() <= 1
     err = np.abs(got - twin)
@@ -52,9 +53,8 @@ def test_sphere_over_plane_twin_and_umbra(dev):
     seg = light - q
     s = np.clip(np.sum((centre - q) * seg, -1) / np.sum(seg * seg, -1), 0, 1)
     closest = np.linalg.norm(q + seg * s[..., None] - centre, axis=-1)
-    t_at = s * np.linalg.norm(seg, axis=-1)
     umbra = on_plane & (closest < rad - 0.03)
-    lit = on_plane & ((closest - rad) * 8.0 > 1.5 * np.maximum(t_at, 1e-9))
+    lit = on_plane & (closest > rad + 0.03)  # a point light: hard edges
     assert umbra.sum() > 10 and lit.sum() > 50
     assert np.all(got[umbra] == 0.0)
     assert np.all(got[lit] == 1.0)
@@ -62,8 +62,9 @@ def test_sphere_over_plane_twin_and_umbra(dev):
 
 
 def test_no_acne_on_flat_floor(dev):
-    """Factor 1 wherever the floor is unoccluded: the light is above the penumbra cone, k sin(elevation) > 1
-    (below that, the plane itself is the occluder of the penumbra model). A low light is where acne shows."""
+    """Factor 1 wherever the floor is unoccluded: a point light (angular radius LEAST_ANGLE, 1e-4) seen above
+    the plane's horizon, sin(elevation) > 1e-3 (the plane itself is the penumbra model's occluder below
+    sin(elevation) = LEAST_ANGLE). A low light is where acne shows."""
     for light, low in (([0.0, 3.0, 0.0], 0), ([0.0, 1.5, -8.0], 20)):
         r, f = _render([PLANE], dev, [{"position": light}])
         cam, p, n, t = _geometry(r, f)
@@ -71,7 +72,7 @@ def test_no_acne_on_flat_floor(dev):
         q = p + cam.position
         tl = np.asarray(light) - q
         sin_el = tl[..., 1] / np.linalg.norm(tl, axis=-1)
-        clear = hit & (8.0 * sin_el > 1.1)
+        clear = hit & (sin_el > 1e-3)
         assert clear.sum() > 100 and (clear & (sin_el < 0.3)).sum() >= low
         assert np.all(f.aovs["shadow"][clear] == 1.0), light
 
@@ -106,7 +107,9 @@ def test_low_resolution_twin(device, divisor):
     ys, xs = ref.rep_pixels(32, 24, divisor)
     o = cam.position
     sdf = ref.union(ref.sd_plane_y(-o[1]), ref.sd_sphere(centre - o, 0.5))
-    twin = ref.shadow_twin(p[ys, xs], n[ys, xs], t[ys, xs], light - o, sdf, 8.0, 1.0 * cam.footprint, 128)
+    twin = ref.shadow_twin(
+        p[ys, xs], n[ys, xs], t[ys, xs], light - o, sdf, 0.0, 1.0 * cam.footprint, 128, LEAST_ANGLE
+    )
     # Nearest upsampling puts each sample back on its own representative pixel.
     got = f.aovs["shadow"][ys, xs]
     assert np.abs(got - twin).mean() < 0.01
