@@ -384,6 +384,7 @@ class Renderer:
         ).reshape(-1, 3)
         tables = EffectTables(
             lights=lights,
+            light_radius=np.array([li.radius for li in sc.lights], np.float64),
             bounds=bounds_table(bounds, self.cam_origin),
             obj_bias=bias[: max(1, n)],
             obj_sss=sss,
