@@ -136,9 +136,8 @@ SPEC: dict[str, Knob] = {
     ),
     # Deferred effects (issue 4): distances in scene units, offsets in pixel footprints at the hit's distance.
     "shadow.enabled": Knob(
-        int, 1, 0, 1, "soft shadows (1) or none (0); a scene without lights never has them"
+        int, 1, 0, 1, "shadows (1; soft by each light's radius) or none (0); never without lights"
     ),
-    "shadow.k": Knob(float, 8.0, 0.5, 256.0, "penumbra parameter k: larger is harder"),
     "shadow.divisor": Knob(int, 2, allowed=(1, 2, 4), doc="shadow resolution: 1/divisor of the image"),
     "shadow.max_steps": Knob(int, 64, 1, 10000, "sphere-tracing steps per shadow ray"),
     "shadow.offset": Knob(float, 1.0, 0.0, 1e3, "shadow ray start along the normal, in pixel footprints"),
