@@ -1,6 +1,6 @@
 """Brick fields against dense ones (issue 18 parts 1-2): device memory, primary trace time, bake time.
 
-    ./run python -m perf.bricks [--size 320x180] [--rounds 7] [--family 20] [--mem-res 64 256]
+    ./run python -m perf.bricks [--size 320x180] [--rounds 9] [--family 20] [--mem-res 256 512]
                                 [--bake-mesh MESH] [--bake-res 256 512] [--no-trace] [--no-bake] [--json PATH]
 
 - Memory: the room's mesh fields (each distinct field once) as bricks against dense half, at the same cell:
@@ -70,31 +70,33 @@ def _distinct_fields(scene, device) -> list:
 
 
 def memory(scene, device, resolutions: list[int | None]) -> list[dict]:
+    """Bricks' device bytes against dense half's: 2 bytes a node of the same grid (the dense atlas holds
+    exactly that), so only the bricks need baking."""
     rows = []
     for res in resolutions:
-        dense = _distinct_fields(with_storage(scene, "dense", res), device)
         bricks = _distinct_fields(with_storage(scene, "bricks", res), device)
-        d_half = sum(2 * int(np.prod(f.dims)) for _, f in dense)
-        b = sum(f.nbytes for _, f in bricks)
         per = [
             {
                 "mesh": name,
-                "dims": list(fd.dims),
-                "dense_half_bytes": 2 * int(np.prod(fd.dims)),
+                "dims": list(fb.dims),
+                "dense_half_bytes": 2 * int(np.prod(fb.dims)),
                 "brick_bytes": fb.nbytes,
                 "bricks": fb.n_bricks,
                 "brick_cells": int(fb.index.size),
             }
-            for (name, fd), (_, fb) in zip(dense, bricks, strict=True)
+            for name, fb in bricks
         ]
-        row = {
-            "resolution": res or "scene",
-            "dense_half_bytes": d_half,
-            "brick_bytes": b,
-            "ratio": d_half / b,
-        }
-        row["fields"] = per
-        rows.append(row)
+        d_half = sum(p["dense_half_bytes"] for p in per)
+        b = sum(p["brick_bytes"] for p in per)
+        rows.append(
+            {
+                "resolution": res or "scene",
+                "dense_half_bytes": d_half,
+                "brick_bytes": b,
+                "ratio": d_half / b,
+                "fields": per,
+            }
+        )
         occ = ", ".join(f"{p['mesh']} {p['bricks']}/{p['brick_cells']}" for p in per)
         print(
             f"memory  res {str(res or 'scene'):>5s}: dense half {d_half / 2**20:8.3f} MiB, bricks "
@@ -212,9 +214,11 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m perf.bricks", description=__doc__.split("\n\n")[0])
     ap.add_argument("--size", default="320x180")
-    ap.add_argument("--rounds", type=int, default=7)
+    ap.add_argument("--rounds", type=int, default=9)
     ap.add_argument("--family", type=int, default=20, help="mesh objects of the many-mesh scene")
-    ap.add_argument("--mem-res", nargs="*", type=int, default=[256], help="memory at these resolutions too")
+    ap.add_argument(
+        "--mem-res", nargs="*", type=int, default=[256, 512], help="memory at these resolutions too"
+    )
     ap.add_argument("--bake-mesh", default=str(REPO / "scenes" / "assets" / "dragon.ply"))
     ap.add_argument("--bake-res", nargs="*", type=int, default=[256, 512])
     ap.add_argument("--repeat", type=int, default=1)
