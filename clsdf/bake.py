@@ -395,8 +395,11 @@ class _Runner:
         w = np.zeros(max(n, 1), np.float32)
         if n == 0:
             return d[:0], w[:0]
-        p4 = np.zeros((n, 4), np.float32)
-        p4[:, :3] = pts
+        if pts.shape[1] == 4 and pts.dtype == np.float32 and pts.flags.c_contiguous:
+            p4 = pts  # already the device layout (clsdf.bricks builds it so): no copy
+        else:
+            p4 = np.zeros((n, 4), np.float32)
+            p4[:, :3] = pts
         mf = cl.mem_flags
         ctx, q = self.dev.context, self.dev.queue
         p_buf = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=p4)

@@ -192,6 +192,16 @@ def _block_order(pw: int) -> np.ndarray:
     return np.stack([x[order], y[order], z[order]], axis=1)
 
 
+def _device_points(nodes: np.ndarray, rel_origin, cell: float) -> np.ndarray:
+    """(..., 3) integer node coordinates -> (n, 4) float32 positions, the layout bake.cl reads (float32
+    arithmetic, as the dense grid kernel computes its nodes)."""
+    n3 = nodes.reshape(-1, 3)
+    out = np.zeros((len(n3), 4), np.float32)
+    np.multiply(n3, np.float32(cell), out=out[:, :3], casting="unsafe")
+    out[:, :3] += np.asarray(rel_origin, np.float32)
+    return out
+
+
 def _brick_nodes(runner, rel_origin, cell: float, bidx: np.ndarray, cand: np.ndarray, bdims) -> tuple:
     """Signed distances at the 9^3 nodes of each candidate brick, each node computed once.
 
@@ -207,7 +217,9 @@ def _brick_nodes(runner, rel_origin, cell: float, bidx: np.ndarray, cand: np.nda
     slot[cand] = np.arange(n_c)
     base = BRICK_CELLS * bidx[cand]  # (n_c, 3) node coordinates of each brick's local 0
     order = _block_order(runner.pw)
-    bpts = (rel_origin + cell * (base[:, None, :] + order[None, :, :]).reshape(-1, 3)).astype(np.float32)
+    bpts = _device_points(
+        base[:, None, :].astype(np.int32) + order[None, :, :].astype(np.int32), rel_origin, cell
+    )
     # border nodes: local 8 on at least one axis
     n = np.arange(BRICK_NODES)
     lz, ly, lx = np.meshgrid(n, n, n, indexing="ij")
@@ -224,9 +236,11 @@ def _brick_nodes(runner, rel_origin, cell: float, bidx: np.ndarray, cand: np.nda
     lone = pslot < 0
     uniq, inv = np.unique(gid[lone], return_inverse=True)
     upts = np.stack([uniq % nx_all, (uniq // nx_all) % ny_all, uniq // (nx_all * ny_all)], axis=1)
-    upts = (rel_origin + cell * upts).astype(np.float32)
-    d, refined = _chunked_points(runner, np.concatenate([bpts, upts]))
-    dblock, dlone = d[: len(bpts)].reshape(n_c, -1), d[len(bpts) :]
+    upts = _device_points(upts, rel_origin, cell)
+    dblock, refined = _chunked_points(runner, bpts)
+    dlone, refined_u = _chunked_points(runner, upts)
+    dblock = dblock.reshape(n_c, -1)
+    refined += refined_u
     # storage order (z, y, x) of the block's packet-ordered nodes
     pos = (order[:, 2] * BRICK_NODES + order[:, 1]) * BRICK_NODES + order[:, 0]
     out = np.empty((n_c, BRICK_BYTES), np.float32)
