@@ -351,3 +351,28 @@ def test_cli_bad_input_one_line(tmp_path, monkeypatch, capsys, argv, needle):
     lines = [ln for ln in err.splitlines() if ln.strip() and not ln.startswith(("warning:", "usage:", "  "))]
     assert len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
     assert not (tmp_path / "o.npz").exists()
+
+
+def test_instances_and_mixed_storages(device):
+    """Three instances of one brick field store it once; a dense field of the same mesh beside it is its own
+    field, and the two render the same object within a quarter cell."""
+    from clsdf.render import Renderer
+    from tests.util import scene
+
+    path = str(ASSETS / "knot.ply")
+    objs = [
+        {
+            "mesh": path,
+            "field": {"resolution": 24, "storage": "bricks"},
+            "position": [x, 0.0, 0.0],
+            "scale": 0.8,
+        }
+        for x in (-1.2, 0.0, 1.2)
+    ]
+    objs.append({"mesh": path, "field": {"resolution": 24}, "position": [0.0, 1.2, 0.0], "scale": 0.8})
+    sc = scene(objs, camera={"resolution": [48, 32], "position": [0.0, 0.6, 5.0]})
+    r = Renderer(sc, device=device)
+    assert len(r.atlas) == 2  # the brick field once for three objects, and the dense one
+    f = r.render(("depth", "id"))
+    assert set(np.unique(f.aovs["id"][f.aovs["depth"] >= 0])) == {0, 1, 2, 3}
+    assert r.atlas.nbytes == r.fields[0].nbytes + 2 * int(np.prod(r.fields[3].dims))

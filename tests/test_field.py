@@ -37,6 +37,8 @@ __kernel void layout(__global FieldDesc *d, __global int *out) {
     out[6] = OFF(offset);
     out[7] = OFF(margin);
     out[8] = OFF(slack);
+    out[9] = OFF(pool);
+    out[10] = OFF(qstep);
 }
 __kernel void rtz(__global const float *x, __global half *y, int n) {
     const int g = get_global_id(0);
@@ -105,14 +107,15 @@ def sphere_grid(radius=1.0, cell=0.125, border=3, centre=(0.0, 0.0, 0.0)) -> Gri
 
 def test_descriptor_layout(device):
     prg = _program(device, True)
-    out = np.zeros(9, np.int32)
+    out = np.zeros(11, np.int32)
     buf = cl.Buffer(device.context, cl.mem_flags.WRITE_ONLY, out.nbytes)
     desc = cl.Buffer(device.context, cl.mem_flags.READ_WRITE, 2 * FIELD_DESC_DTYPE.itemsize)
     CACHE.kernel(prg, "layout")(device.queue, (1,), None, desc, buf)
     cl.enqueue_copy(device.queue, out, buf)
     f = FIELD_DESC_DTYPE.fields
     want = [FIELD_DESC_DTYPE.itemsize, f["origin"][1], f["hi"][1], f["dims"][1], f["dims"][1] + 4,
-            f["dims"][1] + 8, f["offset"][1], f["margin"][1], f["slack"][1]]  # fmt: skip
+            f["dims"][1] + 8, f["offset"][1], f["margin"][1], f["slack"][1], f["pool"][1],
+            f["qstep"][1]]  # fmt: skip
     assert out.tolist() == want
     assert f["cell"][1] == f["origin"][1] + 12 and f["inv_cell"][1] == f["hi"][1] + 12  # the float4 .w
 
