@@ -376,3 +376,71 @@ def test_instances_and_mixed_storages(device):
     f = r.render(("depth", "id"))
     assert set(np.unique(f.aovs["id"][f.aovs["depth"] >= 0])) == {0, 1, 2, 3}
     assert r.atlas.nbytes == r.fields[0].nbytes + 2 * int(np.prod(r.fields[3].dims))
+
+
+def test_brick_depth_against_ray_mesh(device):
+    """A mesh on bricks against exact ray-mesh intersection (trimesh): within one field cell for 99 % of the
+    pixels that both hit, as test_mesh_render asks of dense fields."""
+    from clsdf.render import Renderer
+    from clsdf.settings import Settings
+    from clsdf.transform import rotation_matrix
+    from tests.test_mesh_render import _exact_depth
+    from tests.util import scene
+
+    mesh = trimesh.load(str(ASSETS / "teapot.ply"), process=False)
+    rotation = (-90.0, 25.0, 0.0)
+    scale = 2.0 / float(mesh.extents.max())
+    position = -(rotation_matrix(rotation) @ mesh.bounds.mean(0)) * scale
+    obj = {
+        "mesh": str(ASSETS / "teapot.ply"),
+        "field": {"resolution": 48, "storage": "bricks"},
+        "position": list(position),
+        "rotation": list(rotation),
+        "scale": scale,
+    }
+    sc = scene([obj], camera={"resolution": [48, 36], "position": [0.0, 0.5, 4.0], "fov": 40.0})
+    r = Renderer(sc, device=device, settings=Settings.build(overrides={"trace.hit_epsilon": 0.05}))
+    assert r.fields[0].storage == "bricks"
+    depth = r.render(("depth",)).aovs["depth"]
+    truth = _exact_depth(r.camera(), mesh, rotation, position, scale)
+    both = (depth >= 0) & np.isfinite(truth)
+    assert both.sum() > 100
+    cell = r.fields[0].cell * scale
+    assert np.quantile(np.abs(depth[both] - truth[both]), 0.99) <= cell
+    assert ((depth >= 0) != np.isfinite(truth)).sum() <= 0.1 * both.sum()
+
+
+_UNINIT = """
+import sys
+sys.path.insert(0, {repo!r})
+from clsdf.render import Renderer
+from clsdf.settings import Settings
+from hostsched.device import shared_device
+from tests.test_bricks import _mesh_scene
+dev = shared_device("oclgrind", packet={packet})
+r = Renderer(_mesh_scene("bricks"), device=dev, width=6, height=4,
+             settings=Settings.build(overrides={{"accel.level": "deferred"}}))
+r.render(("depth", "normal", "id", "steps"))
+dev.queue.finish()
+print("done")
+"""
+
+
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("packet", [1, 16])
+def test_brick_trace_no_uninitialized_reads(packet, tmp_path):
+    """The trace on bricks with Oclgrind's uninitialized-value checks (a subprocess, as test_oclgrind's):
+    an empty lane's corner codes are set, never read unset."""
+    import os
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO, assert_oclgrind_clean, oclgrind_device
+
+    oclgrind_device(packet)
+    env = dict(os.environ, OCLGRIND_UNINITIALIZED="1", OCLGRIND_DATA_RACES="1")
+    code = _UNINIT.format(repo=str(REPO), packet=packet)
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "done" in res.stdout
+    assert_oclgrind_clean(res.stderr)
