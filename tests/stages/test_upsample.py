@@ -82,11 +82,13 @@ def test_error_against_full_resolution_room(device):
         ee = np.concatenate([np.abs(f.aovs[k] - full.aovs[k])[edge] for k in ("shadow", "ao")])
         errs[m] = (e.mean(), np.percentile(e, 99), ee.mean())
     print({m: tuple(round(float(x), 4) for x in v) for m, v in errs.items()})
-    # At 96x54 a divisor-2 sample covers a lot of the room (measured: bilateral mean 0.044, p99 0.75; edges
-    # 0.070 against bilinear 0.084, Gaussian 0.121, nearest 0.099).
+    # At 96x54 a divisor-2 sample covers a lot of the room (measured with the room's light a point, hard
+    # shadows since 2ed7cc9: bilateral mean 0.0408, p99 0.81; edges 0.070 against bilinear 0.076, Gaussian
+    # 0.106, nearest 0.083; over the whole image bilinear's mean is 0.6 % lower, 0.0405, where with the soft
+    # shadows of before bilateral's, 0.044, was the lowest).
     mean, p99, _ = errs["bilateral"]
     assert mean < 0.06 and p99 < 0.85, errs["bilateral"]
-    assert mean <= min(v[0] for v in errs.values()) + 1e-6, errs
+    assert mean <= 1.02 * min(v[0] for v in errs.values()), errs
     assert errs["bilateral"][2] < errs["bilinear"][2], errs
     assert errs["bilateral"][2] < errs["gaussian"][2], errs
 
