@@ -389,7 +389,11 @@ class _Runner:
         q.finish()
         return d, w
 
-    def points(self, pts: np.ndarray, want_dist: bool, beta: float) -> tuple[np.ndarray, np.ndarray]:
+    def points(
+        self, pts: np.ndarray, want_dist: bool, beta: float, cap: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Distances (0 unless ``want_dist``; at most ``cap`` where given: farther points read ``cap``) and
+        winding numbers at ``pts`` (n, 3), or (n, 4) float32 as the kernel reads them."""
         n = len(pts)
         d = np.zeros(max(n, 1), np.float32)
         w = np.zeros(max(n, 1), np.float32)
@@ -419,6 +423,7 @@ class _Runner:
             p_buf,
             np.int32(n),
             np.int32(want_dist),
+            np.float32(np.finfo(np.float32).max if cap is None else float(cap) ** 2),
             d_buf,
             w_buf,
         )

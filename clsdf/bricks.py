@@ -161,13 +161,17 @@ def sample(bf: BrickField, p: np.ndarray) -> np.ndarray:
     return np.clip(tri, dc - r, dc + r)
 
 
-def _chunked_points(runner, pts: np.ndarray, chunk: int = 1 << 21) -> tuple[np.ndarray, np.ndarray]:
+def _chunked_points(
+    runner, pts: np.ndarray, cap: float | None = None, chunk: int = 1 << 21
+) -> tuple[np.ndarray, np.ndarray]:
     from clsdf.bake import BETA, _refine
 
     d = np.empty(len(pts), np.float32)
     w = np.empty(len(pts), np.float32)
     for s in range(0, len(pts), chunk):
-        d[s : s + chunk], w[s : s + chunk] = runner.points(pts[s : s + chunk], want_dist=True, beta=BETA)
+        d[s : s + chunk], w[s : s + chunk] = runner.points(
+            pts[s : s + chunk], want_dist=True, beta=BETA, cap=cap
+        )
     refined = _refine(runner, lambda idx: pts[idx], w)
     return np.where(w > 0.5, -d, d).astype(np.float32), refined
 
@@ -202,12 +206,14 @@ def _device_points(nodes: np.ndarray, rel_origin, cell: float) -> np.ndarray:
     return out
 
 
-def _brick_nodes(runner, rel_origin, cell: float, bidx: np.ndarray, cand: np.ndarray, bdims) -> tuple:
+def _brick_nodes(
+    runner, rel_origin, cell: float, bidx: np.ndarray, cand: np.ndarray, bdims, cap: float
+) -> tuple:
     """Signed distances at the 9^3 nodes of each candidate brick, each node computed once.
 
     A brick's own 8^3 block (local 0..7) is computed in packet order; a border node (local 8 on some axis)
     comes from the block of the brick it starts (local 0) where that is a candidate, else it is computed
-    once among the region's outer border nodes. Returns ``(values (n, 729) float32, refined, points)``.
+    once among the region's outer border nodes. Distances beyond ``cap`` read ``cap``. Returns ``(values (n, 729) float32, refined, points)``.
     """
     bx, by, bz = bdims
     n_c = len(cand)
@@ -237,8 +243,8 @@ def _brick_nodes(runner, rel_origin, cell: float, bidx: np.ndarray, cand: np.nda
     uniq, inv = np.unique(gid[lone], return_inverse=True)
     upts = np.stack([uniq % nx_all, (uniq // nx_all) % ny_all, uniq // (nx_all * ny_all)], axis=1)
     upts = _device_points(upts, rel_origin, cell)
-    dblock, refined = _chunked_points(runner, bpts)
-    dlone, refined_u = _chunked_points(runner, upts)
+    dblock, refined = _chunked_points(runner, bpts, cap)
+    dlone, refined_u = _chunked_points(runner, upts, cap)
     dblock = dblock.reshape(n_c, -1)
     refined += refined_u
     # storage order (z, y, x) of the block's packet-ordered nodes
@@ -319,7 +325,10 @@ def bake_bricks(
     t_coarse = time.perf_counter() - t0
     half_diag = math.sqrt(3) * BRICK_CELLS / 2 * cell_
     cand = np.flatnonzero(np.abs(dc) <= band + half_diag + shrink)
-    dn, refined_n, n_node_pts = _brick_nodes(runner, rel_origin, cell_, bidx, cand, (bx, by, bz))
+    # nodes farther than the band (and the keep test's sqrt(3)/2 cell) store the band's clamp: their exact
+    # distance is not needed, so the search stops there (the sign still comes from the winding number)
+    cap = band + cell_ + 2 * shrink
+    dn, refined_n, n_node_pts = _brick_nodes(runner, rel_origin, cell_, bidx, cand, (bx, by, bz), cap)
     keep = np.abs(dn).min(axis=1, initial=np.inf) <= band + math.sqrt(3) / 2 * cell_ + shrink
     kept = cand[keep]
     mag = np.maximum(np.abs(dn[keep]) - shrink, 0.0)

@@ -123,9 +123,13 @@ inline VF tri_wind(V3 p, float3 A, float3 B, float3 C) {
 }
 
 /* Unsigned distance from each lane of p to the mesh: depth-first, nearer child first (judged from the packet
- * centre pc), a node opened only while some lane's box distance is below its best so far. */
-inline VF mesh_dist2(V3 p, float3 pc, __global const float4 *tris, int leaf, int levels, __global const float4 *boxes) {
-    VF best = VF_(MAXFLOAT);
+ * centre pc), a node opened only while some lane's box distance is below its best so far. ``cap2``: the
+ * search starts from that squared distance (MAXFLOAT: exact everywhere), so a lane farther than sqrt(cap2)
+ * from every triangle returns cap2, and a packet far from the mesh prunes at once (brick bakes only need
+ * distances up to their band). */
+inline VF mesh_dist2(V3 p, float3 pc, __global const float4 *tris, int leaf, int levels, __global const float4 *boxes,
+                     float cap2) {
+    VF best = VF_(cap2);
     int stack[BAKE_STACK];
     int sp = 0;
     stack[sp++] = 0;
@@ -213,7 +217,7 @@ __kernel void bake_grid(__global const float4 *tris, int leaf, int levels, __glo
         LANE(p.z, l) = oz + cell * (float)min(k, nz - 1);
     }
     float3 pc = packet_centre(p);
-    VF d = vsqrt(mesh_dist2(p, pc, tris, leaf, levels, boxes));
+    VF d = vsqrt(mesh_dist2(p, pc, tris, leaf, levels, boxes, MAXFLOAT));
     VF w = mesh_wind(p, tris, leaf, levels, dips, beta);
     for (int l = 0; l < PW; ++l) {
         int i = LANEI(ix, l), j = LANEI(iy, l), k = LANEI(iz, l);
@@ -228,7 +232,7 @@ __kernel void bake_grid(__global const float4 *tris, int leaf, int levels, __glo
 /* Arbitrary points; with want_dist 0 only the winding number is computed (the sign-refinement pass). */
 __kernel void bake_points(__global const float4 *tris, int leaf, int levels, __global const float4 *boxes,
                           __global const float4 *dips, float beta, __global const float4 *points, int n,
-                          int want_dist, __global float *dist, __global float *wind) {
+                          int want_dist, float cap2, __global float *dist, __global float *wind) {
     const int g = get_global_id(0);
     if (g * PW >= n) return; /* padding work-item (no barrier in this kernel) */
     V3 p;
@@ -239,7 +243,7 @@ __kernel void bake_points(__global const float4 *tris, int leaf, int levels, __g
         LANE(p.z, l) = q.z;
     }
     VF d = VF_(0.0f);
-    if (want_dist) d = vsqrt(mesh_dist2(p, packet_centre(p), tris, leaf, levels, boxes));
+    if (want_dist) d = vsqrt(mesh_dist2(p, packet_centre(p), tris, leaf, levels, boxes, cap2));
     VF w = mesh_wind(p, tris, leaf, levels, dips, beta);
     for (int l = 0; l < PW; ++l) {
         int o = g * PW + l;
