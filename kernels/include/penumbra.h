@@ -13,20 +13,22 @@
  * (1 lit, 0 umbra): so the penumbra spans the angles -a to a around the geometric shadow line of the light's
  * centre, the umbra and penumbra of similar triangles (tests/stages/test_penumbra.py renders them).
  *
- * Chosen by float64 twins on that test's geometry (sphere light R 0.6 at 7 units, sphere blocker r 0.5 at
- * height 1.5; mean error of the visible fraction over the penumbra, against the exact overlap of the two
- * spherical caps): this form 0.019 (0.0187 with the exact closest approach in place of the march's samples);
- * the same x through smoothstep(-1, 1, x) 0.029 (on a straight edge the disc's fraction is exact); I. Quilez's
- * min(k h / s) with k = L / R, which sees only the outer half (x >= 0) and puts the whole penumbra outside the
- * shadow line, 0.27.
+ * Chosen by float64 twins (python -m perf.penumbra: mean error of the visible fraction over the penumbra
+ * against the exact one, sphere blocker r 0.5 at height 1.5 under lights R 0.6 and 1.0, and a straight box
+ * edge): this form 0.0185 / 0.046 (sphere) and 0.0086 / 0.0175 (box); the same x through smoothstep(-1, 1, x)
+ * 0.028 / 0.040 and 0.024 / 0.030 (higher p99 on three of the four); I. Quilez's min(k h / s) with k = L / R,
+ * which sees only the outer half (x >= 0) and puts the whole penumbra outside the shadow line, 0.26-0.34.
+ * With x from the exact closest approach the sphere's errors are the same (0.0182 / 0.046): what is left is
+ * the straight-edge model against a round blocker, not the march.
  *
  * Steps: the sphere-tracing step h, but at least PENUMBRA_MIN_STEP * a * s, so that a ray creeping along a
  * surface crosses into it and measures how deep it passes, down to the depth a s where the light is hidden
- * (x = -1: the ray stops). 0.25, measured on the same twins: x within 0.012 (p99) of the exact closest
- * approach on the sphere; over a 1-unit-thick box edge, 0.5 and 1.0 gave 1.1-1.2x and 1.35-1.45x the mean
- * error of 0.25 (R 0.6 and 1.0). S. Aaltonen's closest-approach estimate (GDC 2018: the intersection circle
- * of the last two distance spheres) made x worse with a least step (-0.06 mean bias outside the shadow
- * line), so samples are taken as they are.
+ * (x = -1: the ray stops). 0.25, measured on the same twins: on the box edge 0.5 and 1.0 give 1.15-1.2x
+ * and 1.35-1.45x its error, 0.125 5-6 % less for 18-20 % more steps (on the sphere, where the model itself
+ * errs, 1.0 happens to give less: 0.014 / 0.038). S. Aaltonen's closest-approach estimate (GDC 2018: the
+ * intersection circle of the last two distance spheres) with a least step gives 0.036 / 0.062 on the sphere
+ * and 0.021 / 0.016 on the box (0.0086 / 0.0175 without): worse on three of the four, so samples are taken
+ * as they are.
  *
  * Samples at the step clamp (clamp_h: open air, or a culled object farther than the clamp) say only that
  * nothing is nearer than the clamp and count as lit, which they are for every light up to the margin's

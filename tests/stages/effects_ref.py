@@ -52,6 +52,20 @@ def disc_cover(x):
     return 0.5 + (c * np.sqrt(1.0 - c * c) + np.arcsin(c)) / np.pi
 
 
+def cap_overlap(t1, t2, th):
+    """Solid angle shared by two spherical caps of angular radii t1, t2 whose centres are th apart (exact)."""
+    t1, t2, th = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (t1, t2, th)))
+    c1, c2, c = np.cos(t1), np.cos(t2), np.cos(th)
+    s1, s2 = np.sin(t1), np.sin(t2)
+    part = (th > np.abs(t1 - t2)) & (th < t1 + t2)
+    s = np.where(part, np.sin(th), 1.0)
+    a = np.arccos(np.clip((c - c1 * c2) / (s1 * s2), -1, 1))
+    b = np.arccos(np.clip((c2 - c * c1) / (s * s1), -1, 1))
+    g = np.arccos(np.clip((c1 - c * c2) / (s * s2), -1, 1))
+    inner = 2 * np.pi * (1 - np.cos(np.minimum(t1, t2)))
+    return np.where(part, 2 * (np.pi - a - c1 * b - c2 * g), np.where(th <= np.abs(t1 - t2), inner, 0.0))
+
+
 def shadow_twin(p, n, t, light, sdf, radius, offset_t, max_steps, least_angle):
     """Visible fraction in [0, 1] of a sphere light of ``radius`` for points p (..., 3), normals n, depths t;
     1 where t < 0. ``least_angle``: the kernels' floor of the light's angular radius (shadow.py)."""

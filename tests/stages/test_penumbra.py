@@ -24,6 +24,7 @@ import pytest
 
 from clsdf.render import Renderer
 from clsdf.settings import Settings
+from tests.stages.effects_ref import cap_overlap
 from tests.util import scene
 
 PLANE = {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}}
@@ -57,20 +58,6 @@ def _floor(r, f):
     start = p + f.aovs["normal"].astype(np.float64) * (cam.footprint * t)[..., None]  # shadow.offset 1
     floor = (f.aovs["id"] == 0) & (t > 0)
     return floor, start, cam.footprint * float(np.median(t[floor]))
-
-
-def cap_overlap(t1, t2, th):
-    """Solid angle shared by two spherical caps of angular radii t1, t2 whose centres are th apart."""
-    t1, t2, th = np.broadcast_arrays(*(np.asarray(v, np.float64) for v in (t1, t2, th)))
-    c1, c2, c = np.cos(t1), np.cos(t2), np.cos(th)
-    s1, s2 = np.sin(t1), np.sin(t2)
-    part = (th > np.abs(t1 - t2)) & (th < t1 + t2)
-    s = np.where(part, np.sin(th), 1.0)
-    a = np.arccos(np.clip((c - c1 * c2) / (s1 * s2), -1, 1))
-    b = np.arccos(np.clip((c2 - c * c1) / (s * s1), -1, 1))
-    g = np.arccos(np.clip((c1 - c * c2) / (s * s2), -1, 1))
-    inner = 2 * np.pi * (1 - np.cos(np.minimum(t1, t2)))
-    return np.where(part, 2 * (np.pi - a - c1 * b - c2 * g), np.where(th <= np.abs(t1 - t2), inner, 0.0))
 
 
 def visible(q, light, radius):
