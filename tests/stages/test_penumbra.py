@@ -190,3 +190,24 @@ def test_naive_agrees_with_the_deferred_stage(dev):
     d = np.abs(a - b)[..., :3]
     assert d.max() <= 3e-3, d.max()  # measured 1.3e-3
     assert np.abs(lit - b)[..., :3].max() > 0.2  # there are shadows, soft and hard, to agree on
+
+
+def test_light_culling_stays_lossless_with_sized_lights(dev):
+    """Samples at the step clamp count as lit (penumbra.h), so lists that leave out every object farther than
+    the clamp change no factor, also for a light whose angular radius exceeds the margin (radius 2, 3 units
+    and more above the floor: up to 0.67 rad against the margin's 0.25)."""
+    from tests.stages.test_light_cull import CAM as CULL_CAM
+    from tests.stages.test_light_cull import _spread
+
+    lights = [{"position": [2.0, 5.0, 1.0], "radius": 0.3}, {"position": [-4.0, 3.0, -2.0], "radius": 2.0}]
+    out = []
+    for cull in (1, 0):
+        s = {**BASE, "light_cull.enabled": cull}
+        r = Renderer(
+            scene(_spread(), camera=CULL_CAM, lights=lights), device=dev, settings=Settings.build(overrides=s)
+        )
+        assert ("light_cull" in r.info()["stages"]) == bool(cull)
+        out.append(r.render(("shadow",)).aovs["shadow"])
+    assert np.array_equal(out[0], out[1]), np.abs(out[0] - out[1]).max()
+    for i in range(2):
+        assert 0 < np.mean((out[0][..., i] > 0) & (out[0][..., i] < 1)) < 0.9  # penumbrae to lose
