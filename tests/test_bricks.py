@@ -444,3 +444,27 @@ def test_brick_trace_no_uninitialized_reads(packet, tmp_path):
     assert res.returncode == 0, res.stderr[-2000:]
     assert "done" in res.stdout
     assert_oclgrind_clean(res.stderr)
+
+
+@pytest.mark.oclgrind
+def test_brick_bake_oclgrind_clean(capfd):
+    """The brick bake's point kernel (the capped search included) under Oclgrind, on a small sphere: clean,
+    and the field within a cell of the sphere's distance at its stored nodes."""
+    from tests.conftest import assert_oclgrind_clean, oclgrind_device
+
+    dev = oclgrind_device(1)
+    sphere = trimesh.creation.icosphere(subdivisions=1)
+    bf = bake_bricks(sphere, resolution=20, device=dev)
+    dev.queue.finish()
+    assert_oclgrind_clean(capfd.readouterr().err)
+    kz, ky, kx = np.nonzero(bf.index >= 0)
+    assert len(kz) > 0
+    n = np.arange(BRICK_CELLS + 1)
+    lz, ly, lx = np.meshgrid(n, n, n, indexing="ij")
+    g = np.stack(
+        [BRICK_CELLS * b[:, None, None, None] + loc for b, loc in ((kx, lx), (ky, ly), (kz, lz))], -1
+    )
+    p = bf.origin + bf.cell * g.reshape(-1, 3)
+    v = decode(bf.codes[bf.index[kz, ky, kx]], bf.band).reshape(-1)
+    exact = np.clip(np.linalg.norm(p, axis=1) - 1.0, -bf.band, bf.band)
+    assert np.abs(v - exact).max() <= bf.cell  # the icosphere lies within 0.1 of the unit sphere
