@@ -1,14 +1,14 @@
 """Brick fields against dense ones (issue 18 parts 1-2): device memory, primary trace time, bake time.
 
     ./run python -m perf.bricks [--size 320x180] [--rounds 9] [--family 20] [--mem-res 256 512]
-                                [--bake-mesh MESH] [--bake-res 256 512] [--no-trace] [--no-bake] [--json PATH]
+                                [--bake-mesh MESH] [--bake-res 128 256 512] [--no-trace] [--no-bake] [--json PATH]
 
 - Memory: the room's mesh fields (each distinct field once) as bricks against dense half, at the same cell:
   the room's own resolutions, then every field at each ``--mem-res`` (nodes along the longest side).
 - Trace: the room and ``family(N)`` (N mesh objects on the room's floor) rendered on both storages by one
   process, frames interleaved; the median of the trace stages and its bricks/dense ratio; the depth of mesh
   hits compared (p99 in cells) and the share of pixels whose object ID differs.
-- Bake: the dragon (``--bake-mesh``) at each ``--bake-res``, dense (``clsdf.bake.bake``) and bricks
+- Bake: the dragon (``--bake-mesh``) at each ``--bake-res`` (128, 256, 512), dense (``clsdf.bake.bake``) and bricks
   (``clsdf.bricks.bake_bricks``) alternately, best of ``--repeat``; the program is built before timing.
 
 Prints the figures and writes JSON (default ``perf/results/bricks.json``). Timings on a shared machine:
@@ -220,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         "--mem-res", nargs="*", type=int, default=[256, 512], help="memory at these resolutions too"
     )
     ap.add_argument("--bake-mesh", default=str(REPO / "scenes" / "assets" / "dragon.ply"))
-    ap.add_argument("--bake-res", nargs="*", type=int, default=[256, 512])
+    ap.add_argument("--bake-res", nargs="*", type=int, default=[128, 256, 512])
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--no-trace", action="store_true")
     ap.add_argument("--no-bake", action="store_true")
