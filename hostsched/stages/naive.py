@@ -14,9 +14,8 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
 from hostsched.stages.ao import AOParams, directions
-from hostsched.stages.common import f4, grid2d, local_for, tile_of
+from hostsched.stages.common import KernelStage, f4, size_args, view_args
 from hostsched.stages.shade import ShadeParams
 from hostsched.stages.shadow import ShadowParams
 from hostsched.stages.thickness import ThicknessParams
@@ -36,16 +35,11 @@ class NaiveParams:
     thickness: ThicknessParams | None = None
 
 
-class Naive:
+class Naive(KernelStage):
     name = "naive"
 
     def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str]):
-        self.features = features
-        self.context = context
-        self.program = build(context, "naive", features.options(), generated)
-        self.kernel = CACHE.kernel(self.program, "naive")
-        self.tile = tile_of(features.pw)
-        self.local = local_for(context, features.pw)
+        super().__init__(context, features, generated=generated)
         self._dirs: dict[tuple[int, float], cl.Buffer] = {}
 
     def _dir_buffer(self, n: int, angle: float) -> cl.Buffer:
@@ -78,9 +72,8 @@ class Naive:
         sw = p.shadow or ShadowParams()
         ao = p.ao or AOParams(taps=1, dirs=1)
         th = p.thickness or ThicknessParams()
-        self.kernel.set_args(
-            np.int32(cam.width), np.int32(cam.height), cam.right, cam.up, cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+        args = (
+            *size_args(cam.width, cam.height), *view_args(cam),
             f4([tp.hit_epsilon * fp, tp.fallback_epsilon * fp, tp.far, tp.relax]),
             f4([tp.normal_epsilon * fp, tp.normal_min, 0.0, 0.0]), np.int32(tp.max_steps), np.int32(tp.refine_arg),
             f4([sw.least_angle, sw.offset * fp, sw.margin, 0.0]), np.int32(sw.max_steps if p.shadow else 0),
@@ -92,7 +85,4 @@ class Naive:
             obj_sss, obj_bias, out["depth"], out["normal"], out["id"], out["steps"], out["color"],
             *scene_args,
         )  # fmt: skip
-        gsize = grid2d(cam.width, cam.height, self.tile, self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name="naive", stage="naive", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, cam.width, cam.height, wait_for=wait_for)

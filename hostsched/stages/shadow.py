@@ -14,8 +14,7 @@ import pyopencl as cl
 
 from hostsched.camera import CameraFrame
 from hostsched.features import FeatureSet
-from hostsched.program import CACHE, build
-from hostsched.stages.common import f4, grid2d, local_for, tile_of
+from hostsched.stages.common import KernelStage, f4, size_args, view_args
 from hostsched.stages.light_cull import cells, cull_options
 
 READS = ("depth", "normal", "id", "shadow_lists")
@@ -57,15 +56,11 @@ def low_size(width: int, height: int, divisor: int) -> tuple[int, int]:
     return (width + divisor - 1) // divisor, (height + divisor - 1) // divisor
 
 
-class Shadow:
+class Shadow(KernelStage):
     name = "shadow"
 
     def __init__(self, context: cl.Context, features: FeatureSet, generated: dict[str, str]):
-        self.features = features
-        self.program = build(context, "shadow", features.options() + cull_options(), generated)
-        self.kernel = CACHE.kernel(self.program, "shadow")
-        self.tile = tile_of(features.pw)
-        self.local = local_for(context, features.pw)
+        super().__init__(context, features, generated=generated, options=cull_options())
 
     def enqueue(
         self,
@@ -99,16 +94,12 @@ class Shadow:
             raise ValueError(f"shadow divisor {p.divisor}; expected one of 1, 2, 4")
         lw, lh = low_size(cam.width, cam.height, p.divisor)
         cw, ch = cells(cam.width, cam.height)
-        self.kernel.set_args(
-            np.int32(cam.width),
-            np.int32(cam.height),
+        args = (
+            *size_args(cam.width, cam.height),
             np.int32(lw),
             np.int32(lh),
             np.int32(p.divisor),
-            cam.right,
-            cam.up,
-            cam.fwd,
-            f4([cam.jitter[0], cam.jitter[1], 0.0, 0.0]),
+            *view_args(cam),
             f4([p.least_angle, p.offset * cam.footprint, p.margin, 0.0]),
             np.int32(p.max_steps),
             f4(light_pos),
@@ -126,7 +117,4 @@ class Shadow:
             *scene_args,
             *world_args,
         )
-        gsize = grid2d(lw, lh, self.tile, self.local)
-        return prof.kernel(
-            queue, self.kernel, gsize, self.local, name=f"shadow[{plane}]", stage="shadow", wait_for=wait_for
-        )
+        return self.launch(prof, queue, args, lw, lh, name=f"shadow[{plane}]", wait_for=wait_for)
