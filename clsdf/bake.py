@@ -36,6 +36,7 @@ import pyopencl as cl
 
 from clsdf.errors import UserError
 from clsdf.mesh import check_mesh
+from clsdf.thin import thicken
 
 BAKE_VERSION = 1  # bump when baked values change, so cached fields go stale
 LEAF = 4  # target triangles per tree leaf (4 measured faster than 8 or 16 on the dragon at PW 16)
@@ -501,6 +502,7 @@ def bake(
     cell: float | None = None,
     border: int = 3,
     precision: str = "half",
+    thin: float = 0.0,
     device=None,
     progress: Callable[[int, int], None] | None = None,
     source: str = "<mesh>",
@@ -514,6 +516,7 @@ def bake(
     cell : node spacing in mesh units
     border : cells of margin around the mesh's bounding box, >= 1
     precision : 'half' (rounded toward zero, never larger than the truth) or 'float'
+    thin : a shell of this many cells around the parts the grid lost (:func:`clsdf.thin.thicken`; 0: off)
     device : a ``hostsched.device.Device``; ``shared_device()`` by default
     progress : called as ``progress(done_nodes, total_nodes)`` after each slab
     source : how errors name the mesh (its path)
@@ -551,6 +554,8 @@ def bake(
 
     refined = _refine(runner, node_points, w)
     values = np.where(w > 0.5, -d, d).astype(np.float32).reshape(dims[2], dims[1], dims[0])
+    # before the half rounding, which only moves a value toward zero (a lowered value stays a lower bound)
+    values, thin_info = thicken(values, cell_, thin)
     if precision == "half":
         ext = float((hi - lo).max())
         shrink = np.float32(_F32_SLACK * ext)
@@ -572,11 +577,14 @@ def bake(
         "precision": precision,
         "version": BAKE_VERSION,
     }
+    if thin:
+        settings["thin"] = float(thin)
     info = {
         "triangles": len(faces),
         "seconds": time.perf_counter() - t0,
         "refined_points": refined,
         "margin": float(min((lo - origin).min(), (origin + cell_ * (np.array(dims) - 1) - hi).min())),
         "device": dev.profile.name,
+        "thin_nodes": thin_info["thin_nodes"],
     }
     return Field(values, origin, cell_, precision, mesh_hash(vertices, faces), settings, info)

@@ -202,7 +202,7 @@ def _bricks_from(p: Path, a: dict, origin, cell: float, dims, precision: str, co
     )
 
 
-def _settings(resolution, cell, border, precision, storage="dense", band_cells=None) -> dict:
+def _settings(resolution, cell, border, precision, storage="dense", band_cells=None, thin=0.0) -> dict:
     # the same normalization bake() and bake_bricks() record, so keys and stored settings compare equal
     # (dense settings carry no storage key: the entries of before bricks keep their names)
     if cell is not None:
@@ -214,6 +214,8 @@ def _settings(resolution, cell, border, precision, storage="dense", band_cells=N
         "precision": precision,
         "version": BAKE_VERSION,
     }
+    if thin:  # clsdf.thin's shell: recorded only when on, so the entries of before it keep their names
+        out["thin"] = float(thin)
     if storage == "bricks":
         from clsdf.bricks import BAND_CELLS, BRICKS_VERSION
 
@@ -238,6 +240,7 @@ def get_field(
     precision: str = "half",
     storage: str = "dense",
     band_cells: float | None = None,
+    thin: float = 0.0,
     device=None,
     progress=None,
     cache: str | os.PathLike | None = None,
@@ -256,6 +259,7 @@ def get_field(
     ----------
     storage : 'dense' (a :class:`~clsdf.bake.Field`) or 'bricks' (a :class:`~clsdf.bricks.BrickField`)
     band_cells : the bricks' band half width in cells (default :data:`clsdf.bricks.BAND_CELLS`)
+    thin : the shell around thin parts, in cells (:func:`clsdf.thin.thicken`; dense storage only; 0: off)
     cache : the cache folder (default :func:`cache_dir`)
     report : filled with ``entry`` (its path) and ``baked`` (False: read from the cache)
     """
@@ -265,9 +269,13 @@ def get_field(
         raise UserError(
             f"{mesh_path}: storage {storage!r} is unknown; expected one of: {', '.join(STORAGES)}"
         )
+    if thin and storage != "dense":
+        raise UserError(
+            f"{mesh_path}: thin = {thin} needs storage 'dense' (the shell is baked into dense fields)"
+        )
     mesh = load_mesh(mesh_path)
     mhash = mesh_hash(mesh.vertices, mesh.faces)
-    settings = _settings(resolution, cell, border, precision, storage, band_cells)
+    settings = _settings(resolution, cell, border, precision, storage, band_cells, thin)
     entry = cache_path(mhash, settings, cache)
     if report is not None:
         report.update(entry=str(entry), baked=False)
@@ -304,6 +312,7 @@ def get_field(
             cell=cell,
             border=border,
             precision=precision,
+            thin=thin,
             device=device,
             progress=progress,
             source=str(mesh_path),

@@ -303,7 +303,7 @@ class Renderer:
                 f = self._given_fields[i]
                 key = ("given", id(f))
             else:
-                key = (str(m.path), m.resolution, m.cell, m.border, m.precision, m.storage)
+                key = (str(m.path), m.resolution, m.cell, m.border, m.precision, m.storage, m.thin)
                 f = get_field(
                     m.path,
                     resolution=m.resolution if m.cell is None else None,
@@ -311,6 +311,7 @@ class Renderer:
                     border=m.border,
                     precision=m.precision,
                     storage=m.storage,
+                    thin=m.thin,
                     device=self.device,
                 )
             self.fields[i] = f

@@ -13,7 +13,9 @@ reported with the nearest valid name::
                         rotation = [0, 0, 0] (degrees, X then Y then Z); scale = 1 (> 0); and exactly one of
                         shape = SHAPE (see clsdf.scene_shapes) or mesh = "path relative to this file" with
                         field = { resolution = 64 (8..1024) | cell = S (> 0), border = 3 (1..16),
-                                  precision = "half" | "float", storage = "dense" | "bricks" }
+                                  precision = "half" | "float", storage = "dense" | "bricks",
+                                  thin = 0 (cells, 0..4: a shell around parts thinner than the field
+                                  resolves, clsdf.thin; dense storage) }
     [sky]               zenith, horizon, ground: colours (>= 0)
     [timeline]          fps = 24 (> 0); frames = [first, last] (integers); camera = [ KEY, ... ]: the
                         camera's keyframes; objects have theirs in animation = [ KEY, ... ]
@@ -100,7 +102,8 @@ _LIGHT = ("color", "intensity", "position", "radius")
 _MATERIAL = ("color", "specular", "specular_strength", "sss")
 _SSS = ("color", "density", "distortion", "power", "scale")
 _OBJECT = ("animation", "field", "material", "mesh", "name", "position", "rotation", "scale", "shape")
-_FIELD = ("border", "cell", "precision", "resolution", "storage")
+_FIELD = ("border", "cell", "precision", "resolution", "storage", "thin")
+MAX_THIN_CELLS = 4.0  # clsdf.thin: a shell wider than this rounds the whole mesh, not its thin parts
 _SKY = ("ground", "horizon", "zenith")
 _SETTING_KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 _TOML_POS = re.compile(r"\s*\(at line (\d+), column (\d+)\)\s*$")
@@ -162,6 +165,7 @@ class MeshRef:
     border: int = 3
     precision: str = "half"
     storage: str = "dense"
+    thin: float = 0.0  # clsdf.thin's shell, in cells (0: off)
 
 
 @dataclass(frozen=True)
@@ -511,7 +515,12 @@ def _mesh(ctx: Ctx, d: dict[str, Any], p: KeyPath, base: Path) -> MeshRef:
     border = integer(ctx, f.get("border", 3), fp + ("border",), 1, 16)
     precision = string(ctx, f.get("precision", "half"), fp + ("precision",), PRECISIONS)
     storage = string(ctx, f.get("storage", "dense"), fp + ("storage",), STORAGES)
-    return MeshRef(full, res, cell, border, precision, storage)
+    thin = number(ctx, f.get("thin", 0.0), fp + ("thin",), lo=0.0, hi=MAX_THIN_CELLS)
+    if thin > 0 and storage != "dense":
+        ctx.fail(
+            fp + ("thin",), "a shell around thin parts is baked into dense fields only", 'storage = "dense"'
+        )
+    return MeshRef(full, res, cell, border, precision, storage, thin)
 
 
 def _unique_names(ctx: Ctx, objects: tuple[Object, ...]) -> None:

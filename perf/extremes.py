@@ -457,22 +457,39 @@ def case_grazing_box(dev) -> dict:
     return run.result(out["surface_px_max_250_fb8"], "px footprints from the surface (max, 250 steps)", **out)
 
 
+THIN_SHELL = (
+    0.9  # cells: from sqrt(3)/2 on the shell's interpolant crosses zero on every line (tests/test_thin.py)
+)
+
+
 def case_thin_mesh(dev) -> dict:
-    """A 2x2x0.02 plate baked with cells 1.8 to 11 times its thickness: the part of it that goes missing."""
+    """A 2x2x0.02 plate baked with cells 1.8 to 11 times its thickness: the part of it that goes missing; and
+    with ``field.thin`` (clsdf/thin.py) at cells 11 to 100 times it, what is missing, how far the hits lie from
+    the plate in cells and what the shell adds around its edges (``halo_*``, a fraction of all pixels)."""
     run = Run(dev)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         path = _box_mesh(tmp, "plate.ply", [2.0, 2.0, 0.02])
-        for res in (16, 24, 64):
-            sc = scene([{"mesh": path, "field": {"resolution": res}, "rotation": [0, 30, 0]}])
+        cases = [(res, 0.0) for res in (16, 24, 64)] + [(res, THIN_SHELL) for res in (8, 12, 16, 24)]
+        for res, thin in cases:
+            field = {"resolution": res} | ({"thin": thin} if thin else {})
+            sc = scene([{"mesh": path, "field": field, "rotation": [0, 30, 0]}])
             r, f = run.render(sc, ("depth", "id", "steps"), **{"ao.enabled": 0})
             twin = box_twin(sc, [2.0, 2.0, 0.02])
             ref = _exact_depth_twin(r, twin)
             rd = np.where(ref >= 0, ref, np.inf)
             holes, spur, _ = depth_px(f.aovs["depth"], rd, r.camera().footprint)
-            out[f"cell_over_thickness_{res}"] = float(r.fields[0].cell) / 0.02
-            out[f"missing_{res}"] = holes / max(float(np.isfinite(rd).mean()), 1e-30)
-            out[f"beyond_bound_px_max_{res}"] = _smax(beyond_interpolation(r, f, surface_px(r, f, twin)))
+            k = f"{res}_thin" if thin else f"{res}"
+            cell = float(r.fields[0].cell)
+            out[f"cell_over_thickness_{k}"] = cell / 0.02
+            out[f"missing_{k}"] = holes / max(float(np.isfinite(rd).mean()), 1e-30)
+            if thin:
+                both = (f.aovs["depth"] >= 0) & np.isfinite(rd)
+                err = np.abs(f.aovs["depth"][both] - rd[both]) / cell
+                out[f"depth_cells_p99_{k}"] = float(np.percentile(err, 99)) if err.size else 0.0
+                out[f"halo_{k}"] = spur
+            else:
+                out[f"beyond_bound_px_max_{k}"] = _smax(beyond_interpolation(r, f, surface_px(r, f, twin)))
     return run.result(out["missing_24"], "fraction of the plate missing (cell 5.9x thickness)", **out)
 
 

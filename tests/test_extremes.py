@@ -11,6 +11,8 @@ frame it rendered: that count must be 0.
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from perf import extremes as ex
@@ -106,13 +108,18 @@ def test_grazing_box(device):
 
 def test_thin_mesh(device):
     """A plate 0.02 thick: whole at cells up to 5.9x its thickness; at 11x it vanishes whole (a limit of
-    sampled fields, recorded in the table), never in speckles."""
+    sampled fields, recorded in the table), never in speckles. With ``field.thin`` (a 0.9-cell shell,
+    clsdf/thin.py) it stays whole at cells 11 to 100 times its thickness, its hits within the shell and the
+    interpolation bound of the plate (0.9 + sqrt(3)/2 cells)."""
     r = ex.case_thin_mesh(device)
     _finite(r)
     for res in (24, 64):
         assert r[f"missing_{res}"] <= 0.01
         assert r[f"beyond_bound_px_max_{res}"] <= HIT
     assert r["missing_16"] in (0.0, 1.0) or r["missing_16"] < 0.01
+    for res in (8, 12, 16, 24):
+        assert r[f"missing_{res}_thin"] <= 0.01, res
+        assert r[f"depth_cells_p99_{res}_thin"] <= ex.THIN_SHELL + math.sqrt(3) / 2, res
 
 
 def test_touching_overlapping(device):

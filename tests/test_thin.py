@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from clsdf.thin import thicken, thin_nodes
+from tests.conftest import REPO
 
 
 def _grid(n: int, cell: float) -> np.ndarray:
@@ -120,3 +121,59 @@ def test_off_is_the_identity():
     out, info = thicken(v, 0.1, 0.0)
     assert out is v and info["thin_nodes"] == 0
     assert not thin_nodes(v, 0.1, 0.0).any()
+
+
+_SCENE = (
+    "[camera]\nposition = [0, 1, 5]\ntarget = [0, 0, 0]\n[materials.m]\ncolor = [0.8, 0.8, 0.8]\n"
+    '[[objects]]\nmaterial = "m"\nmesh = "{mesh}"\nfield = {field}\n'
+)
+
+
+@pytest.mark.parametrize(
+    ("field", "needle"),
+    [
+        ("{ thin = -1 }", "objects[0].field.thin"),
+        ("{ thin = 5 }", "objects[0].field.thin"),
+        ('{ thin = "a" }', "objects[0].field.thin"),
+        ('{ thin = 1, storage = "bricks" }', 'storage = "dense"'),
+    ],
+)
+def test_bad_thin_is_one_line_naming_the_key(tmp_path, field, needle):
+    from clsdf.scene import Scene, SceneError
+
+    mesh = REPO / "scenes" / "assets" / "knot.ply"
+    with pytest.raises(SceneError) as e:
+        Scene.loads(_SCENE.format(mesh=mesh, field=field), tmp_path / "s.toml")
+    msg = str(e.value)
+    assert needle in msg and "\n" not in msg.strip(), msg
+
+
+def test_the_shell_is_baked_into_the_cached_field(tmp_path, monkeypatch, device):
+    """``field.thin`` reaches the bake through the scene and the cache: a plate 1/20 of a cell thick is lost
+    without it and seen with it, and the two are separate cache entries (thin 0 keeps the old entry's name)."""
+    import trimesh
+
+    from clsdf import fieldcache
+    from clsdf.scene import Scene
+
+    monkeypatch.setenv("CLSDF_CACHE", str(tmp_path / "cache"))
+    plate = tmp_path / "plate.ply"
+    trimesh.creation.box(extents=[2.0, 2.0, 0.01]).export(plate)
+    fields = {}
+    for thin in (0.0, 0.9):
+        sc = Scene.loads(
+            _SCENE.format(mesh=plate, field=f"{{ resolution = 12, thin = {thin} }}"), tmp_path / "s.toml"
+        )
+        m = sc.objects[0].mesh
+        assert m.thin == thin
+        rep = {}
+        fields[thin] = fieldcache.get_field(
+            m.path, resolution=m.resolution, thin=m.thin, device=device, report=rep
+        )
+        assert rep["baked"]
+    off, on = fields[0.0], fields[0.9]
+    assert "thin" not in off.settings and on.settings["thin"] == 0.9
+    assert off.info["thin_nodes"] == 0 < on.info["thin_nodes"]
+    assert (off.values > 0).mean() > 0.99 and (on.values <= 0).any()
+    again = fieldcache.get_field(plate, resolution=12, thin=0.9, device=device, report=(rep := {}))
+    assert not rep["baked"] and np.array_equal(again.values, on.values)
