@@ -129,7 +129,11 @@ def _cmd_info(args) -> int:
         )
         for fd in info["fields"]:
             d = "x".join(str(v) for v in fd["dims"])
-            print(f"  {fd['object']:16s} {d:>12s}  cell {fd['cell']:.4g}  {fd['precision']}")
+            # a brick field's nodes are 8-bit codes whatever the atlas's half/float choice (clsdf/bricks.py)
+            kind = "bricks, 8-bit" if fd["storage"] == "bricks" else fd["precision"]
+            print(
+                f"  {fd['object']:16s} {d:>12s}  cell {fd['cell']:.4g}  {kind}  {fd['bytes'] / 1024:.1f} KiB"
+            )
     return 0
 
 

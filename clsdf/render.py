@@ -676,6 +676,7 @@ class Renderer:
                     "dims": list(f.dims),
                     "cell": float(f.cell),
                     "precision": f.precision,
+                    "storage": getattr(f, "storage", "dense"),
                     "bytes": int(f.nbytes),
                 }
                 for i, f in getattr(self, "fields", {}).items()

@@ -468,3 +468,20 @@ def test_brick_bake_oclgrind_clean(capfd):
     v = decode(bf.codes[bf.index[kz, ky, kx]], bf.band).reshape(-1)
     exact = np.clip(np.linalg.norm(p, axis=1) - 1.0, -bf.band, bf.band)
     assert np.abs(v - exact).max() <= bf.cell  # the icosphere lies within 0.1 of the unit sphere
+
+
+def test_info_names_brick_fields(tmp_path, monkeypatch, capsys):
+    """``clsdf info`` on a scene with a brick field and a dense one of the same mesh: each row says which."""
+    monkeypatch.setenv("CLSDF_CACHE", str(tmp_path / "cache"))
+    mesh = str(ASSETS / "knot.ply")
+    scene = tmp_path / "s.toml"
+    scene.write_text(
+        "[camera]\nposition = [0, 1, 5]\ntarget = [0, 0, 0]\n[materials.m]\ncolor = [0.8, 0.8, 0.8]\n"
+        f'[[objects]]\nname = "b"\nmaterial = "m"\nmesh = "{mesh}"\nfield = {{ resolution = 24, storage = "bricks" }}\n'
+        f'[[objects]]\nname = "d"\nmaterial = "m"\nmesh = "{mesh}"\nfield = {{ resolution = 24 }}\n'
+    )
+    from clsdf.cli import main
+
+    assert main(["info", str(scene), "--width", "32", "--height", "18"]) == 0
+    rows = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines() if "cell" in ln and "KiB" in ln}
+    assert "bricks, 8-bit" in rows["b"] and "half" in rows["d"] and "bricks" not in rows["d"]
