@@ -113,29 +113,33 @@ inline VI march_step(March *m, VF d, VI did, VI wl, float eps_hit, float eps_fb,
      * ray hits in is the band it resumes outside). Out of steps, it keeps the hit. Only with pass-by on
      * (MARCH_SAMPLES): a thin part of a mesh field, whose distance need not reach zero, looks the same. */
     const VI r = m->refining;
-    const VI worse = r & (ad >= vabs(m->pd));
-    const VI resume = VI_(pass_by) & worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
-                     (m->nsteps + 2 <= max_steps);
-    const VI converged = ad < eps_hit * MARCH_FINE * m->t;
-    const VI done_r = r & !resume & (worse | converged | (m->nref <= 1) | (m->nsteps + 1 >= max_steps));
-    const VF t_safe = select(m->pt + m->pd, m->t, m->pd + d > vabs(m->t - m->pt));
-    /* A step that no sample will check (the last) goes at most MARCH_REACH_LAST * |d|. */
-    const VF tv = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH);
-    const VF tl = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH_LAST);
-    VF tn = select(select(tv, tl, done_r), m->pt, worse);
-    tn = select(tn, t_safe, resume);
-    m->pt = select(m->pt, select(m->t, tn, resume), r & (!worse | resume));
-    m->pd = select(m->pd, d, r & !worse);
-    m->id = select(m->id, did, r & !worse & !resume & (did != ID_NONE)); /* nearest the accepted sample */
-    m->t = select(m->t, tn, r);
-    m->nref = select(m->nref, m->nref - 1, r);
-    m->nsteps += select(VI_(0), VI_(1), r);
-    m->refining &= !(done_r | resume);
-    m->hit &= !resume;
-    m->es = select(m->es, VF_(MARCH_FINE), resume);
+    VI resume = VI_(0), done_r = VI_(0);
+    /* Most steps of most packets have no lane refining: skip the block, which is then a no-op, whole. */
+    if (VANY(r)) {
+        const VI worse = r & (ad >= vabs(m->pd));
+        resume = VI_(pass_by) & worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
+                         (m->nsteps + 2 <= max_steps);
+        const VI converged = ad < eps_hit * MARCH_FINE * m->t;
+        done_r = r & !resume & (worse | converged | (m->nref <= 1) | (m->nsteps + 1 >= max_steps));
+        const VF t_safe = select(m->pt + m->pd, m->t, m->pd + d > vabs(m->t - m->pt));
+        /* A step that no sample will check (the last) goes at most MARCH_REACH_LAST * |d|. */
+        const VF tv = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH);
+        const VF tl = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH_LAST);
+        VF tn = select(select(tv, tl, done_r), m->pt, worse);
+        tn = select(tn, t_safe, resume);
+        m->pt = select(m->pt, select(m->t, tn, resume), r & (!worse | resume));
+        m->pd = select(m->pd, d, r & !worse);
+        m->id = select(m->id, did, r & !worse & !resume & (did != ID_NONE)); /* nearest the accepted sample */
+        m->t = select(m->t, tn, r);
+        m->nref = select(m->nref, m->nref - 1, r);
+        m->nsteps += select(VI_(0), VI_(1), r);
+        m->refining &= !(done_r | resume);
+        m->hit &= !resume;
+        m->es = select(m->es, VF_(MARCH_FINE), resume);
 #if RELAX
-    m->prev_step = select(m->prev_step, VF_(0.0f), resume); /* t_safe is no relaxed step's end */
+        m->prev_step = select(m->prev_step, VF_(0.0f), resume); /* t_safe is no relaxed step's end */
 #endif
+    }
 
     /* The march. */
     m->nsteps += select(VI_(0), VI_(1), m->marching);
