@@ -152,7 +152,9 @@ def test_render_exr_with_aovs_profile_preset_and_set(tmp_path, scene_file, api_f
     stages = {ln.split()[0]: float(ln.split()[1]) for ln in out[1:-1]}
     assert {"trace", "shade", "total"} <= set(stages) and all(ln.split()[2] == "ms" for ln in out[1:-1])
     assert all(v >= 0 for v in stages.values())
-    assert stages["total"] == pytest.approx(sum(v for k, v in stages.items() if k != "total"), abs=2e-3)
+    # each figure is printed to 0.001 ms: the printed parts and the printed total each round by up to 0.0005
+    parts = [v for k, v in stages.items() if k != "total"]
+    assert stages["total"] == pytest.approx(sum(parts), abs=0.0005 * (len(parts) + 1) + 1e-9)
     assert out[-1] == f"wrote out.exr ({W}x{H})"
 
     data, names = read_image(tmp_path / "out.exr")
