@@ -271,7 +271,7 @@ def _describe(name: str, f) -> list[str]:
 
 
 def field_info_main(args: argparse.Namespace) -> int:
-    from clsdf.fieldcache import get_field, load_field
+    from clsdf.fieldcache import field_of, get_field, load_field
     from clsdf.mesh import FORMATS
 
     path = Path(args.field)
@@ -295,15 +295,7 @@ def field_info_main(args: argparse.Namespace) -> int:
             m = o.mesh
             if m is None:
                 continue
-            f = get_field(
-                m.path,
-                resolution=m.resolution if m.cell is None else None,
-                cell=m.cell,
-                border=m.border,
-                precision=m.precision,
-                storage=m.storage,
-                device=device,
-            )
+            f = field_of(m, device)
             blocks.append("\n".join(_describe(f"objects[{i}] {o.name}: {m.path}", f)))
         print("\n\n".join(blocks) if blocks else f"{path}: no mesh objects")
         return 0

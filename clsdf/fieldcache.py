@@ -231,6 +231,12 @@ def cache_path(mesh_content_hash: str, settings: dict, cache: str | os.PathLike 
     return (cache_dir() if cache is None else Path(cache)) / f"{key[:40]}.npz"
 
 
+def field_of(mesh_ref, device=None):
+    """The field of a scene's mesh object (a :class:`clsdf.scene.MeshRef`), with every bake setting it names:
+    what the renderer, ``clsdf field-info SCENE`` and the benchmarks all look up."""
+    return get_field(mesh_ref.path, device=device, **mesh_ref.bake_settings)
+
+
 def get_field(
     mesh_path: str | os.PathLike,
     *,

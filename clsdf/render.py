@@ -290,7 +290,7 @@ class Renderer:
         from hostsched.atlas import Atlas
         from hostsched.instances import instance_record, instance_table
 
-        from .fieldcache import get_field
+        from .fieldcache import field_of
 
         atlas = Atlas("half" if self.features.field_half else "float")
         self.fields: dict[int, object] = {}
@@ -303,17 +303,8 @@ class Renderer:
                 f = self._given_fields[i]
                 key = ("given", id(f))
             else:
-                key = (str(m.path), m.resolution, m.cell, m.border, m.precision, m.storage, m.thin)
-                f = get_field(
-                    m.path,
-                    resolution=m.resolution if m.cell is None else None,
-                    cell=m.cell,
-                    border=m.border,
-                    precision=m.precision,
-                    storage=m.storage,
-                    thin=m.thin,
-                    device=self.device,
-                )
+                key = (str(m.path), *m.bake_settings.values())
+                f = field_of(m, self.device)
             self.fields[i] = f
             idx = atlas.add(f.grid(), key=key)
             rot = transform.rotation_matrix(o.rotation)

@@ -167,6 +167,18 @@ class MeshRef:
     storage: str = "dense"
     thin: float = 0.0  # clsdf.thin's shell, in cells (0: off)
 
+    @property
+    def bake_settings(self) -> dict:
+        """The keyword arguments of :func:`clsdf.fieldcache.get_field` for this mesh: one field per value."""
+        return {
+            "resolution": self.resolution if self.cell is None else None,
+            "cell": self.cell,
+            "border": self.border,
+            "precision": self.precision,
+            "storage": self.storage,
+            "thin": self.thin,
+        }
+
 
 @dataclass(frozen=True)
 class Object:

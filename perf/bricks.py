@@ -45,26 +45,18 @@ def with_storage(scene, storage: str, resolution: int | None = None):
 
 
 def _distinct_fields(scene, device) -> list:
-    from clsdf.fieldcache import get_field
+    from clsdf.fieldcache import field_of
 
     seen, out = set(), []
     for o in scene.objects:
         m = o.mesh
         if m is None:
             continue
-        key = (str(m.path), m.resolution, m.cell, m.border, m.precision, m.storage)
+        key = (str(m.path), *m.bake_settings.values())
         if key in seen:
             continue
         seen.add(key)
-        f = get_field(
-            m.path,
-            resolution=m.resolution if m.cell is None else None,
-            cell=m.cell,
-            border=m.border,
-            precision=m.precision,
-            storage=m.storage,
-            device=device,
-        )
+        f = field_of(m, device)
         out.append((Path(m.path).name, f))
     return out
 

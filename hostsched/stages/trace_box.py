@@ -199,7 +199,6 @@ class TraceBox(KernelStage):
             generated=generated,
             box_key64=int(self.key64),
         )
-        self.ctx = context
         self.k_seed, self.k_trace, self.k_resolve = (
             self.kernels[k] for k in ("box_seed", "trace_box", "box_resolve")
         )
@@ -218,8 +217,8 @@ class TraceBox(KernelStage):
         mf = cl.mem_flags
         if self._size != (w, h):
             self._size = (w, h)
-            self.key = cl.Buffer(self.ctx, mf.READ_WRITE, w * h * self.key_dtype().itemsize)
-            self.box_steps = cl.Buffer(self.ctx, mf.READ_WRITE, w * h * 4)
+            self.key = cl.Buffer(self.context, mf.READ_WRITE, w * h * self.key_dtype().itemsize)
+            self.box_steps = cl.Buffer(self.context, mf.READ_WRITE, w * h * 4)
             self._env_key = None
         ek = (w, h, tuple(env_ids.tolist()))
         if self._env_key != ek:  # the environment list of every tile: the same objects everywhere
@@ -232,9 +231,9 @@ class TraceBox(KernelStage):
                 ids = np.zeros((tw * th, 1), idt)
             self.env_max = max(n, 1)
             counts = np.full(tw * th, n, np.uint16)
-            self.env_count = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=counts)
+            self.env_count = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=counts)
             self.env_ids = cl.Buffer(
-                self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(ids)
+                self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(ids)
             )
 
     def enqueue(
@@ -285,9 +284,9 @@ class TraceBox(KernelStage):
         wl = work_list(cam, wide, env)
         if len(wl.items):
             mf = cl.mem_flags
-            boxes = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=wide)
+            boxes = cl.Buffer(self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=wide)
             items = cl.Buffer(
-                self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(wl.items)
+                self.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(wl.items)
             )
             tp = f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax])
             ranges = ((0, 0, len(wl.items)),) if dispatch == "list" else wl.ranges
