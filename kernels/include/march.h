@@ -189,7 +189,9 @@ inline VI march_step(March *m, VF d, VI did, VI wl, float eps_hit, float eps_fb,
     m->marching |= resume; /* from the next sample on: this one's d is not the distance at t_safe */
 
     VI final = newhit;
-    if (refine > 0) {
+    /* Only in a step where some lane hits (once per lane): most steps of most packets skip it whole, which
+     * leaves every lane as it was (each assignment below is masked by hnow). */
+    if (refine > 0 && VANY(hnow)) {
         const VF tr = march_secant(m->pt, m->pd, m->t, d, refine > 1 ? MARCH_REACH : MARCH_REACH_LAST);
         if (refine > 1) {
             /* Samples count as steps, within max_steps: the last step's hit keeps the secant alone. */
