@@ -44,6 +44,18 @@ def _rev() -> str:
         return "?"
 
 
+def mesh_within_cell(r: Renderer, depth: np.ndarray, ref) -> float | None:
+    """The share of pixels whose exact hit is a mesh object that hit within one of its field's cells (world
+    units: the cell times the object's scale) of the exact depth; None without mesh objects in view."""
+    cell_of = np.full(len(r.scene.objects), np.inf)
+    for i, f in r.fields.items():
+        cell_of[i] = f.cell * r.scene.objects[i].scale
+    hit = np.isin(ref.id, list(r.fields)) & (ref.depth >= 0) & (depth >= 0)
+    if not hit.any():
+        return None
+    return float(np.mean(np.abs(depth - ref.depth)[hit] <= cell_of[ref.id[hit]]))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m perf.refine", description=__doc__.split("\n\n")[0])
     ap.add_argument("scene", nargs="?", default=str(REPO / "scenes" / "room.toml"))
@@ -52,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--refine", nargs="+", default=["0", "4"], help="trace.refine values ('none': unset)")
     ap.add_argument("--preset", nargs="+", default=[None], help="presets (default: none, the defaults)")
     ap.add_argument("--packet", nargs="+", type=int, default=[0, 1], help="trace.packet values")
+    ap.add_argument(
+        "--hit-epsilon", nargs="+", default=["default"], help="trace.hit_epsilon values ('default': unset)"
+    )
     ap.add_argument("--set", dest="sets", action="append", default=[], help="more settings, key=value")
     ap.add_argument("--json", default=str(RESULTS / "refine.json"))
     ap.add_argument("--no-error", action="store_true", help="skip the exact G-buffer (timing only)")
@@ -61,13 +76,21 @@ def main(argv: list[str] | None = None) -> int:
     variants: list[tuple[str, Renderer]] = []
     for pk in a.packet:
         for pr in a.preset:
-            for rf in a.refine:
-                sets = [f"trace.packet={pk}", *a.sets] + ([] if rf == "none" else [f"trace.refine={rf}"])
-                st = Settings.build(preset=pr, scene_settings=sc.settings, overrides=sets)
-                r = Renderer(sc, device=None, settings=st, width=w, height=h)
-                r.render()  # warm-up: builds, fields, first-frame work
-                label = f"packet={pk} " + (f"preset={pr} " if pr else "") + f"refine={rf}"
-                variants.append((label, r))
+            for he in a.hit_epsilon:
+                for rf in a.refine:
+                    sets = [f"trace.packet={pk}", *a.sets] + ([] if rf == "none" else [f"trace.refine={rf}"])
+                    if he != "default":
+                        sets.append(f"trace.hit_epsilon={he}")
+                    st = Settings.build(preset=pr, scene_settings=sc.settings, overrides=sets)
+                    r = Renderer(sc, device=None, settings=st, width=w, height=h)
+                    r.render()  # warm-up: builds, fields, first-frame work
+                    label = (
+                        f"packet={pk} "
+                        + (f"preset={pr} " if pr else "")
+                        + (f"eps={he} " if he != "default" else "")
+                        + f"refine={rf}"
+                    )
+                    variants.append((label, r))
     times: dict[str, dict[str, list[float]]] = {n: {"trace": [], "frame": []} for n, _ in variants}
     for k in range(a.rounds):
         order = variants[k % len(variants) :] + variants[: k % len(variants)]
@@ -91,10 +114,16 @@ def main(argv: list[str] | None = None) -> int:
             row["depth_px_p50"] = float(np.median(e))
             row["depth_px_p99"] = float(np.percentile(e, 99))
             row["hit_mismatch"] = float(np.mean((d >= 0) != (ref.depth >= 0)))
+            row["mesh_within_cell"] = mesh_within_cell(r, d, ref)
         rows.append(row)
         extra = (
             f"  depth px p50 {row['depth_px_p50']:.3f} p99 {row['depth_px_p99']:.3f}"
             f"  hit/miss differs {100 * row['hit_mismatch']:.2f} %"
+            + (
+                f"  mesh hits within a cell {100 * row['mesh_within_cell']:.2f} %"
+                if row["mesh_within_cell"] is not None
+                else ""
+            )
             if ref is not None
             else ""
         )
