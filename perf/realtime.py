@@ -10,7 +10,9 @@ Every row (implementation x packet form x level) renders one frame per round, ro
 so that all see the same machine state; the figure is the median over rounds of the frame's device time
 (the sum of its stages' OpenCL event times, readback excluded), with the per-stage medians. The errors are
 measured once per (implementation, level) at ``--error-size`` (the presets table's size) against the exact
-G-buffer and the reference image (``clsdf.measure.measure``), and checked with ``within``.
+G-buffer and the reference image (``clsdf.measure.measure``), and checked with ``within``; ``id_mismatch`` is
+the tie-aware count the bounds were measured with (``perf.tradeoff.id_wrong``; the plain count, which the room's
+coplanar floors fail at every level, is kept as ``id_mismatch_ties``).
 
 ``--packets`` lists the kernel forms per implementation: ``native`` (the device profile's width), or a width.
 Times are comparable within one run only; the JSON records the device, the CPU and the commit.
@@ -56,6 +58,16 @@ def _size(text: str) -> tuple[int, int]:
 
 def _frame_ms(f) -> float:
     return float(sum(v for k, v in f.timings.items() if k != "readback"))
+
+
+def _id_wrong(scene, st, w: int, h: int, refs, dev) -> float:
+    """The tie-aware ID error of one frame at (w, h) (``perf.tradeoff.id_wrong``, as PRESET_BOUNDS counts it)."""
+    from clsdf.render import Renderer
+    from perf.tradeoff import id_wrong
+
+    r = Renderer(scene, device=dev, settings=st, width=w, height=h)
+    f = r.render(("depth", "id"))
+    return id_wrong(f.aovs["id"], f.aovs["depth"], refs, scene, r)
 
 
 def run(args) -> dict:
@@ -107,7 +119,11 @@ def run(args) -> dict:
             dev = row["renderer"].device
             st = Settings.build(scene_settings=scene.settings, overrides={"accel.level": row["level"]})
             m = measure(scene, st, ew, eh, refs, device=dev, frames=1)
-            errors[key] = {k: m[k] for k in bounds if k in m}
+            # PRESET_BOUNDS' id_mismatch is the tie-aware count (perf.tradeoff.id_wrong): the room's floor lies
+            # on the hall's, and the plain count's ~19 % of coplanar ties fail every level alike
+            m["id_mismatch_ties"] = m["id_mismatch"]
+            m["id_mismatch"] = _id_wrong(scene, st, ew, eh, refs, dev)
+            errors[key] = {k: m[k] for k in (*bounds, "id_mismatch_ties") if k in m}
             errors[key]["within_balanced"] = within(m, bounds)
     out = []
     for row in rows:
