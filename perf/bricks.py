@@ -8,6 +8,10 @@
 - Trace: the room and ``family(N)`` (N mesh objects on the room's floor) rendered on both storages by one
   process, frames interleaved; the median of the trace stages and its bricks/dense ratio; the depth of mesh
   hits compared (p99 in cells) and the share of pixels whose object ID differs.
+- Bound: how small any narrow-band storage of the room's fields could be (``band_bound``): the share of each
+  field's nodes within the band, the ratio to dense half if each of those took one byte and nothing else did,
+  and the ratio the brick layout (clsdf/bricks.py: (b + 1)^3 bytes a stored brick, an 8-byte entry for every
+  brick cell) would give at 2, 4 and 8 cells a brick, counted from the dense bake's values.
 - Bake: the dragon (``--bake-mesh``) at each ``--bake-res`` (128, 256, 512), dense (``clsdf.bake.bake``) and bricks
   (``clsdf.bricks.bake_bricks``) alternately, best of ``--repeat``; the program is built before timing.
 
@@ -20,6 +24,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import statistics
 import sys
 import time
@@ -95,6 +100,70 @@ def memory(scene, device, resolutions: list[int | None]) -> list[dict]:
             f"{b / 2**20:8.3f} MiB: {d_half / b:5.2f}x smaller  (bricks used: {occ})"
         )
     return rows
+
+
+def field_bound(values: np.ndarray, cell: float, sizes: tuple[int, ...] = (2, 4, 8)) -> dict:
+    """What a narrow band allows for one dense field (``values`` (nz, ny, nx), node spacing ``cell``): the
+    share of nodes within clsdf.bricks' band, dense half's bytes (2 a node) over one byte a band node, and per
+    brick size b the bricks that the brick bake's rule stores (a node within the band plus half a cell's
+    diagonal) with the ratio of dense half's bytes to theirs ((b + 1)^3 a stored brick, an entry a brick cell)."""
+    from clsdf.bricks import BAND_CELLS, ENTRY_BYTES
+
+    v = np.abs(values) / cell
+    share = float(np.mean(v <= BAND_CELLS))
+    row: dict = {"dims": list(v.shape[::-1]), "band_share": share, "one_byte_ratio": 2.0 / share}
+    reach = BAND_CELLS + math.sqrt(3.0) / 2.0
+    for b in sizes:
+        near = v <= reach
+        # brick k along an axis holds nodes [k b, k b + b] (the shared border included)
+        for ax in range(3):
+            n = near.shape[ax]
+            near = np.stack(
+                [
+                    np.take(near, range(k * b, min(k * b + b + 1, n)), axis=ax).any(axis=ax)
+                    for k in range(-(-(n - 1) // b))
+                ],
+                axis=ax,
+            )
+        stored = int(near.sum())
+        nbytes = stored * (b + 1) ** 3 + near.size * ENTRY_BYTES
+        row[f"bricks_{b}"] = {
+            "stored": stored,
+            "cells": int(near.size),
+            "bytes": nbytes,
+            "ratio": 2 * v.size / nbytes,
+        }
+    return row
+
+
+def band_bound(scene, device, sizes: tuple[int, ...] = (2, 4, 8)) -> dict:
+    """``field_bound`` for each of the scene's distinct mesh fields (dense bakes), and for all of them."""
+    from clsdf.bricks import BAND_CELLS
+
+    per = []
+    for name, f in _distinct_fields(with_storage(scene, "dense"), device):
+        row = {"mesh": name, **field_bound(f.values, f.cell, sizes)}
+        per.append(row)
+        print(
+            f"bound   {name:14s} {'x'.join(map(str, row['dims']))}: {100 * row['band_share']:.1f} % of nodes "
+            f"within {BAND_CELLS:g} cells, one byte each: {row['one_byte_ratio']:.2f}x smaller; bricks "
+            + ", ".join(f"{b}: {row[f'bricks_{b}']['ratio']:.2f}x" for b in sizes)
+        )
+    nodes = sum(int(np.prod(r["dims"])) for r in per)
+    band = sum(r["band_share"] * int(np.prod(r["dims"])) for r in per)
+    out = {
+        "band_cells": BAND_CELLS,
+        "band_share": band / nodes,
+        "one_byte_ratio": 2 * nodes / band,
+        "bricks_ratio": {str(b): 2 * nodes / sum(r[f"bricks_{b}"]["bytes"] for r in per) for b in sizes},
+        "fields": per,
+    }
+    print(
+        f"bound   all fields: {100 * out['band_share']:.1f} % of nodes within the band; one byte each "
+        f"{out['one_byte_ratio']:.2f}x smaller at best; bricks "
+        + ", ".join(f"{b}: {r:.2f}x" for b, r in out["bricks_ratio"].items())
+    )
+    return out
 
 
 def trace(name: str, scene, size: tuple[int, int], rounds: int) -> dict:
@@ -224,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict = {"device": f"{dev.profile.name} ({dev.profile.platform})", "packet": dev.profile.packet}
     print(f"device {out['device']}, PW {dev.profile.packet}")
     out["memory"] = memory(room, dev, [None, *a.mem_res])
+    out["bound"] = band_bound(room, dev)
     if not a.no_trace:
         out["trace"] = [
             trace("room", room, (w, h), a.rounds),

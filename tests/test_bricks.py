@@ -485,3 +485,24 @@ def test_info_names_brick_fields(tmp_path, monkeypatch, capsys):
     assert main(["info", str(scene), "--width", "32", "--height", "18"]) == 0
     rows = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines() if "cell" in ln and "KiB" in ln}
     assert "bricks, 8-bit" in rows["b"] and "half" in rows["d"] and "bricks" not in rows["d"]
+
+
+def test_band_bound_counts_the_bakes_bricks(baked):
+    """perf.bricks' memory bound (what any band storage of a field could save) counts, from the dense values,
+    the bricks that hold a node within the band plus half a cell's diagonal: the bricks the brick bake keeps
+    (those, among the ones whose centre is near enough to be computed), so at 8 cells at least the bake's
+    count and at most a few more (measured 68 against 66 here). Its one-byte ratio is dense half's 2 bytes
+    over the band's share of nodes."""
+    from perf.bricks import field_bound
+
+    bf, dense = baked
+    row = field_bound(dense.values, dense.cell, (4, 8))
+    assert row["dims"] == list(bf.dims)
+    b8 = row["bricks_8"]
+    assert b8["cells"] == bf.index.size
+    assert bf.n_bricks <= b8["stored"] <= 1.05 * bf.n_bricks + 1, (b8["stored"], bf.n_bricks)
+    v = np.abs(dense.values) / dense.cell
+    assert row["one_byte_ratio"] == pytest.approx(2.0 / np.mean(v <= 3.0))
+    # 4-cell bricks store fewer cells but pay more border a cell: at 48 nodes they take more bytes
+    assert row["bricks_4"]["stored"] * 4**3 < b8["stored"] * 8**3
+    assert row["bricks_4"]["bytes"] > b8["bytes"]
