@@ -177,7 +177,10 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       of line; the sqrt builtins need a register that holds the packet: AVX (8 floats) for p8, AVX-512
       (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width.
     - Local sizes: packets in 4x4 work-groups (16 packets, the tile list's 8x8 pixels at p4 and more),
-      one ray per work-item in 8x8; both clamped to the device's ``max_work_group_size``.
+      one ray per work-item in 8x8; both clamped to the device's ``max_work_group_size``. Measured per
+      implementation (``python -m perf.local_sizes``, the room at 640x360, p8, same run): no other shape of
+      1x1 to 8x8 is faster by more than the run's spread on PoCL or Intel (0.98-1.04x of 4x4's frame), so
+      one shape serves both.
 
     ``packet`` (or ``CLSDF_PACKET``) overrides the width; the built-in choice then follows the width.
     """

@@ -58,3 +58,30 @@ def test_a_form_the_device_cannot_build_is_a_reason():
         return
     f = r.render(("depth",))
     assert (f.aovs["depth"] > 0).any()
+
+
+def test_local_sizes_puts_one_row_per_shape_and_restores_the_profile():
+    """perf.local_sizes: one row per shape, the profile's own row the ratios' base; a renderer built after
+    override_local launches its stages in that shape, and the profile's shape is in force again afterwards."""
+    from clsdf.render import Renderer
+    from clsdf.scene import Scene
+    from hostsched.stages.common import local_for, override_local
+    from perf import local_sizes
+
+    dev = shared_device("pocl")
+    pw = dev.profile.packet
+    own = list(dev.profile.local(pw))
+    res = local_sizes.run(["pocl"], [(2, 2), tuple(own)], (32, 18), 1)
+    rows = res["rows"]
+    assert [r["shape"] for r in rows] == [[2, 2], own]
+    assert all(r["frame_ms"] > 0 and r["trace_ms"] > 0 for r in rows)
+    assert rows[1]["frame_ratio"] == 1.0 and rows[0]["frame_ratio"] > 0
+    assert list(local_for(dev.context, pw)) == own
+    try:
+        assert override_local(dev.context, pw, (8, 2)) == (8, 2)
+        sc = Scene.load(local_sizes.REPO / "scenes" / "primitives.toml")
+        r = Renderer(sc, device=dev, width=32, height=18)
+        assert r.trace.local == (8, 2)
+    finally:
+        override_local(dev.context, pw, None)
+    assert list(local_for(dev.context, pw)) == own

@@ -47,6 +47,22 @@ def local_for(context, pw: int) -> tuple[int, int]:
     return _local[key]
 
 
+def override_local(context, pw: int, shape: tuple[int, int] | None) -> tuple[int, int]:
+    """Set the work-group shape that stages built from now on for ``context``'s device at ``pw`` use (None: the
+    device profile's again), clamped to the device's ``max_work_group_size``; returns the shape in force.
+    For benchmarks that compare shapes (perf/local_sizes.py); stages already built keep theirs."""
+    dev = context.devices[0]
+    key = (dev.int_ptr, pw)
+    _local.pop(key, None)
+    if shape is None:
+        return local_for(context, pw)
+    x, y = (max(1, int(v)) for v in shape)
+    while x * y > dev.max_work_group_size:
+        x, y = (x, y // 2) if y >= x else (x // 2, y)
+    _local[key] = (x, y)
+    return _local[key]
+
+
 def tile_of(pw: int) -> tuple[int, int]:
     """Pixels per work-item for a packet width (platform.h TILE_W x TILE_H)."""
     return {1: (1, 1), 4: (2, 2), 8: (4, 2), 16: (4, 4)}[pw]
