@@ -40,7 +40,7 @@ def _settings(args, scene):
 
 def _cmd_render(args) -> int:
     from .image import check_output_path, write_image
-    from .render import AOVS, Renderer
+    from .render import Renderer, output_aovs
     from .scene import Scene
 
     if args.frames is not None:  # a sequence: clsdf/sequence.py
@@ -52,16 +52,7 @@ def _cmd_render(args) -> int:
     check_single_frame_arguments(args)  # --workers, --chunk, ... need --frames
 
     out = check_output_path(args.output)
-    aovs = tuple(args.aov) if args.aov else ()
-    for a in aovs:
-        if a not in AOVS or a == "color":
-            raise UserError(
-                f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}"
-            )
-    if aovs and out.suffix.lower() != ".exr":
-        raise UserError(
-            f"{out}: AOVs ({', '.join(aovs)}) need an .exr output; 8-bit formats hold colour only"
-        )
+    aovs = output_aovs(out, args.aov)
     scene = Scene.load(args.scene)
     settings = _settings(args, scene)
     display = None

@@ -78,20 +78,11 @@ def _compare_reference(args, render_cmd) -> int:
         return render_cmd(args)
     from .cli import _settings
     from .image import check_output_path, write_image
-    from .render import AOVS, Renderer
+    from .render import Renderer, output_aovs
     from .scene import Scene
 
     out = check_output_path(args.output)
-    aovs = tuple(args.aov) if args.aov else ()
-    for a in aovs:
-        if a not in AOVS or a == "color":
-            raise UserError(
-                f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}"
-            )
-    if aovs and out.suffix.lower() != ".exr":
-        raise UserError(
-            f"{out}: AOVs ({', '.join(aovs)}) need an .exr output; 8-bit formats hold colour only"
-        )
+    aovs = output_aovs(out, args.aov)
     scene = Scene.load(args.scene)
     settings = _settings(args, scene)
     r = Renderer(scene, device=args.device, settings=settings, width=args.width, height=args.height)

@@ -41,6 +41,22 @@ from .settings import Settings
 AOVS = ("color", "depth", "normal", "id", "steps", "shadow", "ao", "thickness", "velocity")
 
 
+def output_aovs(out, names) -> tuple[str, ...]:
+    """The AOVs that ``--aov`` asks for beside the colour, checked: each one of AOVS but colour, and only with
+    an .exr output ``out`` (a Path); a wrong one is a one-line UserError naming the choices."""
+    aovs = tuple(names) if names else ()
+    for a in aovs:
+        if a not in AOVS or a == "color":
+            raise UserError(
+                f"--aov {a}: unknown AOV; expected one of: {', '.join(x for x in AOVS if x != 'color')}"
+            )
+    if aovs and out.suffix.lower() != ".exr":
+        raise UserError(
+            f"{out}: AOVs ({', '.join(aovs)}) need an .exr output; 8-bit formats hold colour only"
+        )
+    return aovs
+
+
 @dataclass
 class Frame:
     """One rendered frame. ``aovs`` holds what was requested, decoded: normal as (H, W, 3) float32."""

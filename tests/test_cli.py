@@ -354,6 +354,11 @@ CASES: dict[str, tuple[list[str], dict[str, str], list[str]]] = {
         {},
         ["--aov albedo", "unknown AOV", "expected one of: depth, normal, id, steps"],
     ),
+    "compare_reference_aov_with_png": (
+        ["render", "{scene}", "-o", "{out}/x.png", "--compare-reference", "--aov", "depth"],
+        {},
+        ["x.png", "need an .exr output"],
+    ),
     "zero_width": (
         ["render", "{scene}", "-o", "{out}/x.png", "--width", "0", "--height", "18"],
         {},
