@@ -28,6 +28,7 @@
 #error "scene_cull.h without CULL_PACKET"
 #endif
 #include "packet_cull.h"
+#include "low_sample.h"
 
 /* ap: x radius (scene units), y start offset per unit t, z strength.
  * dirs: n_dirs tangent-space unit directions (x, y along the tangents, z along the normal). */
@@ -40,35 +41,13 @@ __kernel void ao(int width, int height, int lw, int lh, int div, float4 right, f
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
     const VI ly = VI_(by) + (LANE_IDS / TILE_W);
-    VI active = (lx < lw) & (ly < lh);
-    VI fx = lx * div + div / 2, fy = ly * div + div / 2;
-    fx = select(fx, VI_(width - 1), fx > width - 1);
-    fy = select(fy, VI_(height - 1), fy > height - 1);
-
-    VF t = VF_(-1.0f), bias = VF_(0.0f);
-    V3 n = v3s(0.0f, 0.0f, 1.0f);
     uint mask[CULL_WORDS];
     cull_mask_init(mask, use_lists);
-    for (int l = 0; l < PW; ++l) {
-        if (!LANEI(active, l)) continue;
-        const int px = LANEI(fx, l), py = LANEI(fy, l), o = py * width + px;
-        const float tl = depth[o];
-        LANE(t, l) = tl;
-        if (tl >= 0.0f) {
-            const float3 nl = oct_decode(normal[o]);
-            LANE(n.x, l) = nl.x;
-            LANE(n.y, l) = nl.y;
-            LANE(n.z, l) = nl.z;
-            LANE(bias, l) = obj_bias[ids[o]];
-            if (use_lists) cull_mask_add(mask, lists, (py / CULL_CELL) * cells_w + px / CULL_CELL);
-        }
-    }
-    VF sx = (VI_TO_VF(fx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    VF sy = 1.0f - (VI_TO_VF(fy) + 0.5f + jit.y) * (2.0f / (float)height);
-    V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                        fwd.z + sx * right.z + sy * up.z));
-
-    VI hit = active & (t >= 0.0f);
+    const LowSample ls = low_sample(lx, ly, width, height, lw, lh, div, right, up, fwd, jit, depth, normal, ids,
+                                    obj_bias, mask, lists, use_lists, cells_w);
+    const VI active = ls.active, hit = ls.hit;
+    const VF t = ls.t, bias = ls.bias;
+    const V3 n = ls.n, dir = ls.dir;
     const VF off = VF_(ap.y) * t + bias;
     const V3 start = v3_add(v3_scale(dir, t), v3_scale(n, off));
     /* Orthonormal basis around n without a branch: Duff et al., "Building an Orthonormal Basis, Revisited"
