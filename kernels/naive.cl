@@ -20,6 +20,7 @@
  * packet-uniform phase, and the scene's distance is evaluated at one place.
  */
 #include "platform.h"
+#include "primary.h"
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
@@ -56,10 +57,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
     const VI ly = VI_(by) + (LANE_IDS / TILE_W);
     VI active = (lx < width) & (ly < height);
 
-    VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
-    V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                        fwd.z + sx * right.z + sy * up.z));
+    V3 dir = primary_dir(lx, ly, width, height, right, up, fwd, jit);
 
     /* Trace state (trace.cl, march.h), and its result once it is done. */
     const float eps_hit = tp.x, eps_fb = tp.y, t_far = tp.z;

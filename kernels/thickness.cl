@@ -22,6 +22,7 @@
  * than PACKET_LIST (or use_list 0) walks every object, which gives scene_dist's value too.
  */
 #include "platform.h"
+#include "primary.h"
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
@@ -55,10 +56,7 @@ __kernel void thickness(int width, int height, float4 right, float4 up, float4 f
 #if PW == 1
     want = want != 0;
 #endif
-    VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
-    V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                        fwd.z + sx * right.z + sy * up.z));
+    V3 dir = primary_dir(lx, ly, width, height, right, up, fwd, jit);
 
     const float th_max = tp.x;
     const VF off = VF_(tp.y) * t + bias;

@@ -18,6 +18,7 @@
  * Fallback to the best candidate, over-relaxation (RELAX) and world steps: march.h.
  */
 #include "platform.h"
+#include "primary.h"
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
@@ -43,10 +44,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
     const VI ly = VI_(by) + (LANE_IDS / TILE_W);
     VI active = (lx < width) & (ly < height);
 
-    VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
-    V3 dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                        fwd.z + sx * right.z + sy * up.z));
+    V3 dir = primary_dir(lx, ly, width, height, right, up, fwd, jit);
 
     const float eps_hit = tp.x, eps_fb = tp.y, t_far = tp.z;
     /* The start: 0, or the tile's cone-marched free depth (trace_start.cl; a packet lies in one tile, start

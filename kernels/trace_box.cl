@@ -34,6 +34,7 @@
  * the fullscreen union; only finite t >= 0 is ever packed.
  */
 #include "platform.h"
+#include "primary.h"
 #include "features.h"
 #include "gbuffer.h"
 #include "scene_eval.h"
@@ -65,13 +66,6 @@ inline VF box_obj_dist(V3 p, int oid, __global const int *obj_inst, SCENE_PARAMS
     if (ii >= 0) d = instance_dist(p, inst + ii, atlas, fdesc);
 #endif
     return d;
-}
-
-inline V3 primary_dir(VI lx, VI ly, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
-    VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
-    return v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                      fwd.z + sx * right.z + sy * up.z));
 }
 
 __kernel void box_seed(int width, int height, __global const float *depth, __global const obj_id_t *ids,

@@ -3,13 +3,15 @@
  * Sample (lx, ly) of an effect at 1/div resolution reads the full-resolution pixel at its centre
  * (lx * div + div / 2, clamped to the image): depth t (< 0 where the ray missed), the decoded normal n, the hit
  * object's bias, and, with use_lists, the cull lists of that pixel's cell are added to mask (scene_cull.h).
- * dir is the primary ray through that pixel, as trace.cl forms it, so dir * t is the G-buffer's point.
+ * dir is the primary ray through that pixel (primary.h, as trace.cl forms it), so dir * t is the G-buffer's point.
  * Lanes outside the (lw, lh) image are inactive: t stays -1, nothing is read.
  *
  * Needs: PW, scene_cull.h (cull_mask_add, CULL_CELL), gbuffer.h (oct_decode, obj_id_t).
  */
 #ifndef CLSDF_LOW_SAMPLE_H
 #define CLSDF_LOW_SAMPLE_H
+
+#include "primary.h"
 
 typedef struct {
     VI active; /* lanes inside the low-resolution image */
@@ -44,10 +46,7 @@ inline LowSample low_sample(VI lx, VI ly, int width, int height, int lw, int lh,
             if (use_lists) cull_mask_add(mask, lists, (py / CULL_CELL) * cells_w + px / CULL_CELL);
         }
     }
-    const VF sx = (VI_TO_VF(fx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    const VF sy = 1.0f - (VI_TO_VF(fy) + 0.5f + jit.y) * (2.0f / (float)height);
-    s.dir = v3_norm(v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                       fwd.z + sx * right.z + sy * up.z));
+    s.dir = primary_dir(fx, fy, width, height, right, up, fwd, jit);
     s.hit = s.active & (s.t >= 0.0f);
     return s;
 }
