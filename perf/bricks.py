@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import statistics
 import sys
@@ -31,6 +30,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from perf import write_json
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "perf" / "results"
@@ -301,11 +302,7 @@ def main(argv: list[str] | None = None) -> int:
         ]
     if not a.no_bake:
         out["bake"] = bake_times(Path(a.bake_mesh), a.bake_res, a.repeat, dev)
-    path = Path(a.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    tmp.replace(path)
+    path = write_json(a.json, out)
     print(f"wrote {path}")
     return 0
 

@@ -14,13 +14,13 @@ local_sizes.json``. Times are comparable within one run only.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import time
 from pathlib import Path
 
 from clsdf.errors import UserError
+from perf import write_json
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "perf" / "results"
@@ -125,11 +125,7 @@ def main(argv: list[str] | None = None) -> int:
             f"({r.get('frame_ratio', float('nan')):.3f}x)  trace {r['trace_ms']:7.2f} ms "
             f"({r.get('trace_ratio', float('nan')):.3f}x){mark}"
         )
-    path = Path(a.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(res, indent=1))
-    tmp.replace(path)
+    path = write_json(a.json, res)
     print(f"wrote {path}")
     return 0
 

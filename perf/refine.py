@@ -16,7 +16,6 @@ other tree's root and ``--refine 0`` (a tree without the setting takes ``--refin
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -29,6 +28,7 @@ from clsdf.reference import reference_frame
 from clsdf.render import Renderer
 from clsdf.scene import Scene
 from clsdf.settings import Settings
+from perf import write_json
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "perf" / "results"
@@ -141,11 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         "pythonpath": os.environ.get("PYTHONPATH", ""),
         "rows": rows,
     }
-    path = Path(a.json)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    tmp.replace(path)
+    write_json(a.json, out)
     return 0
 
 

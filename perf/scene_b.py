@@ -84,6 +84,8 @@ from pathlib import Path
 
 import numpy as np
 
+from perf import write_json
+
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
 DEFAULT_JSON = Path(__file__).resolve().parent / "results" / "scene_b.json"
@@ -679,13 +681,6 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
-def _write_json(path: Path, res: dict) -> None:
-    from clsdf.atomic import write_bytes
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    write_bytes(path, (json.dumps(res, indent=1) + "\n").encode())
-
-
 def _parse_list(text: str, what: str, choices=None) -> tuple:
     items = tuple(s.strip() for s in text.split(",") if s.strip())
     if not items:
@@ -758,7 +753,7 @@ def main(argv: list[str] | None = None) -> int:
     except (BenchInputError, UserError, PeersError, DeviceError) as e:
         print(f"perf.scene_b: {e}", file=sys.stderr)
         return 2
-    _write_json(a.json, res)
+    write_json(a.json, res)
     print(table(res))
     return 0
 

@@ -50,6 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
+from perf import write_json
+
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
 DEFAULT_JSON = Path(__file__).resolve().parent / "results" / "trace_bench.json"
@@ -482,13 +484,6 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
-def _write_json(path: Path, res: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(res, indent=1) + "\n")
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m perf.trace_bench",
@@ -551,7 +546,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"perf.trace_bench: {e}", file=sys.stderr)
         return 2
     res = run(rounds, warmup, peers, a.peers_python, devices, variants)
-    _write_json(a.json, res)
+    write_json(a.json, res)
     print(table(res))
     return 0
 
