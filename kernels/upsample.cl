@@ -1,9 +1,9 @@
 /* upsample.cl: low-resolution factors (shadow planes, AO) to full resolution.
  *
- * Reads:  planes x (lh, lw) uchar factors; full-resolution depth and normal (also at the low-resolution
+ * Reads:  planes x (lh, lw) uchar factors (lo), and planes2 more (lo2: a second set, the same weights); full-resolution depth and normal (also at the low-resolution
  *         samples' pixels: sample (i, j) stands for full-resolution pixel (i * div + div / 2, j * div + div / 2),
  *         clamped, as in shadow.cl and ao.cl)
- * Writes: planes x (height, width) uchar factors; 255 where the full-resolution ray missed; and, from
+ * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the full-resolution ray missed; and, from
  *         upsample_samples (bilateral only), each low-resolution sample's point and decoded normal
  * Grid:   2-D, one work-item per full-resolution pixel (upsample_samples: per low-resolution sample), padded
  *         to the work-group size; padding work-items return at once (no barrier in this kernel).
@@ -84,18 +84,24 @@ inline void bilateral_tap(int ii, int jj, float ws, int lw, int lh, float3 p, fl
     *cnt += ok;
 }
 
+/* Plane c of the two sets a launch upsamples with the same weights: (lo, planes, out), then (lo2, planes2,
+ * out2) (planes2 = 0: none; the shadow planes and AO when their divisors agree, hostsched/stages/effects.py). */
+#define PLANE_IN(c) ((c) < planes ? lo + (size_t)(c) * low : lo2 + (size_t)((c) - planes) * low)
+#define PLANE_OUT(c) ((c) < planes ? out + (size_t)(c) * full : out2 + (size_t)((c) - planes) * full)
+
 /* up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma (low-resolution pixels). */
 __kernel void upsample_factors(int width, int height, int lw, int lh, int div, int method, float4 up_p, float4 right,
                        float4 up, float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,
                        __global const uchar *lo, int planes, __global const float4 *spos,
-                       __global const float4 *snrm, __global const float *wtab, __global uchar *out) {
+                       __global const float4 *snrm, __global const float *wtab, __global uchar *out,
+                       __global const uchar *lo2, int planes2, __global uchar *out2) {
     const int x = (int)get_global_id(0), y = (int)get_global_id(1);
     if (x >= width || y >= height) return;
     const int o = y * width + x;
     const size_t full = (size_t)width * height, low = (size_t)lw * lh;
     const float t = depth[o];
     if (!(t >= 0.0f)) {
-        for (int c = 0; c < planes; ++c) out[c * full + o] = 255;
+        for (int c = 0; c < planes + planes2; ++c) PLANE_OUT(c)[o] = 255;
         return;
     }
     /* The pixel in low-resolution coordinates: sample i sits at full-resolution x = i * div + div / 2. */
@@ -138,15 +144,40 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
             wsum = 1.0f;
         }
         const float inv = 1.0f / wsum;
-        for (int c = 0; c < planes; ++c) {
-            __global const uchar *src = lo + c * low;
+        for (int c = 0; c < planes + planes2; ++c) {
+            __global const uchar *src = PLANE_IN(c);
             float acc = 0.0f;
             acc += w0 * (float)src[k0];
             acc += w1 * (float)src[k1];
             acc += w2 * (float)src[k2];
             acc += w3 * (float)src[k3];
             const float q = acc * inv + 0.5f; /* ternaries: clamp() is an out-of-line call on PoCL */
-            out[c * full + o] = cnt > 0 ? (uchar)(q < 0.0f ? 0.0f : (q > 255.0f ? 255.0f : q)) : (uchar)255;
+            PLANE_OUT(c)[o] = cnt > 0 ? (uchar)(q < 0.0f ? 0.0f : (q > 255.0f ? 255.0f : q)) : (uchar)255;
+        }
+        return;
+    }
+
+    if (method == 1) {
+        /* Bilinear, its four taps named: the generic gather below in the same order (so every sum rounds the
+         * same way) without its private arrays, which the CPU compilers keep in memory (3x the time). */
+        const int xa = clamp(i0, 0, lw - 1), xb = clamp(i0 + 1, 0, lw - 1);
+        const int ya = clamp(j0, 0, lh - 1) * lw, yb = clamp(j0 + 1, 0, lh - 1) * lw;
+        const int k0 = ya + xa, k1 = ya + xb, k2 = yb + xa, k3 = yb + xb;
+        const float w0 = (1.0f - fu) * (1.0f - fv), w1 = fu * (1.0f - fv), w2 = (1.0f - fu) * fv, w3 = fu * fv;
+        float wsum = 0.0f;
+        wsum += w0;
+        wsum += w1;
+        wsum += w2;
+        wsum += w3;
+        const float inv = wsum > 0.0f ? 1.0f / wsum : 0.0f;
+        for (int c = 0; c < planes + planes2; ++c) {
+            __global const uchar *src = PLANE_IN(c);
+            float acc = 0.0f;
+            acc += w0 * (float)src[k0];
+            acc += w1 * (float)src[k1];
+            acc += w2 * (float)src[k2];
+            acc += w3 * (float)src[k3];
+            PLANE_OUT(c)[o] = (uchar)clamp(acc * inv + 0.5f, 0.0f, 255.0f);
         }
         return;
     }
@@ -158,13 +189,6 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
         idx[0] = clamp(j0 + (fv >= 0.5f), 0, lh - 1) * lw + clamp(i0 + (fu >= 0.5f), 0, lw - 1);
         wt[0] = 1.0f;
         n = 1;
-    } else if (method == 1) {
-        for (int b = 0; b < 2; ++b)
-            for (int a = 0; a < 2; ++a) {
-                idx[n] = clamp(j0 + b, 0, lh - 1) * lw + clamp(i0 + a, 0, lw - 1);
-                wt[n] = (a ? fu : 1.0f - fu) * (b ? fv : 1.0f - fv);
-                ++n;
-            }
     } else {
         /* Separable spatial weights: 8 exponentials per pixel rather than 16 (PoCL calls them out of line). */
         const float inv2s2 = 1.0f / (2.0f * up_p.z * up_p.z);
@@ -224,10 +248,10 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
     float wsum = 0.0f;
     for (int k = 0; k < n; ++k) wsum += wt[k];
     const float inv = wsum > 0.0f ? 1.0f / wsum : 0.0f;
-    for (int c = 0; c < planes; ++c) {
-        __global const uchar *src = lo + c * low;
+    for (int c = 0; c < planes + planes2; ++c) {
+        __global const uchar *src = PLANE_IN(c);
         float acc = 0.0f;
         for (int k = 0; k < n; ++k) acc += wt[k] * (float)src[idx[k]];
-        out[c * full + o] = n > 0 ? (uchar)clamp(acc * inv + 0.5f, 0.0f, 255.0f) : (uchar)255;
+        PLANE_OUT(c)[o] = n > 0 ? (uchar)clamp(acc * inv + 0.5f, 0.0f, 255.0f) : (uchar)255;
     }
 }

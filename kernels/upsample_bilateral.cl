@@ -1,8 +1,8 @@
 /* upsample_bilateral.cl: the bilateral method of upsample.cl in ray-packet form (PW > 1 devices).
  *
- * Reads:  planes x (lh, lw) uchar factors; full-resolution depth and normal; each low-resolution sample's point
+ * Reads:  planes x (lh, lw) uchar factors (lo), and planes2 more (lo2: a second set, the same weights); full-resolution depth and normal; each low-resolution sample's point
  *         and decoded normal (upsample.cl upsample_samples); the spatial weights by pixel residue (wtab)
- * Writes: planes x (height, width) uchar factors; 255 where the full-resolution ray missed
+ * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the full-resolution ray missed
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (platform.h), padded to the work-group size;
  *         out-of-image lanes are masked.
  * Needs:  PW, CLSDF_BUILTINS, ID_BITS
@@ -58,7 +58,8 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
                                  float4 up, float4 fwd, float4 jit, __global const float *depth,
                                  __global const uint *normal, __global const uchar *lo, int planes,
                                  __global const float4 *spos, __global const float4 *snrm,
-                                 __global const float *wtab, __global uchar *out) {
+                                 __global const float *wtab, __global uchar *out, __global const uchar *lo2,
+                                 int planes2, __global uchar *out2) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
@@ -131,8 +132,10 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
     wsum = select(wsum, VF_(1.0f), none);
     const VF inv = 1.0f / wsum;
 
-    for (int c = 0; c < planes; ++c) {
-        __global const uchar *src = lo + c * low;
+    /* Both plane sets (upsample.cl PLANE_IN, PLANE_OUT): the weights above serve every plane. */
+    for (int c = 0; c < planes + planes2; ++c) {
+        __global const uchar *src = c < planes ? lo + (size_t)c * low : lo2 + (size_t)(c - planes) * low;
+        __global uchar *dst = c < planes ? out + (size_t)c * full : out2 + (size_t)(c - planes) * full;
         VF s0, s1, s2, s3;
         for (int l = 0; l < PW; ++l) {
             LANE(s0, l) = (float)src[LANEI(k0, l)];
@@ -151,7 +154,7 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
         q = select(VF_(255.0f), q, hit & (cnt > 0));
         for (int l = 0; l < PW; ++l) {
             const int x = bx + l % TILE_W, y = by + l / TILE_W;
-            if (x < width && y < height) out[c * full + (size_t)y * width + x] = (uchar)LANE(q, l);
+            if (x < width && y < height) dst[(size_t)y * width + x] = (uchar)LANE(q, l);
         }
     }
 }

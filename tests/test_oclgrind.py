@@ -32,6 +32,25 @@ def test_room_frame_clean(capfd, packet):
     assert np.all(f.aovs["depth"] > 0)  # a closed hall: every ray hits something
 
 
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("packet", [1, 8])
+def test_room_frame_fast_clean(capfd, packet):
+    """The fast preset's frame: shadow and AO at one divisor (4) upsampled in one pass, bilinear (the named
+    taps of upsample.cl), on a 5x3 image whose low-resolution side is 2x1."""
+    from clsdf.settings import Settings
+
+    dev = oclgrind_device(packet)
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    r = Renderer(
+        sc, device=dev, width=5, height=3, settings=Settings.build(preset="fast", scene_settings=sc.settings)
+    )
+    f = r.render(("color", "shadow", "ao"))
+    dev.queue.finish()
+    assert_oclgrind_clean(capfd.readouterr().err)
+    assert np.all(np.isfinite(f.color))
+    assert f.aovs["shadow"] is not None and f.aovs["ao"] is not None
+
+
 _UNINIT = """
 import sys
 sys.path.insert(0, {repo!r})

@@ -204,6 +204,8 @@ class Effects:
                 g.resource("ao_lists", "uint8", (ch, cw, LIST_STRIDE))
                 writes.append("ao_lists")
             g.add_pass("light_cull", reads=("depth",), writes=tuple(writes), run=self._run_cull)
+        # Shadow and AO at one divisor share the upsampling's weights: one pass for both (lossless).
+        joint = bool(c.shadow and c.ao and c.shadow.divisor == c.ao.divisor > 1)
         if c.shadow:
             d = c.shadow.divisor
             lw, lh = low_size(width, height, d)
@@ -213,7 +215,7 @@ class Effects:
                 g.resource("shadow_lo", "uint8", (self.n_lights, lh, lw))
             reads = gb + (("shadow_lists",) if c.cull else ())
             g.add_pass("shadow", reads=reads, writes=(out,), run=self._run_shadow)
-            if d > 1:
+            if d > 1 and not joint:
                 g.add_pass(
                     "upsample_shadow",
                     reads=("shadow_lo", "depth", "normal"),
@@ -230,7 +232,14 @@ class Effects:
                 g.resource("ao_lo", "uint8", (lh, lw))
             reads = gb + (("ao_lists",) if c.cull else ())
             g.add_pass("ao", reads=reads, writes=(out,), run=self._run_ao)
-            if d > 1:
+            if joint:
+                g.add_pass(
+                    "upsample_shadow_ao",
+                    reads=("shadow_lo", "ao_lo", "depth", "normal"),
+                    writes=("shadow", "ao"),
+                    run=self._run_up_shadow_ao,
+                )
+            elif d > 1:
                 g.add_pass(
                     "upsample_ao", reads=("ao_lo", "depth", "normal"), writes=("ao",), run=self._run_up_ao
                 )
@@ -350,6 +359,23 @@ class Effects:
             ctx.buffer("ao"),
             name="upsample ao",
             wait_for=ctx.wait_for,
+        )
+
+    def _run_up_shadow_ao(self, ctx) -> cl.Event:
+        cam, prof, _ = self.frame()
+        return self.upsample.enqueue(
+            prof,
+            ctx.queue,
+            cam,
+            self.cfg.upsample,
+            self.cfg.shadow.divisor,
+            self.n_lights,
+            self._gb(ctx, _DN),
+            ctx.buffer("shadow_lo"),
+            ctx.buffer("shadow"),
+            name="upsample shadow+ao",
+            wait_for=ctx.wait_for,
+            second=(ctx.buffer("ao_lo"), 1, ctx.buffer("ao")),
         )
 
     def _run_thickness(self, ctx) -> cl.Event:

@@ -83,8 +83,12 @@ class Upsample(KernelStage):
         out: cl.Buffer,
         name: str = "upsample",
         wait_for=None,
+        second: tuple[cl.Buffer, int, cl.Buffer] | None = None,
     ) -> cl.Event:
-        """``lo``: (planes, ceil(H/divisor), ceil(W/divisor)) uchar; ``out``: (planes, H, W) uchar."""
+        """``lo``: (planes, ceil(H/divisor), ceil(W/divisor)) uchar; ``out``: (planes, H, W) uchar.
+
+        ``second``: (lo2, planes2, out2), another factor set at the same divisor, upsampled in the same launch
+        with the same weights (each plane as it would be alone): the shadow planes and AO share one pass."""
         if p.method not in METHODS:
             raise ValueError(f"upsample method {p.method!r}; expected one of {', '.join(METHODS)}")
         lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
@@ -113,7 +117,20 @@ class Upsample(KernelStage):
             )
             wait_for = [ev]
         up_p = f4([p.depth_sigma, p.normal_power, p.sigma, 0.0])
-        data = (gb["depth"], gb["normal"], lo, np.int32(planes), spos, snrm, wtab, out)
+        lo2, planes2, out2 = second if second is not None else (self._dummy, 0, self._dummy)
+        data = (
+            gb["depth"],
+            gb["normal"],
+            lo,
+            np.int32(planes),
+            spos,
+            snrm,
+            wtab,
+            out,
+            lo2,
+            np.int32(planes2),
+            out2,
+        )
         if p.method == "bilateral" and self.packet_kernel is not None:
             return self.launch(
                 prof,

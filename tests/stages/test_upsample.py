@@ -142,3 +142,66 @@ def test_packet_bilateral_equals_scalar(device):
                 cl.enqueue_copy(q, got[pw], obuf)
             assert np.array_equal(got[r.features.pw], got[1]), (trial, div)
             assert np.all(got[1][:, f.aovs["depth"] < 0] == 255)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_two_sets_in_one_launch_equal_two_launches(device, method):
+    """``second``: a second factor set (the AO plane after the shadow planes, when their divisors agree) in
+    the same launch is every byte of its own launch, in both kernel forms; and the first set too."""
+    objs = [
+        {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}},
+        {"shape": {"sphere": {"radius": 0.6}}, "position": [0.0, 0.6, 0.0]},
+    ]
+    sc = scene(objs, camera={"position": [0.3, 1.7, 3.0], "target": [0.0, 0.4, 0.0], "resolution": [37, 23]})
+    r = Renderer(sc, device=device)
+    f = r.render(("depth", "normal"))
+    cam = r.camera()
+    h, w = f.aovs["depth"].shape
+    ctx, q = device.context, device.queue
+    mf = cl.mem_flags
+    bufs = {k: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")}
+    rng = np.random.default_rng(7)
+    p = UpsampleParams(method=method)
+    for pw in sorted({r.features.pw, 1}):
+        up = Upsample(ctx, r.features.with_(pw=pw))
+        for div in (2, 4):
+            lh, lw = (h + div - 1) // div, (w + div - 1) // div
+            a, b = (
+                rng.integers(0, 256, (2, lh, lw), dtype=np.uint8),
+                rng.integers(0, 256, (1, lh, lw), dtype=np.uint8),
+            )
+            la, lb = (cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=x) for x in (a, b))
+
+            def out(planes):
+                return cl.Buffer(ctx, mf.WRITE_ONLY, planes * h * w)
+
+            oa, ob, ja, jb = out(2), out(1), out(2), out(1)
+            prof = Profiler(enabled=False)
+            up.enqueue(prof, q, cam, p, div, 2, bufs, la, oa)
+            up.enqueue(prof, q, cam, p, div, 1, bufs, lb, ob)
+            up.enqueue(prof, q, cam, p, div, 2, bufs, la, ja, second=(lb, 1, jb))
+            got = {}
+            for k, buf, n in (("a", oa, 2), ("b", ob, 1), ("ja", ja, 2), ("jb", jb, 1)):
+                got[k] = np.empty((n, h, w), np.uint8)
+                cl.enqueue_copy(q, got[k], buf)
+            assert np.array_equal(got["ja"], got["a"]) and np.array_equal(got["jb"], got["b"]), (pw, div)
+
+
+def test_one_pass_for_shadow_and_ao_at_one_divisor(device):
+    """The frame graph: shadow and AO at the same divisor share one upsample pass (``upsample_shadow_ao``),
+    at different divisors each has its own; the fast preset (both at 4) gives the factors its own passes
+    would: the same bytes as the shadow plane and AO rendered with the other effect at full resolution."""
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+
+    def renderer(**sets):
+        st = Settings.build(scene_settings=sc.settings, overrides=sets)
+        return Renderer(sc, device=device, width=48, height=27, settings=st)
+
+    assert "upsample_shadow_ao" in renderer(**{"shadow.divisor": 4}).info()["stages"]
+    sep = renderer().info()["stages"]  # shadow 2, AO 4: the defaults
+    assert "upsample_shadow" in sep and "upsample_ao" in sep and "upsample_shadow_ao" not in sep
+    joint = renderer(**{"shadow.divisor": 4}).render(("shadow", "ao")).aovs
+    only_shadow = renderer(**{"shadow.divisor": 4, "ao.divisor": 1}).render(("shadow",)).aovs
+    only_ao = renderer(**{"shadow.divisor": 1}).render(("ao",)).aovs
+    assert np.array_equal(joint["shadow"], only_shadow["shadow"])
+    assert np.array_equal(joint["ao"], only_ao["ao"])
