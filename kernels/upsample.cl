@@ -1,10 +1,11 @@
 /* upsample.cl: low-resolution factors (shadow planes, AO) to full resolution.
  *
- * Reads:  planes x (lh, lw) uchar factors (lo), and planes2 more (lo2: a second set, the same weights); full-resolution depth and normal (also at the low-resolution
- *         samples' pixels: sample (i, j) stands for full-resolution pixel (i * div + div / 2, j * div + div / 2),
- *         clamped, as in shadow.cl and ao.cl)
- * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the full-resolution ray missed; and, from
- *         upsample_samples (bilateral only), each low-resolution sample's point and decoded normal
+ * Reads:  planes x (lh, lw) uchar factors (lo), and planes2 more (lo2: a second set, the same weights);
+ *         full-resolution depth and normal (also at the low-resolution samples' pixels: sample (i, j) stands
+ *         for full-resolution pixel (i * div + div / 2, j * div + div / 2), clamped, as in shadow.cl and ao.cl)
+ * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the full-resolution
+ *         ray missed; and, from upsample_samples (bilateral only), each low-resolution sample's point and
+ *         decoded normal
  * Grid:   2-D, one work-item per full-resolution pixel (upsample_samples: per low-resolution sample), padded
  *         to the work-group size; padding work-items return at once (no barrier in this kernel).
  * Needs:  ID_BITS (through features.h), nothing else: the method is a run-time argument.
@@ -89,6 +90,23 @@ inline void bilateral_tap(int ii, int jj, float ws, int lw, int lh, float3 p, fl
 #define PLANE_IN(c) ((c) < planes ? lo + (size_t)(c) * low : lo2 + (size_t)((c) - planes) * low)
 #define PLANE_OUT(c) ((c) < planes ? out + (size_t)(c) * full : out2 + (size_t)((c) - planes) * full)
 
+/* Every plane of both sets at pixel o from four taps (k, w) and the weights' inverse sum: rounded to a byte,
+ * 255 where the pixel has no valid tap. */
+inline void four_taps(__global const uchar *lo, int planes, __global uchar *out, __global const uchar *lo2,
+                      int planes2, __global uchar *out2, size_t low, size_t full, int o, int k0, int k1, int k2,
+                      int k3, float w0, float w1, float w2, float w3, float inv, int valid) {
+    for (int c = 0; c < planes + planes2; ++c) {
+        __global const uchar *src = PLANE_IN(c);
+        float acc = 0.0f;
+        acc += w0 * (float)src[k0];
+        acc += w1 * (float)src[k1];
+        acc += w2 * (float)src[k2];
+        acc += w3 * (float)src[k3];
+        const float q = acc * inv + 0.5f; /* ternaries: clamp() is an out-of-line call on PoCL */
+        PLANE_OUT(c)[o] = valid ? (uchar)(q < 0.0f ? 0.0f : (q > 255.0f ? 255.0f : q)) : (uchar)255;
+    }
+}
+
 /* up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma (low-resolution pixels). */
 __kernel void upsample_factors(int width, int height, int lw, int lh, int div, int method, float4 up_p, float4 right,
                        float4 up, float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,
@@ -144,22 +162,13 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
             wsum = 1.0f;
         }
         const float inv = 1.0f / wsum;
-        for (int c = 0; c < planes + planes2; ++c) {
-            __global const uchar *src = PLANE_IN(c);
-            float acc = 0.0f;
-            acc += w0 * (float)src[k0];
-            acc += w1 * (float)src[k1];
-            acc += w2 * (float)src[k2];
-            acc += w3 * (float)src[k3];
-            const float q = acc * inv + 0.5f; /* ternaries: clamp() is an out-of-line call on PoCL */
-            PLANE_OUT(c)[o] = cnt > 0 ? (uchar)(q < 0.0f ? 0.0f : (q > 255.0f ? 255.0f : q)) : (uchar)255;
-        }
+        four_taps(lo, planes, out, lo2, planes2, out2, low, full, o, k0, k1, k2, k3, w0, w1, w2, w3, inv, cnt > 0);
         return;
     }
 
     if (method == 1) {
         /* Bilinear, its four taps named: the generic gather below in the same order (so every sum rounds the
-         * same way) without its private arrays, which the CPU compilers keep in memory (3x the time). */
+         * same way), without its run-time-indexed private arrays. */
         const int xa = clamp(i0, 0, lw - 1), xb = clamp(i0 + 1, 0, lw - 1);
         const int ya = clamp(j0, 0, lh - 1) * lw, yb = clamp(j0 + 1, 0, lh - 1) * lw;
         const int k0 = ya + xa, k1 = ya + xb, k2 = yb + xa, k3 = yb + xb;
@@ -170,15 +179,7 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
         wsum += w2;
         wsum += w3;
         const float inv = wsum > 0.0f ? 1.0f / wsum : 0.0f;
-        for (int c = 0; c < planes + planes2; ++c) {
-            __global const uchar *src = PLANE_IN(c);
-            float acc = 0.0f;
-            acc += w0 * (float)src[k0];
-            acc += w1 * (float)src[k1];
-            acc += w2 * (float)src[k2];
-            acc += w3 * (float)src[k3];
-            PLANE_OUT(c)[o] = (uchar)clamp(acc * inv + 0.5f, 0.0f, 255.0f);
-        }
+        four_taps(lo, planes, out, lo2, planes2, out2, low, full, o, k0, k1, k2, k3, w0, w1, w2, w3, inv, 1);
         return;
     }
 

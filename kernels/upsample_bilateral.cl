@@ -1,8 +1,10 @@
 /* upsample_bilateral.cl: the bilateral method of upsample.cl in ray-packet form (PW > 1 devices).
  *
- * Reads:  planes x (lh, lw) uchar factors (lo), and planes2 more (lo2: a second set, the same weights); full-resolution depth and normal; each low-resolution sample's point
- *         and decoded normal (upsample.cl upsample_samples); the spatial weights by pixel residue (wtab)
- * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the full-resolution ray missed
+ * Reads:  planes x (lh, lw) uchar factors (lo), and planes2 more (lo2: a second set, the same weights);
+ *         full-resolution depth and normal; each low-resolution sample's point and decoded normal
+ *         (upsample.cl upsample_samples); the spatial weights by pixel residue (wtab)
+ * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the
+ *         full-resolution ray missed
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (platform.h), padded to the work-group size;
  *         out-of-image lanes are masked.
  * Needs:  PW, CLSDF_BUILTINS, ID_BITS

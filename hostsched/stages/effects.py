@@ -329,54 +329,36 @@ class Effects:
             packet_lists=self.packet_cull,
         )
 
-    def _run_up_shadow(self, ctx) -> cl.Event:
+    def _upsample(self, ctx, factors: tuple[str, ...]) -> cl.Event:
+        """One upsample launch for ``factors`` (shadow, ao, or both at one divisor: the second set shares the
+        first's weights), from each one's ``*_lo`` buffer to its full-resolution one."""
         cam, prof, _ = self.frame()
+        planes = {"shadow": self.n_lights, "ao": 1}
+        sets = [(ctx.buffer(f"{k}_lo"), planes[k], ctx.buffer(k)) for k in factors]
+        lo, n, out = sets[0]
         return self.upsample.enqueue(
             prof,
             ctx.queue,
             cam,
             self.cfg.upsample,
-            self.cfg.shadow.divisor,
-            self.n_lights,
+            getattr(self.cfg, factors[0]).divisor,
+            n,
             self._gb(ctx, _DN),
-            ctx.buffer("shadow_lo"),
-            ctx.buffer("shadow"),
-            name="upsample shadow",
+            lo,
+            out,
+            name="upsample " + "+".join(factors),
             wait_for=ctx.wait_for,
+            second=sets[1] if len(sets) > 1 else None,
         )
+
+    def _run_up_shadow(self, ctx) -> cl.Event:
+        return self._upsample(ctx, ("shadow",))
 
     def _run_up_ao(self, ctx) -> cl.Event:
-        cam, prof, _ = self.frame()
-        return self.upsample.enqueue(
-            prof,
-            ctx.queue,
-            cam,
-            self.cfg.upsample,
-            self.cfg.ao.divisor,
-            1,
-            self._gb(ctx, _DN),
-            ctx.buffer("ao_lo"),
-            ctx.buffer("ao"),
-            name="upsample ao",
-            wait_for=ctx.wait_for,
-        )
+        return self._upsample(ctx, ("ao",))
 
     def _run_up_shadow_ao(self, ctx) -> cl.Event:
-        cam, prof, _ = self.frame()
-        return self.upsample.enqueue(
-            prof,
-            ctx.queue,
-            cam,
-            self.cfg.upsample,
-            self.cfg.shadow.divisor,
-            self.n_lights,
-            self._gb(ctx, _DN),
-            ctx.buffer("shadow_lo"),
-            ctx.buffer("shadow"),
-            name="upsample shadow+ao",
-            wait_for=ctx.wait_for,
-            second=(ctx.buffer("ao_lo"), 1, ctx.buffer("ao")),
-        )
+        return self._upsample(ctx, ("shadow", "ao"))
 
     def _run_thickness(self, ctx) -> cl.Event:
         cam, prof, scene_args = self.frame()
