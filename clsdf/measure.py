@@ -50,6 +50,17 @@ def mesh_cell(renderer) -> float | None:
     return min(cells) if cells else None
 
 
+def mesh_hit_cells(renderer, depth: np.ndarray, ref) -> np.ndarray:
+    """Each pixel's depth error in its exact hit object's field cells (world units: the cell times the
+    object's scale), over pixels whose exact hit is a mesh object and that ``depth`` hits too; ``ref`` a
+    :func:`clsdf.reference.reference_frame`. Empty without mesh objects in view."""
+    cell_of = np.full(len(renderer.scene.objects), np.inf)
+    for i, f in renderer.fields.items():
+        cell_of[i] = f.cell * renderer.scene.objects[i].scale
+    hit = np.isin(ref.id, list(renderer.fields)) & (ref.depth >= 0) & (depth >= 0)
+    return np.abs(depth - ref.depth)[hit] / cell_of[ref.id[hit]]
+
+
 def measure(
     scene, settings, width: int | None, height: int | None, refs: Refs, device=None, frames: int = 3
 ) -> dict:

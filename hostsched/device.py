@@ -161,6 +161,17 @@ def _x86(info: DeviceInfo) -> bool:
     return "x86_64" in info.version or "i686" in info.version
 
 
+def fit_work_group(shape: tuple[int, int], max_size: int) -> tuple[int, int]:
+    """A 2-D work-group shape halved, the longer side first, until it holds at most ``max_size`` items."""
+    x, y = shape
+    while x * y > max_size:
+        if y >= x:
+            y //= 2
+        else:
+            x //= 2
+    return max(1, x), max(1, y)
+
+
 def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     """The device profile: every decision the kernels' form depends on, from what the device reports.
 
@@ -219,13 +230,7 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     wg = max(1, info.max_work_group_size)
 
     def fit(shape: tuple[int, int]) -> tuple[int, int]:
-        x, y = shape
-        while x * y > wg:
-            if y >= x:
-                y //= 2
-            else:
-                x //= 2
-        return max(1, x), max(1, y)
+        return fit_work_group(shape, wg)
 
     return DeviceProfile(
         name=info.device,

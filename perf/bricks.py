@@ -193,13 +193,13 @@ def trace(name: str, scene, size: tuple[int, int], rounds: int) -> dict:
     mesh_px = np.isin(d["id"], ids) & (d["depth"] >= 0) & (b["depth"] >= 0)
     err = np.abs(d["depth"] - b["depth"])[mesh_px] / cell_of[d["id"][mesh_px]]
     # against exact ray-mesh intersection (clsdf.reference): the share of mesh hits within one cell
+    from clsdf.measure import mesh_hit_cells
     from clsdf.reference import reference_frame
 
     ref = reference_frame(r0)
     exact = {}
     for k, a_ in aov.items():
-        hit = np.isin(ref.id, ids) & (ref.depth >= 0) & (a_["depth"] >= 0)
-        e = np.abs(a_["depth"] - ref.depth)[hit] / cell_of[ref.id[hit]]
+        e = mesh_hit_cells(r0, a_["depth"], ref)
         exact[k] = {
             "within_one_cell": float(np.mean(e <= 1.0)) if e.size else None,
             "p99_cells": float(np.quantile(e, 0.99)) if e.size else None,

@@ -45,15 +45,12 @@ def _rev() -> str:
 
 
 def mesh_within_cell(r: Renderer, depth: np.ndarray, ref) -> float | None:
-    """The share of pixels whose exact hit is a mesh object that hit within one of its field's cells (world
-    units: the cell times the object's scale) of the exact depth; None without mesh objects in view."""
-    cell_of = np.full(len(r.scene.objects), np.inf)
-    for i, f in r.fields.items():
-        cell_of[i] = f.cell * r.scene.objects[i].scale
-    hit = np.isin(ref.id, list(r.fields)) & (ref.depth >= 0) & (depth >= 0)
-    if not hit.any():
-        return None
-    return float(np.mean(np.abs(depth - ref.depth)[hit] <= cell_of[ref.id[hit]]))
+    """The share of pixels whose exact hit is a mesh object that hit within one of its field's cells of the
+    exact depth (clsdf.measure.mesh_hit_cells); None without mesh objects in view."""
+    from clsdf.measure import mesh_hit_cells
+
+    e = mesh_hit_cells(r, depth, ref)
+    return float(np.mean(e <= 1.0)) if e.size else None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -56,10 +56,9 @@ def override_local(context, pw: int, shape: tuple[int, int] | None) -> tuple[int
     _local.pop(key, None)
     if shape is None:
         return local_for(context, pw)
-    x, y = (max(1, int(v)) for v in shape)
-    while x * y > dev.max_work_group_size:
-        x, y = (x, y // 2) if y >= x else (x // 2, y)
-    _local[key] = (x, y)
+    from hostsched.device import fit_work_group
+
+    _local[key] = fit_work_group((max(1, int(shape[0])), max(1, int(shape[1]))), dev.max_work_group_size)
     return _local[key]
 
 
