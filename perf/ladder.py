@@ -43,6 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
+from perf import round_order
+
 CHART = ("naive", "deferred", "culled", "undersampled", "world", "tight")  # the talk's chart
 # Rows outside the chart that are a level with other settings: naive with the mesh-union bound skip
 # (accel.bound_skip, on from culled up), to show what that one acceleration does on its own.
@@ -137,8 +139,8 @@ def run(
                 seen[tag.rstrip("/") or p.impl] = {"spec": spec, "name": p.name, "platform": p.platform}
         ms: dict[str, list[float]] = {k: [] for k in rs}
         stages: dict[str, dict[str, list[float]]] = {k: {} for k in rs}
-        for _ in range(frames):
-            for key, r in rs.items():
+        for k in range(frames):
+            for key, r in round_order(rs.items(), k):
                 f = r.render(("color",))
                 ms[key].append(_frame_ms(f))
                 for k, v in f.timings.items():

@@ -20,7 +20,7 @@ import time
 from pathlib import Path
 
 from clsdf.errors import UserError
-from perf import write_json
+from perf import round_order, write_json
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "perf" / "results"
@@ -70,7 +70,7 @@ def run(devices: list[str], shapes: list[tuple[int, int]], size: tuple[int, int]
         override_local(dev.context, pw, None)
     live = [r for r in rows if "renderer" in r]
     for k in range(rounds):
-        for row in live[k % max(1, len(live)) :] + live[: k % max(1, len(live))]:
+        for row in round_order(live, k):
             f = row["renderer"].render(("color",))
             row["frame"].append(sum(v for s, v in f.timings.items() if s != "readback"))
             row["trace"].append(sum(v for s, v in f.timings.items() if s.startswith("trace")))

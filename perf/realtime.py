@@ -32,6 +32,7 @@ from clsdf.errors import UserError
 from clsdf.scene import Scene
 from clsdf.settings import PRESET_BOUNDS, Settings
 from hostsched.device import DeviceError, shared_device
+from perf import round_order
 
 REPO = Path(__file__).resolve().parent.parent
 ROOM = REPO / "scenes" / "room.toml"
@@ -102,8 +103,8 @@ def run(args) -> dict:
                     }
                 )
     live = [r for r in rows if "renderer" in r]
-    for _ in range(args.rounds):
-        for row in live:
+    for k in range(args.rounds):
+        for row in round_order(live, k):
             f = row["renderer"].render(("color",))  # the frame a user sees: no AOV stage on request
             row["ms"].append(_frame_ms(f))
             for k, v in f.timings.items():

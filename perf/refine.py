@@ -4,8 +4,9 @@
                                 [--preset P ...] [--set key=value ...] [--json PATH] [--no-error]
 
 For each packet form (``trace.packet``: 0 the device's, 1 the GPU form), preset (``--preset``: none by
-default, the defaults) and ``trace.refine`` value, one renderer; frames are rendered in interleaved rounds (the order rotates every round) and the medians of the
-trace stage and of the whole frame are printed with their ratio to the first refine value's, with the depth
+default, the defaults) and ``trace.refine`` value, one renderer; frames are rendered in interleaved rounds
+(in an order drawn afresh every round: perf.round_order) and the medians of the trace stage and of the whole
+frame are printed with their ratio to the first refine value's, with the depth
 error against the exact G-buffer (clsdf/reference.py) in pixel footprints (p50, p99, over pixels where both
 hit) and the share of pixels whose hit/miss differs. The JSON goes to ``perf/results/refine.json``.
 
@@ -28,7 +29,7 @@ from clsdf.reference import reference_frame
 from clsdf.render import Renderer
 from clsdf.scene import Scene
 from clsdf.settings import Settings
-from perf import write_json
+from perf import round_order, write_json
 
 REPO = Path(__file__).resolve().parent.parent
 RESULTS = REPO / "perf" / "results"
@@ -90,8 +91,7 @@ def main(argv: list[str] | None = None) -> int:
                     variants.append((label, r))
     times: dict[str, dict[str, list[float]]] = {n: {"trace": [], "frame": []} for n, _ in variants}
     for k in range(a.rounds):
-        order = variants[k % len(variants) :] + variants[: k % len(variants)]
-        for name, r in order:
+        for name, r in round_order(variants, k):
             f = r.render()
             times[name]["trace"].append(sum(v for s, v in f.timings.items() if s.startswith("trace")))
             times[name]["frame"].append(sum(f.timings.values()))

@@ -42,6 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
+from perf import round_order
+
 MODES = {
     "fullscreen": {"accel.level": "deferred"},
     "culled": {"accel.level": "culled"},
@@ -111,8 +113,8 @@ def sweep(dev, ns: tuple[int, ...], unique: bool, size: tuple[int, int], frames:
         t1 = time.perf_counter()
         times: dict[str, list[tuple[float, float]]] = {m: [] for m in rs}
         stages: dict[str, dict[str, list[float]]] = {m: {} for m in rs}
-        for _ in range(frames):
-            for m, r in rs.items():
+        for k in range(frames):
+            for m, r in round_order(rs.items(), k):
                 f = r.render(("color",))
                 times[m].append(_ms(f.timings))
                 for k, v in f.timings.items():

@@ -44,9 +44,9 @@ the Mitsuba 3 and Dr.Jit rows; without it they are left out, said in one line, a
 ``--device`` (repeatable, or comma-separated) runs every clsdf row on each device named, rows ``IMPL/row``, in
 the same interleaved rounds; a row a device cannot build is skipped with the build error in the JSON.
 
-Timing: ``--rounds`` interleaved rounds after warm-up (the order rotates every round, so the host's load hits
-every row alike). clsdf: the sum of the frame's stage times from OpenCL event timestamps (``Frame.timings``:
-trace, plus tile_cull / world_update / trace_box where the level runs them; readback excluded; per stage
+Timing: ``--rounds`` interleaved rounds after warm-up (in an order drawn afresh every round,
+perf.round_order, so the host's load and a peer's spinning threads hit every row alike). clsdf: the sum of
+the frame's stage times from OpenCL event timestamps (``Frame.timings``: trace, plus tile_cull / world_update / trace_box where the level runs them; readback excluded; per stage
 medians kept); Mitsuba 3 and Dr.Jit: the wall time of the peers' ``Tool.frame()`` (one batched
 ``ray_intersect`` with normals, or the Dr.Jit tracer), each run in the peers' virtual environment in a
 subprocess that this process drives one frame at a time. ``ratio_to_mitsuba`` is the median over rounds of
@@ -83,8 +83,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-
-from perf import write_json
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
@@ -432,6 +430,8 @@ def run_n(
     ctx: dict,
 ) -> dict:
     """One N: reference, checks, then the interleaved rounds. ``peers_rows``: tool -> :class:`Peer`."""
+    from perf import round_order  # not at the top: the worker runs in the peers' venv, without perf
+
     common, compare, tool_numpy = ctx["peers"]
     ref, ref_s = _reference(common, tool_numpy, n, width, height)
     print(f"N={n}: numpy reference {ref_s:.1f} s, {int((ref['depth'] > 0).sum())} hits", file=sys.stderr)
@@ -521,8 +521,7 @@ def run_n(
     # Not "normal": decoding it is host work, not tracing (the kernel writes it anyway).
     aovs = ("depth", "steps")
     for rnd in range(warmup + rounds):
-        k = rnd % len(names)
-        for name in names[k:] + names[:k]:  # rotate, so no row always follows the same one
+        for name in round_order(names, rnd):  # no row always follows the same one (a peer's pool spins)
             if name in live:
                 ms = 1e3 * live[name].frame()
                 st = None
@@ -734,6 +733,7 @@ def main(argv: list[str] | None = None) -> int:
     from clsdf import accel
     from clsdf.errors import UserError
     from hostsched.device import DeviceError, shared_device
+    from perf import write_json  # not at the top: the worker runs in the peers' venv, without perf
     from perf.peerscene import PeersError, peers_dir
 
     known = tuple(k for k, v in ROWS.items() if v[0] in accel.LEVELS)

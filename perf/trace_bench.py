@@ -10,7 +10,7 @@ differences with the peers' step h = 1e-3. Before timing, every variant's hit ma
 counts are compared with the numpy reference (the peers' ``tool_numpy.py`` and ``compare.py`` where the peers'
 folder is given, else ``perf/peerscene.py``'s, which match them bit for bit).
 
-Variants, timed frame by frame in interleaved rounds (the order rotates every round): ``p16_builtins``
+Variants, timed frame by frame in interleaved rounds (in an order drawn afresh every round: perf.round_order): ``p16_builtins``
 (packet 16, CLSDF_BUILTINS=1), ``p16_portable`` (packet 16, CLSDF_BUILTINS=0), ``p8`` (packet 8, builtins
 as the device profile chooses), ``p8_builtins`` (forced on), ``p1`` (the GPU form), all at ``accel.level``
 deferred (every object at every step, the peers' algorithm); ``p16_culled``: packet 16 at the renderer's
@@ -50,22 +50,23 @@ from pathlib import Path
 
 import numpy as np
 
-from perf import write_json
-
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_PEERS_PY = Path("/tmp/peers-venv/bin/python")
 DEFAULT_JSON = Path(__file__).resolve().parent / "results" / "trace_bench.json"
 
-# name -> (packet width, CLSDF_BUILTINS value or None for the device profile's own choice, accel.level).
-# The peers' algorithm evaluates every object at every step: accel.level deferred (the renderer's default,
-# culled, walks 8x8 tile lists and so takes other steps; it is the extra row p16_culled).
+# name -> (packet width, CLSDF_BUILTINS value or None for the device profile's own choice, accel.level,
+# refined). The peers' algorithm evaluates every object at every step and stops at the hit test:
+# accel.level deferred (the renderer's default, culled, walks 8x8 tile lists and so takes other steps; it is
+# the extra row p16_culled) and no hit refinement (trace.refine 0, trace.pass_by off; the renderer's default
+# refinement, which moves hits onto the surface and lets grazing rays march on, is the extra row p8_refined).
 VARIANTS = {
-    "p16_builtins": (16, "1", "deferred"),
-    "p16_portable": (16, "0", "deferred"),
-    "p8": (8, None, "deferred"),
-    "p8_builtins": (8, "1", "deferred"),
-    "p1": (1, None, "deferred"),
-    "p16_culled": (16, None, "culled"),
+    "p16_builtins": (16, "1", "deferred", False),
+    "p16_portable": (16, "0", "deferred", False),
+    "p8": (8, None, "deferred", False),
+    "p8_builtins": (8, "1", "deferred", False),
+    "p1": (1, None, "deferred", False),
+    "p16_culled": (16, None, "culled", False),
+    "p8_refined": (8, None, "deferred", True),
 }
 TRACE_STAGES = ("tile_cull", "trace")  # what a variant's ms sums: the culled row's tile lists count too
 
@@ -102,7 +103,7 @@ def scene_a(common):
     return scene(objs, camera=cam)
 
 
-def _settings(common, packet: int, level: str = "deferred"):
+def _settings(common, packet: int, level: str = "deferred", refined: bool = False):
     import math
 
     from clsdf.settings import Settings
@@ -118,12 +119,19 @@ def _settings(common, packet: int, level: str = "deferred"):
             "trace.normal": "central",
             "trace.packet": packet,
             "accel.level": level,
+            # The peers stop at the hit test; refined keeps the renderer's default refinement.
+            **({} if refined else {"trace.refine": 0, "trace.pass_by": "off"}),
         }
     )
 
 
 def make_renderer(
-    common, packet: int, builtins: str | None, level: str = "deferred", device: str | None = None
+    common,
+    packet: int,
+    builtins: str | None,
+    level: str = "deferred",
+    device: str | None = None,
+    refined: bool = False,
 ):
     """A :class:`Renderer` for scene A at one packet width on ``device`` (a spec, None for the renderer's own
     choice), with the peers' fixed normal step h. Raises ``hostsched.program.BuildError`` where the device
@@ -146,7 +154,9 @@ def make_renderer(
         else:
             os.environ["CLSDF_BUILTINS"] = builtins
         # programs build here
-        return _PeerNormals(scene_a(common), device=device, settings=_settings(common, packet, level))
+        return _PeerNormals(
+            scene_a(common), device=device, settings=_settings(common, packet, level, refined)
+        )
     finally:
         if old is None:
             os.environ.pop("CLSDF_BUILTINS", None)
@@ -323,7 +333,7 @@ def run(
 ) -> dict:
     """Check and time every variant on every device (and Dr.Jit where the peers' folder is given)."""
     from hostsched.program import BuildError
-    from perf import peerscene
+    from perf import peerscene, round_order
 
     common, compare, tool_numpy, source = peerscene.load(peers)
     o, dirs = common.camera_rays()
@@ -360,11 +370,11 @@ def run(
     runners: dict = {}
     for spec, tag in _device_tags(devices or [None]):
         for name in variants:
-            packet, builtins, level = VARIANTS[name]
+            packet, builtins, level, refined = VARIANTS[name]
             key = tag + name
             t0 = time.perf_counter()
             try:
-                r = make_renderer(common, packet, builtins, level, spec)
+                r = make_renderer(common, packet, builtins, level, spec, refined)
                 f = r.render(("depth", "normal", "steps"))
             except BuildError as e:
                 # A form this device cannot compile (x86 builtins wider than its registers): a row with the
@@ -387,6 +397,7 @@ def run(
                 "packet": packet,
                 "builtins": r.features.clsdf_builtins,
                 "accel_level": level,
+                "refined": refined,
                 "build_and_first_s": time.perf_counter() - t0,
                 "hits": int((img["depth"] > 0).sum()),
                 "evals": evals_of(img),
@@ -420,8 +431,7 @@ def run(
     # Not "normal": decoding it is host work (render.oct_decode), not tracing; the kernel writes it anyway.
     aovs = ("depth", "steps")
     for rnd in range(warmup + rounds):
-        k = rnd % len(names)
-        for name in names[k:] + names[:k]:  # rotate, so no variant always follows the same one
+        for name in round_order(names, rnd):  # no variant always follows the same one (Dr.Jit's pool spins)
             if name == "drjit":
                 s = drjit.frame()
                 ms, wall = 1e3 * s, 1e3 * s
@@ -519,6 +529,7 @@ def main(argv: list[str] | None = None) -> int:
         worker(a.peers)
         return 0
     from hostsched.device import DeviceError, shared_device
+    from perf import write_json  # not at the top: the worker runs in the peers' venv, without perf
     from perf.peerscene import PeersError, peers_dir
 
     rounds = a.rounds if a.rounds is not None else (5 if a.quick else 21)

@@ -85,3 +85,33 @@ def test_local_sizes_puts_one_row_per_shape_and_restores_the_profile():
     finally:
         override_local(dev.context, pw, None)
     assert list(local_for(dev.context, pw)) == own
+
+
+@pytest.mark.parametrize("script", ["trace_bench.py", "scene_b.py"])
+def test_the_peers_worker_loads_without_the_repository_on_the_path(script, tmp_path):
+    """The Dr.Jit and Mitsuba drivers run these files in the peers' venv, where neither clsdf nor perf is
+    importable: a module-level import of either made the worker exit at once and the peer rows vanish."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "perf" / script
+    # -I: no PYTHONPATH, no script-directory tricks beyond the file's own folder (perf/, not the repository).
+    p = subprocess.run(
+        [sys.executable, "-I", str(path), "--help"], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert p.returncode == 0, p.stderr
+    assert "usage" in p.stdout
+
+
+def test_round_order_gives_every_row_other_successors():
+    """perf.round_order: the same permutations in every run, and (unlike a rotation) a row's successor changes
+    from round to round, so the row after a peer's spinning process is not always the same one."""
+    from perf import round_order
+
+    names = ["pocl/p8", "pocl/p1", "intel/p8", "intel/p1", "drjit"]
+    orders = [round_order(names, k) for k in range(21)]
+    assert orders == [round_order(names, k) for k in range(21)]
+    assert all(sorted(o) == sorted(names) for o in orders)
+    after = {o[(o.index("drjit") + 1) % len(o)] for o in orders if o.index("drjit") < len(o) - 1}
+    assert len(after) >= 3, after
