@@ -12,10 +12,11 @@ Layout (kernels/include/field.h samples it; hostsched/atlas.py packs it):
   toward zero (|value| <= |distance|, same sign), so the error is below one step; distances beyond the band
   clamp to +-band, a smaller magnitude again.
 - The coarse level is the centre distance: a signed distance is 1-Lipschitz, so with r the distance from p to
-  the brick's centre c, d(c) - r <= d(p) <= d(c) + r. The sampler clamps the brick's trilinear value (0 for an
-  empty brick) to that interval: in an empty brick (no point within the band) that is the cone bound
-  sign(d(c)) (|d(c)| - r), never larger in magnitude than the truth; in a stored brick it only moves the
-  value toward the truth (far from the surface it lifts the band's clamp).
+  the brick's centre c, d(c) - r <= d(p) <= d(c) + r. The sampler clamps a stored brick's trilinear value to
+  that interval, which only moves the value toward the truth (far from the surface it lifts the band's
+  clamp). An empty brick holds no point within the band (the bake below), so its value is
+  sign(d(c)) max(band - step, |d(c)| - r), never larger in magnitude than the truth: the cone bound alone fell
+  to 0 at its corners, and a ray passing one stopped there wherever the hit band was wider than that.
 
 The bake (:func:`bake_bricks`) scales with the surface: a coarse pass computes exact distances and robust
 signs at the brick centres only; bricks whose centre lies within the band plus the brick's half diagonal
@@ -155,10 +156,11 @@ def sample(bf: BrickField, p: np.ndarray) -> np.ndarray:
                 w = (t[:, 0] if dx else 1 - t[:, 0]) * (t[:, 1] if dy else 1 - t[:, 1])
                 w = w * (t[:, 2] if dz else 1 - t[:, 2])
                 tri = tri + w * vals[safe, i[:, 2] + dz, i[:, 1] + dy, i[:, 0] + dx]
-    tri = np.where(idx >= 0, tri, 0.0)
     c = lo + bf.cell * (BRICK_CELLS * b + BRICK_CELLS / 2)
     r = np.linalg.norm(q - c, axis=1)
-    return np.clip(tri, dc - r, dc + r)
+    # An empty brick holds no point within the band: the band (one code step less) or the cone bound.
+    empty = np.sign(dc) * np.maximum(float(np.float32(bf.step) * np.float32(CODE_ZERO - 1)), np.abs(dc) - r)
+    return np.where(idx >= 0, np.clip(tri, dc - r, dc + r), empty)
 
 
 def _chunked_points(

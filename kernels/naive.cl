@@ -206,14 +206,16 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             p = v3_add(start, v3_scale(l, s));
         }
         VI did = VI_(ID_NONE);
-        VF d = scene_dist_id(p, &did, SCENE_ARGS);
+        VI lb = VI_(0); /* lanes whose d is only a lower bound (field.h field_bound) */
+        VF d = scene_dist_id(p, &did, &lb, SCENE_ARGS);
 
         if (phase == PH_TRACE) {
             ++trace_i;
             g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);
             phase_n = select(phase_n, phase_n + 1, sampling);
             sampling &= phase_n <= N_NORMAL;
-            const VI newhit = march_step(&m, d, did, VI_(0), eps_hit, eps_fb, VF_(t_far), max_steps, refine);
+            const VI newhit =
+                march_step(&m, d, did, lb & m.marching, eps_hit, eps_fb, VF_(t_far), max_steps, refine);
             h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
             phase_n = select(phase_n, VI_(1), newhit);
             sampling |= newhit;

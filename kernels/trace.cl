@@ -72,6 +72,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         VF hs = select(VF_(0.0f), h, sampling);
         V3 p = v3(dir.x * m.t + nd.x * hs, dir.y * m.t + nd.y * hs, dir.z * m.t + nd.z * hs);
         VI did = VI_(ID_NONE);
+        VI lb = VI_(0); /* lanes whose d is only a lower bound (a brick field's clamp) */
         VF d = VF_(MAXFLOAT);
 #if WORLD_FIELD
         /* The packet steps on the world field only when every live lane can: once the scene is evaluated for
@@ -92,9 +93,9 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         const VI wl = VI_(0);
 #endif
 #if TILE_CULL
-        d = SCENE_DIST_ID_LISTED(p, &did);
+        d = SCENE_DIST_ID_LISTED(p, &did, &lb);
 #else
-        d = scene_dist_id(p, &did, SCENE_ARGS);
+        d = scene_dist_id(p, &did, &lb, SCENE_ARGS);
 #endif
 #if WORLD_FIELD
         }
@@ -108,7 +109,9 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         sampling &= phase <= N_NORMAL;
 
         /* The march; final hits start their normal samples on the next iteration. */
-        const VI newhit = march_step(&m, d, did, wl, eps_hit, eps_fb, VF_(t_far), max_steps, refine);
+        /* A lower bound steps as a world-field step does: never a hit (field.h field_bound). */
+        const VI newhit = march_step(&m, d, did, wl | (lb & m.marching), eps_hit, eps_fb, VF_(t_far), max_steps,
+                                     refine);
         h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
         phase = select(phase, VI_(1), newhit);
         sampling |= newhit;

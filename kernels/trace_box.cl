@@ -55,15 +55,19 @@ typedef struct {
 
 /* One object's distance: the generated switch (analytic) or its instance's field (mesh). Call it from one
  * place per kernel: each call site inlines every analytic object. */
-inline VF box_obj_dist(V3 p, int oid, __global const int *obj_inst, SCENE_PARAMS) {
+inline VF box_obj_dist(V3 p, int oid, VI *lb, __global const int *obj_inst, SCENE_PARAMS) {
     p = SCENE_AT(p); /* camera space -> scene space (scene_eval.h) */
     VF d = VF_(MAXFLOAT);
+    *lb = VI_(0);
 #if HAS_ANALYTIC
     d = scene_analytic_obj(p, oid, obj_xf);
 #endif
 #if HAS_MESH
     const int ii = obj_inst[oid];
-    if (ii >= 0) d = instance_dist(p, inst + ii, atlas, fdesc);
+    if (ii >= 0) {
+        d = instance_dist(p, inst + ii, atlas, fdesc);
+        *lb = field_bound(fdesc, inst[ii].field, d, inst[ii].scale); /* *lb: field.h field_bound */
+    }
 #endif
     return d;
 }
@@ -156,14 +160,17 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
             wv = WORLD_SAMPLE(p);
             on_world = VALL(!m.marching | (wv >= w_switch)) && !VANY(m.refining);
         }
+        VI lb = VI_(0);
         const VI wl = m.marching & (VI_(on_world) != 0);
-        VF d = on_world ? wv : box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+        VF d = on_world ? wv : box_obj_dist(p, oid, &lb, obj_inst, SCENE_ARGS);
         last_d = select(last_d, d, live);
 #else
+        VI lb;
         const VI wl = VI_(0);
-        VF d = box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+        VF d = box_obj_dist(p, oid, &lb, obj_inst, SCENE_ARGS);
 #endif
-        march_step(&m, d, VI_(oid), wl, eps_hit, eps_fb, t1, max_steps, refine);
+        /* A lower bound steps as a world-field step does: never a hit (field.h field_bound). */
+        march_step(&m, d, VI_(oid), wl | (lb & m.marching), eps_hit, eps_fb, t1, max_steps, refine);
     }
 
     for (int l = 0; l < PW; ++l) {
@@ -229,7 +236,8 @@ __kernel void box_resolve(int width, int height, float4 right, float4 up, float4
         for (int k = 0; k < N_NORMAL; ++k) {
             const V3 nd = normal_dir(k);
             const V3 p = v3_add(v3_scale(dir, t), v3_scale(nd, h));
-            const VF d = box_obj_dist(p, oid, obj_inst, SCENE_ARGS);
+            VI lb_unused;
+            const VF d = box_obj_dist(p, oid, &lb_unused, obj_inst, SCENE_ARGS);
             g = v3_select(g, v3_add(g, v3_scale(nd, d)), mine);
         }
         pending &= !mine;

@@ -506,3 +506,51 @@ def test_band_bound_counts_the_bakes_bricks(baked):
     # 4-cell bricks store fewer cells but pay more border a cell: at 48 nodes they take more bytes
     assert row["bricks_4"]["stored"] * 4**3 < b8["stored"] * 8**3
     assert row["bricks_4"]["bytes"] > b8["bytes"]
+
+
+@pytest.mark.parametrize("level", ["culled", "deferred", "perbox", "naive"])
+def test_hit_band_wider_than_the_brick_band(device, level):
+    """Where the hit band (hit_epsilon x footprint x t) is wider than the brick band, a value at the band's
+    clamp is a lower bound, not a distance: the tracers step by it and never stop there (field.h field_bound).
+    They stopped there before, up to the band short of the surface: the room at 96x54 had 43 % of its mesh
+    hits within a cell of exact ray-mesh depth against dense 77 %. Here (teapot, 192 nodes, 64x36 at the
+    default hit epsilon, a hit band wider than the brick band), against exact ray-mesh intersection (trimesh):
+    bricks as close as dense, or closer (the silhouettes that dense's wide band grazes, bricks march past)."""
+    import math
+
+    from clsdf.render import Renderer
+    from clsdf.settings import Settings
+    from tests.test_mesh_render import _exact_depth
+    from tests.util import scene
+
+    mesh = trimesh.load(str(ASSETS / "teapot.ply"), process=False)
+    scale = 2.0 / float(mesh.extents.max())
+    position = list(-mesh.bounds.mean(0) * scale)
+    rotation = (0.0, 0.0, 0.0)
+    out, cell, band, truth = {}, None, None, None
+    for storage in ("dense", "bricks"):
+        obj = {
+            "mesh": str(ASSETS / "teapot.ply"),
+            "field": {"resolution": 192, "storage": storage},
+            "position": position,
+            "rotation": list(rotation),
+            "scale": scale,
+        }
+        sc = scene([obj], camera={"resolution": [64, 36], "position": [0.0, 0.6, 5.0], "fov": 40.0})
+        r = Renderer(sc, device=device, settings=Settings.build(overrides={"accel.level": level}))
+        out[storage] = r.render(("depth",)).aovs["depth"]
+        cell = r.fields[0].cell * scale
+        if storage == "bricks":
+            band = r.fields[0].band * scale
+            truth = _exact_depth(r.camera(), mesh, rotation, position, scale)
+    # the case this is about: the hit band at the teapot (t about 4) is wider than the brick band
+    hit_band = 0.5 * 2.0 * math.tan(math.radians(20.0)) / 36 * 4.0
+    assert hit_band > band, (hit_band, band)
+    hit = np.isfinite(truth)
+    stats = {}
+    for k, depth in out.items():
+        both = (depth >= 0) & hit
+        stats[k] = (float(np.mean(np.abs(depth - truth)[both] <= cell)), int(((depth >= 0) != hit).sum()))
+    assert hit.sum() > 100
+    assert stats["bricks"][0] >= stats["dense"][0] - 0.03, stats
+    assert stats["bricks"][1] <= stats["dense"][1] + 1, stats

@@ -10,11 +10,14 @@
  * and the bits of the float signed distance at the brick's centre), one per brick of 8 cells a side, x
  * fastest; ``pool`` the byte offset of the bricks, 9^3 byte codes each (the shared border included, so a
  * sample reads one brick), value = (code - 127) * qstep, quantized toward zero. The sampler clamps the
- * brick's trilinear value (0 where the brick is empty) to [dc - r, dc + r], dc the centre distance and r the
- * distance to the centre: a signed distance is 1-Lipschitz, so the truth lies in that interval. Where the
- * brick is empty (no point within the band) that is the coarse level, sign(dc) (|dc| - r), never larger in
- * magnitude than the truth; in a stored brick it only moves the value toward the truth. The stored band's
- * value is the dense field's minus less than one qstep in magnitude (the codes' rounding toward zero).
+ * brick's trilinear value to [dc - r, dc + r], dc the centre distance and r the distance to the centre: a
+ * signed distance is 1-Lipschitz, so the truth lies in that interval, and in a stored brick this only moves
+ * the value toward the truth. BRICK_EMPTY: an empty brick has no point within the band (the bake stores every
+ * brick that could hold one: clsdf/bricks.py), so there the value is sign(dc) max(band - qstep, |dc| - r),
+ * never larger in magnitude than the truth. The cone bound alone fell to 0 at an empty brick's corners, where
+ * the truth is at least the band, and a ray passing there stopped as a hit wherever the hit band was wider
+ * than that (the room at 96x54: 43 % of mesh hits within a cell, dense 77 %). The stored band's value is the
+ * dense field's minus less than one qstep in magnitude (the codes' rounding toward zero).
  *
  * FieldDesc (64 bytes; hostsched/atlas.py FIELD_DESC_DTYPE matches it, and a test checks the layout):
  *   origin.xyz  position of node (0, 0, 0) in the field's mesh coordinates   origin.w  cell (node spacing)
@@ -104,6 +107,7 @@ inline float brick_sample1(__global const FIELD_T *a, __global const FieldDesc *
     const float rx = (lx - 0.5f * BRICK_CELLS) * cell, ry = (ly - 0.5f * BRICK_CELLS) * cell;
     const float rz = (lz - 0.5f * BRICK_CELLS) * cell;
     const float r = sqrt(rx * rx + ry * ry + rz * rz);
+    if (e.x < 0) return copysign(fmax(fd->qstep * (float)(BRICK_ZERO - 1), fabs(dc) - r), dc); /* BRICK_EMPTY */
     return fmin(fmax(tri, dc - r), dc + r);
 }
 
@@ -240,7 +244,10 @@ inline VF brick_sample(__global const FIELD_T *a, __global const FieldDesc *fd, 
     const VF rx = (lx - 0.5f * BRICK_CELLS) * cell, ry = (ly - 0.5f * BRICK_CELLS) * cell;
     const VF rz = (lz - 0.5f * BRICK_CELLS) * cell;
     const VF r = vsqrt(rx * rx + ry * ry + rz * rz);
-    return vmin(vmax(tri, dc - r), dc + r);
+    /* An empty brick (BRICK_EMPTY above): the band, one code step less, or the cone bound where larger. */
+    const VF ad = vmax(VF_(fd->qstep * (float)(BRICK_ZERO - 1)), vabs(dc) - r);
+    const VF empty = select(-ad, ad, dc >= 0.0f);
+    return select(empty, vmin(vmax(tri, dc - r), dc + r), filled);
 }
 #endif
 
@@ -285,6 +292,18 @@ inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDe
 
 inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p) {
     return field_dist_below(atlas, desc, field, p, 1.0f, VF_(INFINITY));
+}
+
+/* The lanes whose value v (field_dist_below's, scaled by ``scale``) is only a lower bound of the distance, not
+ * the distance: in a brick field, a magnitude at the band's clamp or above (the band less one code step;
+ * beyond it the codes and the empty bricks store the band, and the cone bound lifts it). The primary tracers
+ * step by such a value but never take it as a hit (march.h, as a world-field step): where the hit band
+ * d < hit_epsilon x footprint x t is wider than the brick band, a ray at the clamp would stop there, up to
+ * the band short of a surface that may not be there at all (the room at 96x54 lost a third of its mesh hits
+ * within a cell to it). Dense fields: none. */
+inline VI field_bound(__global const FieldDesc *desc, int field, VF v, float scale) {
+    const float q = desc[field].qstep;
+    return q > 0.0f ? (vabs(v) >= VF_(q * (float)(BRICK_ZERO - 1) * scale)) : VI_(0); /* a lane mask */
 }
 
 #endif

@@ -51,17 +51,21 @@ inline VF mesh_union(V3 p, MESH_PARAMS) {
     return d;
 }
 
-/* ``bound``: the running minimum of the union this joins (the analytic objects'), for field_dist_below. */
-inline VF mesh_union_id(V3 p, VI *id, VF bound, MESH_PARAMS) {
+/* ``bound``: the running minimum of the union this joins (the analytic objects'), for field_dist_below.
+ * ``*lb``: the lanes whose minimum is only a lower bound of its instance's distance (field_bound). */
+inline VF mesh_union_id(V3 p, VI *id, VI *lb, VF bound, MESH_PARAMS) {
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
+    VI only = VI_(0);
     for (int i = 0; i < n_inst; ++i) {
         VF di = instance_dist_below(p, inst + i, atlas, fdesc, vmin(d, bound));
         VI closer = di < d;
         d = select(d, di, closer);
         best = select(best, VI_(inst[i].id), closer);
+        only = select(only, field_bound(fdesc, inst[i].field, di, inst[i].scale), closer);
     }
     *id = best;
+    *lb = only;
     return d;
 }
 #else
