@@ -206,7 +206,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             p = v3_add(start, v3_scale(l, s));
         }
         VI did = VI_(ID_NONE);
-        VI lb = VI_(0); /* lanes whose d is only a lower bound (field.h field_bound) */
+        VI lb = VI_(0); /* lanes whose d is only a lower bound (field.h field_dist_lb) */
         VF d = scene_dist_id(p, &did, &lb, SCENE_ARGS);
 
         if (phase == PH_TRACE) {

@@ -109,7 +109,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         sampling &= phase <= N_NORMAL;
 
         /* The march; final hits start their normal samples on the next iteration. */
-        /* A lower bound steps as a world-field step does: never a hit (field.h field_bound). */
+        /* A lower bound steps as a world-field step does: never a hit (field.h field_dist_lb). */
         const VI newhit = march_step(&m, d, did, wl | (lb & m.marching), eps_hit, eps_fb, VF_(t_far), max_steps,
                                      refine);
         h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);

@@ -64,10 +64,7 @@ inline VF box_obj_dist(V3 p, int oid, VI *lb, __global const int *obj_inst, SCEN
 #endif
 #if HAS_MESH
     const int ii = obj_inst[oid];
-    if (ii >= 0) {
-        d = instance_dist(p, inst + ii, atlas, fdesc);
-        *lb = field_bound(fdesc, inst[ii].field, d, inst[ii].scale); /* *lb: field.h field_bound */
-    }
+    if (ii >= 0) d = instance_dist_lb(p, inst + ii, atlas, fdesc, VF_(INFINITY), lb); /* field.h field_dist_lb */
 #endif
     return d;
 }
@@ -169,7 +166,7 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
         const VI wl = VI_(0);
         VF d = box_obj_dist(p, oid, &lb, obj_inst, SCENE_ARGS);
 #endif
-        /* A lower bound steps as a world-field step does: never a hit (field.h field_bound). */
+        /* A lower bound steps as a world-field step does: never a hit (field.h field_dist_lb). */
         march_step(&m, d, VI_(oid), wl | (lb & m.marching), eps_hit, eps_fb, t1, max_steps, refine);
     }
 

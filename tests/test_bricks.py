@@ -511,7 +511,7 @@ def test_band_bound_counts_the_bakes_bricks(baked):
 @pytest.mark.parametrize("level", ["culled", "deferred", "perbox", "naive"])
 def test_hit_band_wider_than_the_brick_band(device, level):
     """Where the hit band (hit_epsilon x footprint x t) is wider than the brick band, a value at the band's
-    clamp is a lower bound, not a distance: the tracers step by it and never stop there (field.h field_bound).
+    clamp is a lower bound, not a distance: the tracers step by it and never stop there (field.h field_dist_lb).
     They stopped there before, up to the band short of the surface: the room at 96x54 had 43 % of its mesh
     hits within a cell of exact ray-mesh depth against dense 77 %. Here (teapot, 192 nodes, 64x36 at the
     default hit epsilon, a hit band wider than the brick band), against exact ray-mesh intersection (trimesh):
@@ -554,3 +554,51 @@ def test_hit_band_wider_than_the_brick_band(device, level):
     assert hit.sum() > 100
     assert stats["bricks"][0] >= stats["dense"][0] - 0.03, stats
     assert stats["bricks"][1] <= stats["dense"][1] + 1, stats
+
+
+def test_hit_band_wider_than_the_box_margin(device):
+    """A field's value outside its box (e + margin, or the clamped point's sample less slack and e) is a lower
+    bound too (field.h field_dist_lb): where the hit band is wider than the bake's margin (3 cells), rays
+    stopped on it and every small far object grew by its box. scenes/field.toml (a thousand knots at 32 nodes)
+    at 160x90 had 61.5 % of its mesh hits within a cell of exact and 66 pixels hit where the float64
+    reference missed or the reverse; now 66.9 % and 28. Here 24 teapots at 32 nodes, three pixels each,
+    against exact ray-mesh intersection (measured: within a cell 82 % of the pixels both hit, median error 0.12
+    cell, 121 pixels hit beside 77 true ones; on the box's margin before: 74 %, 0.34 cell, 149). The hit band
+    itself widens every silhouette by half a pixel, so the pixels hit beside the truth stay many."""
+    from clsdf.render import Renderer
+    from clsdf.transform import rotation_matrix
+    from tests.test_mesh_render import _exact_depth
+    from tests.util import scene
+
+    mesh = trimesh.load(str(ASSETS / "teapot.ply"), process=False)
+    scale = 1.5 / float(mesh.extents.max())
+    rotation = (-90.0, 25.0, 0.0)
+    centre = -(rotation_matrix(rotation) @ mesh.bounds.mean(0)) * scale
+    spots = [(4.0 * (i - 2.5), 3.0 * (j - 1.5), 0.0) for i in range(6) for j in range(4)]
+    objs = [
+        {
+            "mesh": str(ASSETS / "teapot.ply"),
+            "field": {"resolution": 32},
+            "position": list(centre + np.array(s)),
+            "rotation": list(rotation),
+            "scale": scale,
+        }
+        for s in spots
+    ]
+    sc = scene(objs, camera={"resolution": [64, 36], "position": [0.0, 0.0, 22.0], "fov": 40.0})
+    r = Renderer(sc, device=device)
+    depth = r.render(("depth",)).aovs["depth"]
+    cam = r.camera()
+    truth = np.fmin.reduce(
+        [_exact_depth(cam, mesh, rotation, list(centre + np.array(s)), scale) for s in spots]
+    )
+    cell = r.fields[0].cell * scale
+    hit = np.isfinite(truth)
+    assert hit.sum() > 60
+    # the case this is about: half a pixel at the knots is wider than the field's box margin
+    assert 0.5 * 2.0 * np.tan(np.radians(20.0)) / 36 * 22.0 > 3 * cell
+    false_hits = int(((depth >= 0) & ~hit).sum())
+    both = (depth >= 0) & hit
+    err = np.abs(depth - truth)[both] / cell
+    assert false_hits <= 1.75 * hit.sum(), (false_hits, int(hit.sum()))
+    assert np.mean(err <= 1.0) >= 0.78 and np.median(err) <= 0.25, (np.mean(err <= 1.0), np.median(err))

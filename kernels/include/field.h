@@ -251,14 +251,21 @@ inline VF brick_sample(__global const FIELD_T *a, __global const FieldDesc *fd, 
 }
 #endif
 
-/* field_dist_below: field_dist times ``scale`` (an instance's), or, in BOUND_SKIP builds, where every lane's
+/* field_dist_lb: field_dist_below, and in *lb the lanes whose value is only a lower bound of the distance,
+ * not the distance: outside the box (e + margin, or the clamped point's sample less slack and e), and in a
+ * brick field a value at the band's clamp. The primary tracers step by such a value but never take it as a
+ * hit (march.h, as a world-field step): where the hit band d < hit_epsilon x footprint x t is wider than the
+ * brick band (or the box's margin), a ray would stop at the clamp, up to the band short of a surface that
+ * may not be there at all (bricks, the room at 96x54: 43 % of mesh hits within a cell of exact, dense 77 %).
+ *
+ * field_dist_below: field_dist times ``scale`` (an instance's), or, in BOUND_SKIP builds, where every lane's
  * box distance already puts that at or above ``bound`` (outside the box, e > 0, the field is at least
  * e + margin), that lower bound without the sample. The comparison and the value returned are the same floats, so the value is never below
  * the bound: with a union's running minimum as the bound the union is unchanged bit for bit (a value at or
  * above the minimum never replaces it), and the 8 x PW corner loads of the objects that cannot win are
  * skipped. */
-inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p,
-                           float scale, VF bound) {
+inline VF field_dist_lb(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p,
+                        float scale, VF bound, VI *lb) {
     __global const FieldDesc *fd = desc + field;
     const float4 o = fd->origin, h = fd->hi;
     const int nx = fd->nx, ny = fd->ny, nz = fd->nz;
@@ -269,7 +276,10 @@ inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDe
     const VF lower = e + fd->margin; /* a lower bound of the field outside the box only (e > 0) */
 #if BOUND_SKIP
     const VF lower_s = lower * scale;
-    if (VALL((e > 0.0f) & (lower_s >= bound))) return lower_s;
+    if (VALL((e > 0.0f) & (lower_s >= bound))) {
+        *lb = e > 0.0f;
+        return lower_s;
+    }
 #endif
     V3 g = v3_scalef(v3_addf(q, -o.x, -o.y, -o.z), h.w);
     VF s;
@@ -287,23 +297,21 @@ inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDe
 #endif
     }
     VF outside = vmax(lower, s - fd->slack - e);
+    /* Brick field: a magnitude at the band's clamp or above (the band less one code step; beyond it the codes
+     * and the empty bricks store the band, and the cone bound lifts it). */
+    const VI clamp_b = fd->qstep > 0.0f ? (vabs(s) >= VF_(fd->qstep * (float)(BRICK_ZERO - 1))) : VI_(0);
+    *lb = (e > 0.0f) | clamp_b;
     return select(s, outside, e > 0.0f) * scale;
+}
+
+inline VF field_dist_below(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p,
+                           float scale, VF bound) {
+    VI unused;
+    return field_dist_lb(atlas, desc, field, p, scale, bound, &unused);
 }
 
 inline VF field_dist(__global const FIELD_T *atlas, __global const FieldDesc *desc, int field, V3 p) {
     return field_dist_below(atlas, desc, field, p, 1.0f, VF_(INFINITY));
-}
-
-/* The lanes whose value v (field_dist_below's, scaled by ``scale``) is only a lower bound of the distance, not
- * the distance: in a brick field, a magnitude at the band's clamp or above (the band less one code step;
- * beyond it the codes and the empty bricks store the band, and the cone bound lifts it). The primary tracers
- * step by such a value but never take it as a hit (march.h, as a world-field step): where the hit band
- * d < hit_epsilon x footprint x t is wider than the brick band, a ray at the clamp would stop there, up to
- * the band short of a surface that may not be there at all (the room at 96x54 lost a third of its mesh hits
- * within a cell to it). Dense fields: none. */
-inline VI field_bound(__global const FieldDesc *desc, int field, VF v, float scale) {
-    const float q = desc[field].qstep;
-    return q > 0.0f ? (vabs(v) >= VF_(q * (float)(BRICK_ZERO - 1) * scale)) : VI_(0); /* a lane mask */
 }
 
 #endif

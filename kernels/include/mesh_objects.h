@@ -45,6 +45,12 @@ inline VF instance_dist_below(V3 p, __global const Instance *in, __global const 
     return field_dist_below(atlas, fdesc, in->field, instance_local(p, in), in->scale, bound);
 }
 
+/* instance_dist_below, and *lb: the lanes where it is only a lower bound (field.h field_dist_lb). */
+inline VF instance_dist_lb(V3 p, __global const Instance *in, __global const FIELD_T *atlas,
+                           __global const FieldDesc *fdesc, VF bound, VI *lb) {
+    return field_dist_lb(atlas, fdesc, in->field, instance_local(p, in), in->scale, bound, lb);
+}
+
 inline VF mesh_union(V3 p, MESH_PARAMS) {
     VF d = VF_(MAXFLOAT);
     for (int i = 0; i < n_inst; ++i) d = vmin(d, instance_dist_below(p, inst + i, atlas, fdesc, d));
@@ -52,17 +58,18 @@ inline VF mesh_union(V3 p, MESH_PARAMS) {
 }
 
 /* ``bound``: the running minimum of the union this joins (the analytic objects'), for field_dist_below.
- * ``*lb``: the lanes whose minimum is only a lower bound of its instance's distance (field_bound). */
+ * ``*lb``: the lanes whose minimum is only a lower bound of its instance's distance (field.h field_dist_lb). */
 inline VF mesh_union_id(V3 p, VI *id, VI *lb, VF bound, MESH_PARAMS) {
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     VI only = VI_(0);
     for (int i = 0; i < n_inst; ++i) {
-        VF di = instance_dist_below(p, inst + i, atlas, fdesc, vmin(d, bound));
+        VI bi;
+        VF di = instance_dist_lb(p, inst + i, atlas, fdesc, vmin(d, bound), &bi);
         VI closer = di < d;
         d = select(d, di, closer);
         best = select(best, VI_(inst[i].id), closer);
-        only = select(only, field_bound(fdesc, inst[i].field, di, inst[i].scale), closer);
+        only = select(only, bi, closer);
     }
     *id = best;
     *lb = only;

@@ -31,7 +31,7 @@
 #define SCENE_AT(p) v3_addf((p), scene_eye.x, scene_eye.y, scene_eye.z)
 
 /* p in camera space. *lb: the lanes where the distance is only a lower bound (a brick field's clamp:
- * field.h field_bound), which the primary tracers step by but never take as a hit. */
+ * field.h field_dist_lb), which the primary tracers step by but never take as a hit. */
 inline VF scene_dist_id(V3 p, VI *id, VI *lb, SCENE_PARAMS) {
     p = SCENE_AT(p);
     VF d = VF_(MAXFLOAT);

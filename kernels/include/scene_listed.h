@@ -52,10 +52,7 @@ inline VF scene_dist_id_listed(V3 p, VI *id, VI *lb, __global const obj_id_t *li
         VI bi = VI_(0);
 #if HAS_MESH
         const int ii = obj_inst[oid];
-        if (ii >= 0) {
-            di = instance_dist_below(p, inst + ii, atlas, fdesc, d);
-            bi = field_bound(fdesc, inst[ii].field, di, inst[ii].scale);
-        }
+        if (ii >= 0) di = instance_dist_lb(p, inst + ii, atlas, fdesc, d, &bi);
 #endif
         VI closer = di < d;
         d = select(d, di, closer);

@@ -4,8 +4,11 @@ Per-box against fullscreen, stated (measured on the room at 160x90 and 64x36): e
 from its box entry, so a ray takes other steps and may land elsewhere in the same hit band. Hence:
 - IDs equal but at ties: rays that graze a silhouette or a contact within the hit band, and thin parts of mesh
   fields that one step sequence tunnels through (measured 0.15-0.17% of the room's pixels; bound 0.5%);
-- where the ID is the same, depth within hit_epsilon footprints x t on analytic objects (measured up to
-  0.495), and at 99% of all hits (mesh fields are bounds, not exact: one dragon pixel measured 3.9);
+- where the ID is the same, depth within hit_epsilon footprints x t over the cosine of the incidence angle on
+  analytic objects (both stop within the band's distance of the surface, which along a grazing ray is
+  longer: measured up to 0.471 after the cosine, 0.611 without it at a grazing floor pixel, where the
+  fullscreen hit is the nearer to the exact depth), and at 99% of all hits (mesh fields are bounds, not
+  exact: one dragon pixel measured 3.9);
 - where the depth is the same, the normal is the same (the winner's own distance equals the union's away from
   contacts: p99 0.02 degrees); elsewhere the normal moves with the hit point along the ray (p50 0 degrees).
 """
@@ -81,7 +84,9 @@ def test_room_matches_fullscreen(room_pair):
     ok = (a["id"] == b["id"]) & (a["depth"] >= 0)
     analytic = np.isin(a["id"], [i for i, o in enumerate(box[0].scene.objects) if o.shape is not None])
     band = np.abs(a["depth"] - b["depth"]) / (full[0]._cam.footprint * np.maximum(a["depth"], 1e-30))
-    assert band[ok & analytic].max() <= full[0].trace_params().hit_epsilon + 1e-3
+    dirs = full[0].camera().rays().reshape(a["depth"].shape + (3,))
+    cos = np.abs(np.sum(a["normal"] * dirs, -1)) / np.linalg.norm(dirs, axis=-1)
+    assert (band * cos)[ok & analytic].max() <= full[0].trace_params().hit_epsilon + 1e-3
 
 
 def test_hybrid_matches_fullscreen(device):

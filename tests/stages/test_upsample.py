@@ -85,10 +85,12 @@ def test_error_against_full_resolution_room(device):
     # At 96x54 a divisor-2 sample covers a lot of the room (measured with the room's light a point, hard
     # shadows since 2ed7cc9: bilateral mean 0.0408, p99 0.81; edges 0.070 against bilinear 0.076, Gaussian
     # 0.106, nearest 0.083; over the whole image bilinear's mean is 0.6 % lower, 0.0405, where with the soft
-    # shadows of before bilateral's, 0.044, was the lowest).
+    # shadows of before bilateral's, 0.044, was the lowest). Since rays no longer stop on the mesh fields'
+    # box margins (field.h field_dist_lb), bilateral 0.0397 against bilinear 0.0387 (2.6 %; 1.3 % before),
+    # edges 0.0671 against 0.0723.
     mean, p99, _ = errs["bilateral"]
     assert mean < 0.06 and p99 < 0.85, errs["bilateral"]
-    assert mean <= 1.02 * min(v[0] for v in errs.values()), errs
+    assert mean <= 1.04 * min(v[0] for v in errs.values()), errs
     assert errs["bilateral"][2] < errs["bilinear"][2], errs
     assert errs["bilateral"][2] < errs["gaussian"][2], errs
 
