@@ -532,8 +532,7 @@ class Renderer:
             normal_epsilon=float(s["trace.normal_epsilon"]),
             normal_min=max(far * 1e-9, 1e-12),
             refine=int(s["trace.refine"]),
-            pass_by=s["trace.pass_by"] == "on"
-            or (s["trace.pass_by"] == "auto" and not self.features.has_mesh),
+            pass_by={"on": "all", "auto": "analytic", "off": "off"}[s["trace.pass_by"]],
         )
 
     def _auto_far(self) -> float:

@@ -46,9 +46,9 @@ SPEC: dict[str, Knob] = {
     "trace.pass_by": Knob(
         ("auto", "on", "off"),
         "auto",
-        doc="refinement (trace.refine > 1) that finds a ray passing a silhouette by lets it march on; auto: on "
-        "without mesh fields (a thin part of a field, whose distance need not reach zero, would be passed by "
-        "too: tests/test_extremes.py::test_thin_mesh)",
+        doc="refinement (trace.refine > 1) that finds a ray passing a silhouette by lets it march on; auto: where "
+        "the nearest object is analytic, not a mesh field (a thin part of a field, whose distance need not "
+        "reach zero, would be passed by too: tests/test_extremes.py::test_thin_mesh); on: everywhere",
     ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
@@ -225,35 +225,38 @@ PRESETS: dict[str, dict[str, object]] = {
 
 # Each preset's measured error, with margin: the documented bound (tests/test_presets.py checks it on a scene
 # the presets were not chosen on). Measured by `python -m perf.tradeoff --only preset` (and `--size 160x90`)
-# on scenes/room.toml and clsdf.scenegen.family(10) at 320x180 and 160x90, PoCL 8-lane (AVX2) on the shared
-# 2-core CPU, 2026-12-18 at c25c6ba (trace.refine 4, trace.pass_by auto: off, both scenes having mesh fields):
-# the worst of those four, x1.5 (PSNR: minus 3 dB). The depth p99 (62 px at 320x180) is the grazing rays that
-# the hit test stops within its band of a silhouette; with trace.pass_by=on it is 0.38-0.45 px (perf/README.md,
-# Hit refinement). No silhouette bound: in the closed hall every ray hits, so the study cannot measure it.
+# on scenes/room.toml and clsdf.scenegen.family(10) at 320x180 and 160x90, Intel's CPU runtime, 8 lanes
+# (AVX2), on the shared 2-core CPU, 2026-12-18 (trace.refine 4, trace.pass_by auto: pass-by where the nearest
+# object is analytic, both scenes having mesh fields as well): the worst of those four, x1.5 (PSNR: minus 3
+# dB). The depth p99 (balanced: 6.9 px at 320x180, 19.0 at 160x90; 62 px before pass-by reached the analytic
+# objects of scenes with meshes) is the grazing rays that the hit test stops within its band of a mesh's
+# silhouette; with trace.pass_by=on it is 0.40 px at 320x180 (perf/README.md, Hit refinement). The runs:
+# perf/results/tradeoff_preset_passby*.json. No silhouette bound: in the closed hall every ray hits, so the
+# study cannot measure it.
 # Metric names as clsdf.metrics.METRICS (psnr a lower bound, the rest upper) against the exact G-buffer and
 # the reference preset's image (float fields at 2x); id_mismatch is the tie-aware count (perf.tradeoff.
 # id_wrong), since the study scenes' coplanar floor and hall make ~17 % of either ID right.
 PRESET_BOUNDS: dict[str, dict[str, float]] = {
     "fast": {
-        "depth_px_p99": 93.0,
-        "normal_deg_p99": 75.9,
-        "id_mismatch": 0.078,
-        "psnr": 15.8,
-        "flip": 0.256,
+        "depth_px_p99": 26.4,
+        "normal_deg_p99": 75.7,
+        "id_mismatch": 0.0293,
+        "psnr": 16.5,
+        "flip": 0.218,
     },
     "balanced": {
-        "depth_px_p99": 93.0,
-        "normal_deg_p99": 67.3,
-        "id_mismatch": 0.0774,
-        "psnr": 16.8,
-        "flip": 0.192,
+        "depth_px_p99": 28.5,
+        "normal_deg_p99": 67.2,
+        "id_mismatch": 0.0285,
+        "psnr": 18.3,
+        "flip": 0.140,
     },
     "reference": {
-        "depth_px_p99": 0.236,
-        "normal_deg_p99": 60.6,
-        "id_mismatch": 0.0075,
-        "psnr": 28.9,
-        "flip": 0.0229,
+        "depth_px_p99": 0.218,
+        "normal_deg_p99": 60.7,
+        "id_mismatch": 0.0075,  # x1.5 gives 0.0023, below the held-out scene's 0.0027: the earlier bound kept
+        "psnr": 29.2,
+        "flip": 0.020,
     },
 }
 

@@ -207,7 +207,8 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
         }
         VI did = VI_(ID_NONE);
         VI lb = VI_(0); /* lanes whose d is only a lower bound (field.h field_dist_lb) */
-        VF d = scene_dist_id(p, &did, &lb, SCENE_ARGS);
+        VI an = VI_(0); /* lanes whose nearest object is analytic (march.h: pass-by) */
+        VF d = scene_dist_id(p, &did, &lb, &an, SCENE_ARGS);
 
         if (phase == PH_TRACE) {
             ++trace_i;
@@ -215,7 +216,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             phase_n = select(phase_n, phase_n + 1, sampling);
             sampling &= phase_n <= N_NORMAL;
             const VI newhit =
-                march_step(&m, d, did, lb & m.marching, eps_hit, eps_fb, VF_(t_far), max_steps, refine);
+                march_step(&m, d, did, an, lb & m.marching, eps_hit, eps_fb, VF_(t_far), max_steps, refine);
             h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
             phase_n = select(phase_n, VI_(1), newhit);
             sampling |= newhit;

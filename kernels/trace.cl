@@ -72,7 +72,8 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         VF hs = select(VF_(0.0f), h, sampling);
         V3 p = v3(dir.x * m.t + nd.x * hs, dir.y * m.t + nd.y * hs, dir.z * m.t + nd.z * hs);
         VI did = VI_(ID_NONE);
-        VI lb = VI_(0); /* lanes whose d is only a lower bound (a brick field's clamp) */
+        VI lb = VI_(0); /* lanes whose d is only a lower bound (field.h field_dist_lb) */
+        VI an = VI_(0); /* lanes whose nearest object is analytic (march.h: pass-by) */
         VF d = VF_(MAXFLOAT);
 #if WORLD_FIELD
         /* The packet steps on the world field only when every live lane can: once the scene is evaluated for
@@ -93,9 +94,9 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         const VI wl = VI_(0);
 #endif
 #if TILE_CULL
-        d = SCENE_DIST_ID_LISTED(p, &did, &lb);
+        d = SCENE_DIST_ID_LISTED(p, &did, &lb, &an);
 #else
-        d = scene_dist_id(p, &did, &lb, SCENE_ARGS);
+        d = scene_dist_id(p, &did, &lb, &an, SCENE_ARGS);
 #endif
 #if WORLD_FIELD
         }
@@ -110,8 +111,8 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 
         /* The march; final hits start their normal samples on the next iteration. */
         /* A lower bound steps as a world-field step does: never a hit (field.h field_dist_lb). */
-        const VI newhit = march_step(&m, d, did, wl | (lb & m.marching), eps_hit, eps_fb, VF_(t_far), max_steps,
-                                     refine);
+        const VI newhit = march_step(&m, d, did, an, wl | (lb & m.marching), eps_hit, eps_fb, VF_(t_far),
+                                     max_steps, refine);
         h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
         phase = select(phase, VI_(1), newhit);
         sampling |= newhit;

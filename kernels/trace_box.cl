@@ -134,6 +134,12 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     t1 = vmin(vmin(t1, VF_(tp.z)), stored);
     const VI marching = active & (t0 <= t1);
     March m = march_begin(select(VF_(0.0f), t0, marching), marching, tp.w);
+    /* The box's one object: analytic, or a mesh field (march.h: pass-by). */
+#if HAS_MESH
+    const VI an = obj_inst[oid] < 0 ? (VI_(0) == VI_(0)) : VI_(0);
+#else
+    const VI an = VI_(0) == VI_(0);
+#endif
 #if WORLD_FIELD
     /* Speed heuristics (15dd42d: hybrid's boxes from 1.3x to 1.0x perbox's time on the family scenes): the
      * field is read only in a box whose bounding sphere exceeds twice the switch distance (smaller boxes can
@@ -167,7 +173,7 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
         VF d = box_obj_dist(p, oid, &lb, obj_inst, SCENE_ARGS);
 #endif
         /* A lower bound steps as a world-field step does: never a hit (field.h field_dist_lb). */
-        march_step(&m, d, VI_(oid), wl | (lb & m.marching), eps_hit, eps_fb, t1, max_steps, refine);
+        march_step(&m, d, VI_(oid), an, wl | (lb & m.marching), eps_hit, eps_fb, t1, max_steps, refine);
     }
 
     for (int l = 0; l < PW; ++l) {

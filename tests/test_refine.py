@@ -125,6 +125,47 @@ def test_closed_form_shapes(dev, cam):
     assert abs(b) < 2e-4 and abs(b) < 0.2 * abs(b0), (b, b0)
 
 
+def test_analytic_objects_pass_by_beside_a_mesh_field(dev):
+    """trace.pass_by auto: a ray passing an analytic silhouette by marches on in a scene that holds a mesh
+    field too (auto used to mean off with any mesh field: the room's floor and pillars kept its depth p99 at
+    62 px). Small spheres before a far wall, a teapot field beside them, against the float64 reference
+    (clsdf/reference.py, Embree for the mesh) over every pixel whose exact hit is analytic, whatever object
+    the render stopped at (a ray stopped beside a silhouette is the error pass-by removes): within the target;
+    with pass-by off, as before, far above it. Pixels within two of the mesh's exact silhouette are left out:
+    there auto keeps the hit band's stop, as it must for a thin part of a field."""
+    objs = [{"shape": {"plane": {"normal": [0.0, 0.0, 1.0], "offset": -4.0}}}]
+    objs += [
+        {"shape": {"sphere": {"radius": 0.22}}, "position": [0.9 * (i - 3), 0.8 * (j - 1.5), 0.0]}
+        for i in range(7)
+        for j in range(4)
+    ]
+    teapot = {
+        "mesh": str(REPO / "scenes" / "assets" / "teapot.ply"),
+        "field": {"resolution": 48},
+        "position": [3.6, -1.6, 0.0],
+        "rotation": [-90.0, 30.0, 0.0],
+        "scale": 0.012,
+    }
+    sc = scene([*objs, teapot], camera={"position": [0.0, 0.0, 7.0], "resolution": [96, 64], "fov": 50.0})
+    mesh_id = len(objs)
+    p99 = {}
+    for mode in ("auto", "off"):
+        r, f = _frame(sc, dev, 96, 64, **{"trace.pass_by": mode})
+        ref = reference_frame(r)
+        d = f.aovs["depth"].astype(np.float64)
+        near = ref.id == mesh_id
+        assert near.sum() > 20  # the teapot is in view
+        for _ in range(2):  # two pixels around it
+            near = (
+                near | np.roll(near, 1, 0) | np.roll(near, -1, 0) | np.roll(near, 1, 1) | np.roll(near, -1, 1)
+            )
+        both = (d >= 0) & (ref.depth >= 0) & ~near
+        p99[mode] = float(
+            np.percentile(np.abs(d - ref.depth)[both] / (r.camera().footprint * ref.depth[both]), 99)
+        )
+    assert p99["auto"] <= TARGET_PX and p99["off"] > 5 * TARGET_PX, p99
+
+
 def test_curved_and_csg(dev):
     """Torus and a CSG subtraction (a box with a cylinder bored through it) against the float64 bisected
     root of clsdf/reference.py."""

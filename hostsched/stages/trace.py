@@ -22,7 +22,8 @@ class TraceParams:
 
     hit_epsilon, fallback_epsilon and normal_epsilon are in pixel footprints; far and normal_min in scene units;
     refine: hit refinement (kernels/include/march.h), 0 off, 1 the march's secant, n > 1 with n - 1 samples;
-    pass_by: a refined ray found passing a surface by marches on.
+    pass_by: a refined ray found passing a surface by marches on: "off", "analytic" (where its nearest object
+        is analytic: trace.pass_by auto) or "all" (mesh fields too: on).
     """
 
     max_steps: int = 250
@@ -33,12 +34,14 @@ class TraceParams:
     normal_epsilon: float = 0.5
     normal_min: float = 1e-6
     refine: int = 0
-    pass_by: bool = False
+    pass_by: str = "off"
 
     @property
     def refine_arg(self) -> int:
-        """The kernels' ``refine`` argument: the sample count, bit 8 for pass-by (march.h MARCH_SAMPLES)."""
-        return int(self.refine) | (256 if self.pass_by else 0)
+        """The kernels' ``refine`` argument: the sample count, bit 8 for pass-by at analytic objects, bit 9 at
+        every object (march.h MARCH_SAMPLES)."""
+        bits = {"off": 0, "analytic": 256, "all": 256 | 512}[self.pass_by]
+        return int(self.refine) | bits
 
 
 def gbuffer_dtypes(features: FeatureSet) -> dict[str, np.dtype]:

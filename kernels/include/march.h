@@ -26,9 +26,10 @@
 #ifndef CLSDF_MARCH_H
 #define CLSDF_MARCH_H
 
-/* The kernels' refine argument: the sample count in the low 8 bits (trace.refine), and bit 8 set where a ray
- * found passing a surface by may march on (trace.pass_by: off in scenes with mesh fields by default, whose
- * thin parts have distances that need not reach zero and would be passed by too). */
+/* The kernels' refine argument: the sample count in the low 8 bits (trace.refine); bit 8 set where a ray found
+ * passing a surface by may march on when its nearest object at that sample is analytic, bit 9 whatever the
+ * object (trace.pass_by: auto sets bit 8 alone, on both). A thin part of a mesh field has distances that need
+ * not reach zero and would be passed by too, so by default only analytic objects are. */
 #define MARCH_SAMPLES(arg) ((arg) & 255)
 #define MASK_ALL (PW == 1 ? 1 : -1)
 
@@ -96,12 +97,13 @@ inline VF march_secant(VF pt, VF pd, VF t, VF d, float reach) {
 }
 
 /* One step of every lane. d, did: the distance and object ID at dir * m->t (read only on marching and refining
- * lanes); wl: marching lanes whose d is a world-field step; t_lim: where a ray leaves (far plane, box exit).
+ * lanes); an: the lanes whose nearest object there is analytic (for pass-by); wl: marching lanes whose d is a
+ * world-field step (or another lower bound); t_lim: where a ray leaves (far plane, box exit).
  * Returns the lanes whose t became final in this step (hits, refined): the caller samples their normals. */
-inline VI march_step(March *m, VF d, VI did, VI wl, float eps_hit, float eps_fb, VF t_lim, int max_steps,
+inline VI march_step(March *m, VF d, VI did, VI an, VI wl, float eps_hit, float eps_fb, VF t_lim, int max_steps,
                      int refine_arg) {
     const int refine = MARCH_SAMPLES(refine_arg);
-    const int pass_by = (refine_arg >> 8) != 0 ? MASK_ALL : 0;
+    const VI pass_by = ((refine_arg >> 9) & 1) ? VI_(MASK_ALL) : (((refine_arg >> 8) & 1) ? an : VI_(0));
     const VF ad = vabs(d);
 
     /* Refinement samples: keep going while each sample is nearer the surface than the last. A sample that
@@ -110,14 +112,15 @@ inline VI march_step(March *m, VF d, VI did, VI wl, float eps_hit, float eps_fb,
      * edge): the lane marches on, from the sample when the two spheres cover the segment between them
      * (nothing was crossed), else from the last safe step, with a hit test MARCH_FINE times tighter until
      * it leaves the band (so a sample at the float noise of a surface never resumes, and the band a resumed
-     * ray hits in is the band it resumes outside). Out of steps, it keeps the hit. Only with pass-by on
-     * (MARCH_SAMPLES): a thin part of a mesh field, whose distance need not reach zero, looks the same. */
+     * ray hits in is the band it resumes outside). Out of steps, it keeps the hit. Only with pass-by on for
+     * the lane's nearest object (MARCH_SAMPLES): a thin part of a mesh field, whose distance need not reach
+     * zero, looks the same. */
     const VI r = m->refining;
     VI resume = VI_(0), done_r = VI_(0);
     /* Most steps of most packets have no lane refining: skip the block, which is then a no-op, whole. */
     if (VANY(r)) {
         const VI worse = r & (ad >= vabs(m->pd));
-        resume = VI_(pass_by) & worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
+        resume = pass_by & worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
                          (m->nsteps + 2 <= max_steps);
         const VI converged = ad < eps_hit * MARCH_FINE * m->t;
         done_r = r & !resume & (worse | converged | (m->nref <= 1) | (m->nsteps + 1 >= max_steps));

@@ -31,12 +31,14 @@
 #define SCENE_AT(p) v3_addf((p), scene_eye.x, scene_eye.y, scene_eye.z)
 
 /* p in camera space. *lb: the lanes where the distance is only a lower bound (a brick field's clamp:
- * field.h field_dist_lb), which the primary tracers step by but never take as a hit. */
-inline VF scene_dist_id(V3 p, VI *id, VI *lb, SCENE_PARAMS) {
+ * field.h field_dist_lb), which the primary tracers step by but never take as a hit; *an: the lanes whose
+ * nearest object is analytic (march.h: pass-by). */
+inline VF scene_dist_id(V3 p, VI *id, VI *lb, VI *an, SCENE_PARAMS) {
     p = SCENE_AT(p);
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     VI only = VI_(0);
+    *an = VI_(0) == VI_(0);
 #if HAS_ANALYTIC
     d = scene_analytic_id(p, &best, obj_xf);
 #endif
@@ -47,6 +49,7 @@ inline VF scene_dist_id(V3 p, VI *id, VI *lb, SCENE_PARAMS) {
     d = select(d, dm, closer);
     best = select(best, mid, closer);
     only = closer & mlb;
+    *an = !closer;
 #endif
     *id = best;
     *lb = only;
@@ -78,7 +81,7 @@ inline VF scene_dist_subset(V3 p, const ushort *list, int n, int all, __global c
 /* Distance only: the ID selects are dead code and the compiler drops them. Call either function from one
  * place per kernel: each call site inlines the whole scene. */
 inline VF scene_dist(V3 p, SCENE_PARAMS) {
-    VI unused, unused_lb;
-    return scene_dist_id(p, &unused, &unused_lb, SCENE_ARGS);
+    VI unused, unused_lb, unused_an;
+    return scene_dist_id(p, &unused, &unused_lb, &unused_an, SCENE_ARGS);
 }
 #endif
