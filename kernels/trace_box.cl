@@ -136,9 +136,9 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     March m = march_begin(select(VF_(0.0f), t0, marching), marching, tp.w);
     /* The box's one object: analytic, or a mesh field (march.h: pass-by). */
 #if HAS_MESH
-    const VI an = obj_inst[oid] < 0 ? (VI_(0) == VI_(0)) : VI_(0);
+    const VI an = VI_(obj_inst[oid] < 0 ? MASK_ALL : 0);
 #else
-    const VI an = VI_(0) == VI_(0);
+    const VI an = VI_(MASK_ALL);
 #endif
 #if WORLD_FIELD
     /* Speed heuristics (15dd42d: hybrid's boxes from 1.3x to 1.0x perbox's time on the family scenes): the

@@ -109,7 +109,7 @@ def test_tests_and_benchmarks_read_only_the_repository():
 
 def test_outside_paths():
     assert outside_paths("/nowhere/meshes/dragon.ply is absent") == ["/nowhere/meshes/dragon.ply"]
-    assert outside_paths("../" + "shared/meshes absent") == ["../shared/meshes"]
+    assert outside_paths("../" + "shared/meshes absent") == ["../" + "shared/meshes"]
     assert outside_paths(f"{REPO}/scenes/assets/dragon.ply is absent") == []
     assert outside_paths("scenes/assets/x.ply is absent") == []  # relative to the root: inside
     assert outside_paths("CLSDF_BUILTINS=1 needs AVX-512 / avx512f") == []

@@ -72,6 +72,9 @@ typedef struct {
 #define BRICK_N 9 /* nodes per brick side */
 #define BRICK_BYTES 729
 #define BRICK_ZERO 127
+/* The band less one code step: no empty brick holds a point nearer, and a value at it or above is the band's
+ * clamp (or the cone bound beyond it), a lower bound (field_dist_lb). */
+#define BRICK_FLOOR(fd) ((fd)->qstep * (float)(BRICK_ZERO - 1))
 
 /* Brick sample of one lane at grid coordinates g (clamped to the box). */
 inline float brick_sample1(__global const FIELD_T *a, __global const FieldDesc *fd, float gx, float gy,
@@ -107,7 +110,7 @@ inline float brick_sample1(__global const FIELD_T *a, __global const FieldDesc *
     const float rx = (lx - 0.5f * BRICK_CELLS) * cell, ry = (ly - 0.5f * BRICK_CELLS) * cell;
     const float rz = (lz - 0.5f * BRICK_CELLS) * cell;
     const float r = sqrt(rx * rx + ry * ry + rz * rz);
-    if (e.x < 0) return copysign(fmax(fd->qstep * (float)(BRICK_ZERO - 1), fabs(dc) - r), dc); /* BRICK_EMPTY */
+    if (e.x < 0) return copysign(fmax(BRICK_FLOOR(fd), fabs(dc) - r), dc); /* BRICK_EMPTY */
     return fmin(fmax(tri, dc - r), dc + r);
 }
 
@@ -245,7 +248,7 @@ inline VF brick_sample(__global const FIELD_T *a, __global const FieldDesc *fd, 
     const VF rz = (lz - 0.5f * BRICK_CELLS) * cell;
     const VF r = vsqrt(rx * rx + ry * ry + rz * rz);
     /* An empty brick (BRICK_EMPTY above): the band, one code step less, or the cone bound where larger. */
-    const VF ad = vmax(VF_(fd->qstep * (float)(BRICK_ZERO - 1)), vabs(dc) - r);
+    const VF ad = vmax(VF_(BRICK_FLOOR(fd)), vabs(dc) - r);
     const VF empty = select(-ad, ad, dc >= 0.0f);
     return select(empty, vmin(vmax(tri, dc - r), dc + r), filled);
 }
@@ -297,9 +300,8 @@ inline VF field_dist_lb(__global const FIELD_T *atlas, __global const FieldDesc 
 #endif
     }
     VF outside = vmax(lower, s - fd->slack - e);
-    /* Brick field: a magnitude at the band's clamp or above (the band less one code step; beyond it the codes
-     * and the empty bricks store the band, and the cone bound lifts it). */
-    const VI clamp_b = fd->qstep > 0.0f ? (vabs(s) >= VF_(fd->qstep * (float)(BRICK_ZERO - 1))) : VI_(0);
+    /* Brick field: a magnitude at the band's clamp or above (BRICK_FLOOR). */
+    const VI clamp_b = fd->qstep > 0.0f ? (vabs(s) >= VF_(BRICK_FLOOR(fd))) : VI_(0);
     *lb = (e > 0.0f) | clamp_b;
     return select(s, outside, e > 0.0f) * scale;
 }

@@ -31,7 +31,6 @@
  * object (trace.pass_by: auto sets bit 8 alone, on both). A thin part of a mesh field has distances that need
  * not reach zero and would be passed by too, so by default only analytic objects are. */
 #define MARCH_SAMPLES(arg) ((arg) & 255)
-#define MASK_ALL (PW == 1 ? 1 : -1)
 
 /* The farthest refinement step, in units of the remaining distance |d|. */
 #define MARCH_REACH 64.0f
@@ -103,7 +102,6 @@ inline VF march_secant(VF pt, VF pd, VF t, VF d, float reach) {
 inline VI march_step(March *m, VF d, VI did, VI an, VI wl, float eps_hit, float eps_fb, VF t_lim, int max_steps,
                      int refine_arg) {
     const int refine = MARCH_SAMPLES(refine_arg);
-    const VI pass_by = ((refine_arg >> 9) & 1) ? VI_(MASK_ALL) : (((refine_arg >> 8) & 1) ? an : VI_(0));
     const VF ad = vabs(d);
 
     /* Refinement samples: keep going while each sample is nearer the surface than the last. A sample that
@@ -120,6 +118,7 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, float eps_hit, float 
     /* Most steps of most packets have no lane refining: skip the block, which is then a no-op, whole. */
     if (VANY(r)) {
         const VI worse = r & (ad >= vabs(m->pd));
+        const VI pass_by = ((refine_arg >> 9) & 1) ? VI_(MASK_ALL) : (((refine_arg >> 8) & 1) ? an : VI_(0));
         resume = pass_by & worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
                          (m->nsteps + 2 <= max_steps);
         const VI converged = ad < eps_hit * MARCH_FINE * m->t;

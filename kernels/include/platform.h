@@ -115,6 +115,8 @@ inline int vall_(VI m) {
 
 #define VF_(x) ((VF)(x))
 #define VI_(x) ((VI)(x))
+/* Every lane true, as comparisons give it: -1 in a vector lane, 1 for a scalar (PW 1). */
+#define MASK_ALL (PW == 1 ? 1 : -1)
 
 inline VF vmin(VF a, VF b) { return select(b, a, a < b); }
 inline VF vmax(VF a, VF b) { return select(b, a, a > b); }

@@ -38,7 +38,7 @@ inline VF scene_dist_id(V3 p, VI *id, VI *lb, VI *an, SCENE_PARAMS) {
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     VI only = VI_(0);
-    *an = VI_(0) == VI_(0);
+    *an = VI_(MASK_ALL);
 #if HAS_ANALYTIC
     d = scene_analytic_id(p, &best, obj_xf);
 #endif

@@ -55,7 +55,7 @@ inline VF scene_dist_id_listed(V3 p, VI *id, VI *lb, VI *an, __global const obj_
         const int ii = obj_inst[oid];
         if (ii >= 0) {
             di = instance_dist_lb(p, inst + ii, atlas, fdesc, d, &bi);
-            mi = VI_(0) == VI_(0);
+            mi = VI_(MASK_ALL);
         }
 #endif
         VI closer = di < d;

@@ -16,14 +16,19 @@ from tests.stages import effects_ref as ref
 from tests.util import MARCH_ONLY, scene
 
 
-@pytest.mark.parametrize("method", METHODS)
-@pytest.mark.parametrize("div", [2, 4])
-def test_twin(device, method, div):
+def _ball_on_plane(eye: list[float], resolution: list[int]):
+    """A sphere of radius 0.6 resting on the plane y = 0, seen from ``eye`` toward (0, 0.4, 0)."""
     objs = [
         {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}},
         {"shape": {"sphere": {"radius": 0.6}}, "position": [0.0, 0.6, 0.0]},
     ]
-    sc = scene(objs, camera={"position": [0.0, 2.0, 3.0], "target": [0.0, 0.4, 0.0], "resolution": [27, 19]})
+    return scene(objs, camera={"position": eye, "target": [0.0, 0.4, 0.0], "resolution": resolution})
+
+
+@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("div", [2, 4])
+def test_twin(device, method, div):
+    sc = _ball_on_plane([0.0, 2.0, 3.0], [27, 19])
     r = Renderer(sc, device=device)
     f = r.render(("depth", "normal"))
     cam = r.camera()
@@ -150,11 +155,7 @@ def test_packet_bilateral_equals_scalar(device):
 def test_two_sets_in_one_launch_equal_two_launches(device, method):
     """``second``: a second factor set (the AO plane after the shadow planes, when their divisors agree) in
     the same launch is every byte of its own launch, in both kernel forms; and the first set too."""
-    objs = [
-        {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}},
-        {"shape": {"sphere": {"radius": 0.6}}, "position": [0.0, 0.6, 0.0]},
-    ]
-    sc = scene(objs, camera={"position": [0.3, 1.7, 3.0], "target": [0.0, 0.4, 0.0], "resolution": [37, 23]})
+    sc = _ball_on_plane([0.3, 1.7, 3.0], [37, 23])
     r = Renderer(sc, device=device)
     f = r.render(("depth", "normal"))
     cam = r.camera()
