@@ -30,13 +30,14 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import pyopencl as cl
 
 from clsdf.errors import UserError
 from clsdf.mesh import check_mesh
-from clsdf.thin import thicken
+from clsdf.thin import WHOLE_SHELL, lost_nodes, thicken
 
 BAKE_VERSION = 1  # bump when baked values change, so cached fields go stale
 LEAF = 4  # target triangles per tree leaf (4 measured faster than 8 or 16 on the dragon at PW 16)
@@ -105,6 +106,21 @@ class Field:
     def nbytes(self) -> int:
         """Bytes the field occupies on the device in its precision."""
         return self.values.size * (2 if self.precision == "half" else 4)
+
+    @cached_property
+    def whole(self) -> bool:
+        """Whether every part of the mesh shows as a zero crossing of the field: the bake lost no part
+        (:func:`clsdf.thin.lost_nodes`, in ``info``; counted here for a cache entry of before it) or put a
+        shell of at least :data:`clsdf.thin.WHOLE_SHELL` cells around the lost ones (``field.thin``). Such a
+        field takes hits in trace.mesh_epsilon's narrower band (kernels/include/march.h)."""
+        return float(self.settings.get("thin", 0.0)) >= WHOLE_SHELL or self.lost_nodes == 0
+
+    @cached_property
+    def lost_nodes(self) -> int:
+        """:func:`clsdf.thin.lost_nodes` of the stored values, or before the shell of a field baked with one (the
+        bake's record; counted here for a cache entry of before it)."""
+        lost = self.info.get("lost_nodes")
+        return lost_nodes(self.values, self.cell) if lost is None else int(lost)
 
 
 def mesh_hash(vertices: np.ndarray, faces: np.ndarray) -> str:
@@ -555,6 +571,7 @@ def bake(
     refined = _refine(runner, node_points, w)
     values = np.where(w > 0.5, -d, d).astype(np.float32).reshape(dims[2], dims[1], dims[0])
     # before the half rounding, which only moves a value toward zero (a lowered value stays a lower bound)
+    lost = lost_nodes(values, cell_) if thin else None  # with a shell: before it
     values, thin_info = thicken(values, cell_, thin)
     if precision == "half":
         ext = float((hi - lo).max())
@@ -570,6 +587,8 @@ def bake(
                 f"(cell {cell_:.3g} mesh units; half resolves 6e-08); expected precision 'float' for a mesh "
                 "this small, or the mesh in larger units"
             )
+    if lost is None:  # on the values as stored, as Field.lost_nodes counts a cache entry of before it
+        lost = lost_nodes(values, cell_)
     settings = {
         "resolution": resolution,
         "cell": None if cell is None else float(cell),
@@ -586,5 +605,6 @@ def bake(
         "margin": float(min((lo - origin).min(), (origin + cell_ * (np.array(dims) - 1) - hi).min())),
         "device": dev.profile.name,
         "thin_nodes": thin_info["thin_nodes"],
+        "lost_nodes": lost,  # clsdf.thin.lost_nodes (before any shell): what decides Field.whole
     }
     return Field(values, origin, cell_, precision, mesh_hash(vertices, faces), settings, info)

@@ -246,6 +246,23 @@ def _brick_lines(f) -> list[str]:
     ]
 
 
+def _parts_line(f) -> str:
+    """Whether the field holds every part of its mesh, and so which hit band the tracer uses at it."""
+    from clsdf.thin import WHOLE_SHELL
+
+    if f.whole:
+        how = (
+            "a shell around lost parts (field.thin)"
+            if f.settings.get("thin", 0) >= WHOLE_SHELL
+            else "no part lost"
+        )
+        return f"parts      whole ({how}): hits in trace.mesh_epsilon's band"
+    return (
+        f"parts      {f.lost_nodes} node{'s' if f.lost_nodes != 1 else ''} beside parts thinner than the grid resolves: hits in trace.hit_epsilon's "
+        f"wider band, which shows them (field.thin >= {WHOLE_SHELL:.2f} gives them a shell)"
+    )
+
+
 def _describe(name: str, f) -> list[str]:
     nx, ny, nz = f.dims
     lo, hi = f.bounds
@@ -261,6 +278,7 @@ def _describe(name: str, f) -> list[str]:
             f"error      <= {e['interpolation']:.3g} interpolation (sqrt(3)/2 cell) + {e['quantization']:.3g} "
             f"quantization + {e['bake']:.3g} bake rounding",
         ]
+    lines.append(_parts_line(f))
     lines += [
         f"cell       {f.cell:.6g}",
         f"bounds     [{lo[0]:.6g}, {lo[1]:.6g}, {lo[2]:.6g}] .. [{hi[0]:.6g}, {hi[1]:.6g}, {hi[2]:.6g}]",

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -111,10 +112,75 @@ class BrickField:
     def margin(self) -> float:
         return float(self.info.get("margin", 0.0))
 
+    @cached_property
+    def whole(self) -> bool:
+        """As :attr:`clsdf.bake.Field.whole`: no part of the mesh was lost between the nodes (:func:`lost_nodes`,
+        recorded by the bake; counted here for a cache entry of before it)."""
+        return self.lost_nodes == 0
+
+    @cached_property
+    def lost_nodes(self) -> int:
+        """:func:`lost_nodes` (the bake's record, or counted for an older entry)."""
+        lost = self.info.get("lost_nodes")
+        return lost_nodes(self) if lost is None else int(lost)
+
 
 def brick_dims(dims: tuple[int, int, int]) -> tuple[int, int, int]:
     """Bricks per axis covering ``dims`` nodes (``dims - 1`` cells)."""
     return tuple(max(1, -(-(int(n) - 1) // BRICK_CELLS)) for n in dims)
+
+
+def _layer(bf: BrickField, k: int) -> np.ndarray:
+    """The nodes of brick layer ``k`` (z nodes 8k to 8k + 8), (9, ny, nx) float32: stored bricks decoded, an
+    empty one as the band with its centre's sign (it holds no point nearer: what clsdf.thin reads of it)."""
+    nx, ny, _ = bf.dims
+    idx = bf.index[k]
+    by, bx = idx.shape
+    if bf.n_bricks:
+        v = decode(bf.codes[np.maximum(idx, 0)], bf.band)  # (by, bx, 9, 9, 9): z, y, x within a brick
+    else:
+        v = np.zeros((by, bx, BRICK_NODES, BRICK_NODES, BRICK_NODES), np.float32)
+    empty = np.sign(bf.centre[k]).astype(np.float32) * np.float32(bf.band)
+    v = np.where((idx >= 0)[:, :, None, None, None], v, empty[:, :, None, None, None])
+    out = np.empty((BRICK_NODES, by * BRICK_CELLS + 1, bx * BRICK_CELLS + 1), np.float32)
+    body = v[:, :, :, :BRICK_CELLS, :BRICK_CELLS].transpose(2, 0, 3, 1, 4)
+    out[:, :-1, :-1] = body.reshape(BRICK_NODES, by * BRICK_CELLS, bx * BRICK_CELLS)
+    out[:, -1, :-1] = v[-1, :, :, BRICK_CELLS, :BRICK_CELLS].transpose(1, 0, 2).reshape(BRICK_NODES, -1)
+    out[:, :-1, -1] = v[:, -1, :, :BRICK_CELLS, BRICK_CELLS].transpose(1, 0, 2).reshape(BRICK_NODES, -1)
+    out[:, -1, -1] = v[-1, -1, :, BRICK_CELLS, BRICK_CELLS]
+    return out[:, :ny, :nx]
+
+
+def lost_nodes(bf: BrickField) -> int:
+    """:func:`clsdf.thin.lost_nodes` of a brick field, one brick layer at a time with the two node layers
+    around it that the count looks at (no dense grid: a layer is 9 x ny x nx floats).
+
+    Codes shrink toward zero by up to a step (``band / 127``), so a node reads no deeper than it is and a code
+    of zero (within a step of the surface, either side) counts as outside: the count errs toward lost, never
+    toward whole (the man at 64 nodes: 19 here, 3 on its dense twin)."""
+    from clsdf.thin import REACH, lost_core
+
+    nz = bf.dims[2]
+    bz = bf.index.shape[0]
+    layers = {}
+    n = 0
+    for k in range(bz):
+        for j in (k - 1, k, k + 1):
+            if 0 <= j < bz and j not in layers:
+                layers[j] = _layer(bf, j)
+        layers.pop(k - 2, None)
+        z0 = BRICK_CELLS * k
+        lo, hi = max(0, z0 - REACH), min(nz, z0 + BRICK_CELLS + 1 + REACH)
+        rows = []
+        for z in range(lo, hi):
+            j = min(z // BRICK_CELLS, bz - 1)  # node z is node z - 8 j of layer j (the top one: the last's 8)
+            rows.append(layers[j][z - BRICK_CELLS * j])
+        slab = np.stack(rows)
+        slab[slab == 0] = np.float32(bf.step)  # a zero code: outside, as far as the count is concerned
+        core = lost_core(slab, float(bf.cell))[0]
+        own_hi = min(nz, z0 + BRICK_CELLS + (1 if k == bz - 1 else 0))
+        n += int(core[z0 - lo : own_hi - lo].sum())
+    return n
 
 
 def quantize(d: np.ndarray, band: float) -> np.ndarray:
@@ -358,7 +424,7 @@ def bake_bricks(
         "margin": float(min((lo - origin).min(), (origin + cell_ * (np.array(dims) - 1) - hi).min())),
         "device": dev.profile.name,
     }
-    return BrickField(
+    bf = BrickField(
         index.reshape(bz, by, bx),
         dcs.reshape(bz, by, bx),
         codes,
@@ -371,3 +437,5 @@ def bake_bricks(
         settings,
         info,
     )
+    info["lost_nodes"] = lost_nodes(bf)
+    return bf

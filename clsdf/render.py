@@ -324,7 +324,7 @@ class Renderer:
             self.fields[i] = f
             idx = atlas.add(f.grid(), key=key)
             rot = transform.rotation_matrix(o.rotation)
-            records.append(instance_record(rot, o.position, o.scale, idx, i, self.anchor))
+            records.append(instance_record(rot, o.position, o.scale, idx, i, self.anchor, bool(f.whole)))
         abuf, dbuf = atlas.upload(self.device.context)
         inst = instance_table(records)
         ibuf = cl.Buffer(
@@ -349,6 +349,7 @@ class Renderer:
                     int(r["field"]),
                     int(r["id"]),
                     self.anchor,
+                    bool(r["whole"]),
                 )
             )
         inst = instance_table(recs)
@@ -533,6 +534,7 @@ class Renderer:
             normal_min=max(far * 1e-9, 1e-12),
             refine=int(s["trace.refine"]),
             pass_by={"on": "all", "auto": "analytic", "off": "off"}[s["trace.pass_by"]],
+            mesh_epsilon=float(s["trace.mesh_epsilon"]),
         )
 
     def _auto_far(self) -> float:

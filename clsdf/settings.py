@@ -28,6 +28,16 @@ class Knob:
 SPEC: dict[str, Knob] = {
     "trace.max_steps": Knob(int, 250, 1, 100000, "sphere-tracing steps per primary ray"),
     "trace.hit_epsilon": Knob(float, 0.5, 1e-4, 64.0, "hit when d < hit_epsilon x pixel footprint x t"),
+    "trace.mesh_epsilon": Knob(
+        float,
+        0.1,
+        1e-4,
+        64.0,
+        "the hit band where the nearest object is a mesh field that lost no thin part (or was baked with "
+        "field.thin >= 0.87), x pixel footprint x t; at most trace.hit_epsilon. Grazing rays stop within it of "
+        "a mesh's silhouette (pass-by is off at mesh fields); a field that lost a part keeps trace.hit_epsilon, "
+        "whose band shows that part's dip",
+    ),
     "trace.fallback_epsilon": Knob(
         float,
         8.0,

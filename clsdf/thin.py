@@ -31,6 +31,9 @@ DEEP_CELLS = 0.1
 #: SLACK_CELLS): nodes this much beyond the shell are lowered too, so that every cell the shell's surface
 #: passes through has all its corners lowered and the interpolant crosses zero there, not only near nodes
 BAND_CELLS = math.sqrt(3)
+#: the shell (cells) from which the trilinear field crosses zero on every line through a lost part
+#: (:func:`thicken`, tests/test_thin.py): a field baked with at least this ``field.thin`` is whole
+WHOLE_SHELL = math.sqrt(3) / 2
 
 
 def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
@@ -49,6 +52,20 @@ def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
     return out
 
 
+def lost_core(values: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(core, outside)``: the outside nodes within a cell of the surface that no node ``DEEP_CELLS`` inside
+    sees within ``REACH`` cells (a lost part's nodes), and the outside nodes that no such node sees."""
+    seen = _dilate(values <= -DEEP_CELLS * cell, REACH)
+    outside = (values > 0) & ~seen
+    return outside & (values < cell), outside
+
+
+def lost_nodes(values: np.ndarray, cell: float) -> int:
+    """How many nodes of a field lie beside a part that no node sees from inside (:func:`thin_nodes`'s core):
+    0 when the sampled field crosses zero around every part of the mesh that it holds."""
+    return int(lost_core(values, float(cell))[0].sum())
+
+
 def thin_nodes(values: np.ndarray, cell: float, shell: float) -> np.ndarray:
     """(nz, ny, nx) bool: the nodes to lower by ``shell`` (mesh units).
 
@@ -57,9 +74,7 @@ def thin_nodes(values: np.ndarray, cell: float, shell: float) -> np.ndarray:
     outside nodes within ``shell`` plus ``BAND_CELLS`` of the surface that no deep node sees either: every
     corner of a cell that the shell's surface passes through.
     """
-    seen = _dilate(values <= -DEEP_CELLS * cell, REACH)
-    outside = (values > 0) & ~seen
-    core = outside & (values < cell)
+    core, outside = lost_core(values, cell)
     if not core.any():
         return core
     band = shell + BAND_CELLS * cell

@@ -12,7 +12,7 @@ import numpy as np
 #: numpy twin of ``Instance`` in mesh_objects.h (64 bytes)
 INSTANCE_DTYPE = np.dtype(
     {
-        "names": ["r0", "r1", "r2", "scale", "field", "id", "pad"],
+        "names": ["r0", "r1", "r2", "scale", "field", "id", "whole"],
         "formats": [("<f4", 4), ("<f4", 4), ("<f4", 4), "<f4", "<i4", "<i4", "<i4"],
         "offsets": [0, 16, 32, 48, 52, 56, 60],
         "itemsize": 64,
@@ -21,11 +21,18 @@ INSTANCE_DTYPE = np.dtype(
 
 
 def instance_record(
-    rotation: np.ndarray, translation: np.ndarray, scale: float, field: int, obj_id: int, origin: np.ndarray
+    rotation: np.ndarray,
+    translation: np.ndarray,
+    scale: float,
+    field: int,
+    obj_id: int,
+    origin: np.ndarray,
+    whole: bool = False,
 ) -> np.ndarray:
     """One ``Instance`` for ``world = R (scale * local) + translation``, relative to ``origin`` (the camera).
 
     rotation : (3, 3) float64 ``world_from_local`` rotation
+    whole : the field's parts all cross zero (clsdf.bake.Field.whole): hits in trace.mesh_epsilon's band
     """
     r = np.asarray(rotation, np.float64)
     t = np.asarray(translation, np.float64) - np.asarray(origin, np.float64)
@@ -38,6 +45,7 @@ def instance_record(
     rec["scale"] = scale
     rec["field"] = field
     rec["id"] = obj_id
+    rec["whole"] = 1 if whole else 0
     return rec
 
 

@@ -39,12 +39,12 @@
 #define PH_SHADOW 3
 #define PH_DONE 4
 
-/* tp, np_, refine: as trace.cl. shp: x least angular radius of a light, y start offset per unit t, z step clamp
+/* tp, eps_mesh, np_, refine: as trace.cl. shp: x least angular radius of a light, y start offset per unit t, z step clamp
  * per unit distance to the light (shadow.cl, penumbra.h; each light's radius is lights[i].pos_radius.w). ap: x
  * radius, y start offset per unit t, z strength (ao.cl). thp: x max thickness, y start offset per unit t
  * (thickness.cl). sp: x ambient, y attenuation, z exposure (shade.cl). */
-__kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
-                    int max_steps, int refine, float4 shp, int shadow_steps, float4 ap, int taps,
+__kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
+                    float eps_mesh, float4 np_, int max_steps, int refine, float4 shp, int shadow_steps, float4 ap, int taps,
                     __global const float4 *dirs, int n_dirs, float4 thp, int sss_steps, float4 sp, float4 zen,
                     float4 hor, float4 gnd, __global const ushort *obj_material,
                     __global const Material *materials, __global const Light *lights, int n_lights,
@@ -208,15 +208,16 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
         VI did = VI_(ID_NONE);
         VI lb = VI_(0); /* lanes whose d is only a lower bound (field.h field_dist_lb) */
         VI an = VI_(0); /* lanes whose nearest object is analytic (march.h: pass-by) */
-        VF d = scene_dist_id(p, &did, &lb, &an, SCENE_ARGS);
+        VI wh = VI_(0); /* lanes whose nearest object is a whole mesh field (march.h: the mesh band) */
+        VF d = scene_dist_id(p, &did, &lb, &an, &wh, SCENE_ARGS);
 
         if (phase == PH_TRACE) {
             ++trace_i;
             g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);
             phase_n = select(phase_n, phase_n + 1, sampling);
             sampling &= phase_n <= N_NORMAL;
-            const VI newhit =
-                march_step(&m, d, did, an, lb & m.marching, eps_hit, eps_fb, VF_(t_far), max_steps, refine);
+            const VI newhit = march_step(&m, d, did, an, lb & m.marching, march_band(wh, eps_hit, eps_mesh), eps_fb,
+                                         VF_(t_far), max_steps, refine);
             h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
             phase_n = select(phase_n, VI_(1), newhit);
             sampling |= newhit;

@@ -31,11 +31,12 @@
 /* cam: right, up (pre-scaled by tan(fov/2), times aspect for right), forward.
  * jit: x, y sub-pixel jitter in pixels; z unused; w unused.
  * tp:  x eps_hit, y eps_fallback (both footprint-scaled, per unit t), z t_far, w omega (relaxation).
+ * eps_mesh: the hit band at whole mesh fields (footprint-scaled, per unit t; at most eps_hit: march.h).
  * refine: hit refinement (march.h): samples in the low 8 bits (0 off, 1 the march's own secant, n > 1 with
  *         n - 1 more samples), bit 8 pass-by (MARCH_SAMPLES).
  * np_: x normal step per unit t, y minimal normal step (scene units). */
-__kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp, float4 np_,
-                    int max_steps, int refine, __global float *depth, __global uint *normal, __global obj_id_t *ids,
+__kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
+                    float eps_mesh, float4 np_, int max_steps, int refine, __global float *depth, __global uint *normal, __global obj_id_t *ids,
                     __global ushort *steps, __global const float *t_start, int start_tile,
                     SCENE_PARAMS TILE_PARAMS WORLD_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
@@ -74,6 +75,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         VI did = VI_(ID_NONE);
         VI lb = VI_(0); /* lanes whose d is only a lower bound (field.h field_dist_lb) */
         VI an = VI_(0); /* lanes whose nearest object is analytic (march.h: pass-by) */
+        VI wh = VI_(0); /* lanes whose nearest object is a whole mesh field (march.h: the mesh band) */
         VF d = VF_(MAXFLOAT);
 #if WORLD_FIELD
         /* The packet steps on the world field only when every live lane can: once the scene is evaluated for
@@ -94,9 +96,9 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
         const VI wl = VI_(0);
 #endif
 #if TILE_CULL
-        d = SCENE_DIST_ID_LISTED(p, &did, &lb, &an);
+        d = SCENE_DIST_ID_LISTED(p, &did, &lb, &an, &wh);
 #else
-        d = scene_dist_id(p, &did, &lb, &an, SCENE_ARGS);
+        d = scene_dist_id(p, &did, &lb, &an, &wh, SCENE_ARGS);
 #endif
 #if WORLD_FIELD
         }
@@ -111,8 +113,8 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 
         /* The march; final hits start their normal samples on the next iteration. */
         /* A lower bound steps as a world-field step does: never a hit (field.h field_dist_lb). */
-        const VI newhit = march_step(&m, d, did, an, wl | (lb & m.marching), eps_hit, eps_fb, VF_(t_far),
-                                     max_steps, refine);
+        const VI newhit = march_step(&m, d, did, an, wl | (lb & m.marching), march_band(wh, eps_hit, eps_mesh),
+                                     eps_fb, VF_(t_far), max_steps, refine);
         h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
         phase = select(phase, VI_(1), newhit);
         sampling |= newhit;

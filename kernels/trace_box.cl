@@ -84,9 +84,9 @@ __kernel void box_seed(int width, int height, __global const float *depth, __glo
     }
 }
 
-/* tp: x eps_hit, y eps_fallback (per unit t), z t_far, w omega; refine: as trace.cl. */
+/* tp: x eps_hit, y eps_fallback (per unit t), z t_far, w omega; eps_mesh, refine: as trace.cl. */
 __kernel void trace_box(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
-                        int max_steps, int refine, __global const Bounds *boxes, __global const int2 *items, int item0,
+                        float eps_mesh, int max_steps, int refine, __global const Bounds *boxes, __global const int2 *items, int item0,
                         int n_items, __global const int *obj_inst, __global key_t *key, __global uint *box_steps,
                         SCENE_PARAMS WORLD_PARAMS) {
     const int per_item = (8 / TILE_W) * (8 / TILE_H);
@@ -134,11 +134,14 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     t1 = vmin(vmin(t1, VF_(tp.z)), stored);
     const VI marching = active & (t0 <= t1);
     March m = march_begin(select(VF_(0.0f), t0, marching), marching, tp.w);
-    /* The box's one object: analytic, or a mesh field (march.h: pass-by). */
+    /* The box's one object: analytic, or a mesh field (march.h: pass-by), whole or not (the mesh band). */
 #if HAS_MESH
-    const VI an = VI_(obj_inst[oid] < 0 ? MASK_ALL : 0);
+    const int ii = obj_inst[oid];
+    const VI an = VI_(ii < 0 ? MASK_ALL : 0);
+    const VF band = VF_(ii >= 0 && inst[ii].whole ? eps_mesh : eps_hit);
 #else
     const VI an = VI_(MASK_ALL);
+    const VF band = VF_(eps_hit);
 #endif
 #if WORLD_FIELD
     /* Speed heuristics (15dd42d: hybrid's boxes from 1.3x to 1.0x perbox's time on the family scenes): the
@@ -173,7 +176,7 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
         VF d = box_obj_dist(p, oid, &lb, obj_inst, SCENE_ARGS);
 #endif
         /* A lower bound steps as a world-field step does: never a hit (field.h field_dist_lb). */
-        march_step(&m, d, VI_(oid), an, wl | (lb & m.marching), eps_hit, eps_fb, t1, max_steps, refine);
+        march_step(&m, d, VI_(oid), an, wl | (lb & m.marching), band, eps_fb, t1, max_steps, refine);
     }
 
     for (int l = 0; l < PW; ++l) {

@@ -1,7 +1,8 @@
 """Hit refinement (issue 15): its cost and its accuracy, same run, interleaved.
 
     ./run python -m perf.refine [SCENE] [--size 320x180] [--rounds 9] [--refine 0 4] [--packet 0 1]
-                                [--preset P ...] [--set key=value ...] [--json PATH] [--no-error]
+                                [--preset P ...] [--hit-epsilon E ...] [--mesh-epsilon E ...]
+                                [--set key=value ...] [--json PATH] [--no-error]
 
 For each packet form (``trace.packet``: 0 the device's, 1 the GPU form), preset (``--preset``: none by
 default, the defaults) and ``trace.refine`` value, one renderer; frames are rendered in interleaved rounds
@@ -65,6 +66,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--hit-epsilon", nargs="+", default=["default"], help="trace.hit_epsilon values ('default': unset)"
     )
+    ap.add_argument(
+        "--mesh-epsilon", nargs="+", default=["default"], help="trace.mesh_epsilon values ('default': unset)"
+    )
     ap.add_argument("--set", dest="sets", action="append", default=[], help="more settings, key=value")
     ap.add_argument("--json", default=str(RESULTS / "refine.json"))
     ap.add_argument("--no-error", action="store_true", help="skip the exact G-buffer (timing only)")
@@ -74,11 +78,13 @@ def main(argv: list[str] | None = None) -> int:
     variants: list[tuple[str, Renderer]] = []
     for pk in a.packet:
         for pr in a.preset:
-            for he in a.hit_epsilon:
+            for he, me in [(he, me) for he in a.hit_epsilon for me in a.mesh_epsilon]:
                 for rf in a.refine:
                     sets = [f"trace.packet={pk}", *a.sets] + ([] if rf == "none" else [f"trace.refine={rf}"])
                     if he != "default":
                         sets.append(f"trace.hit_epsilon={he}")
+                    if me != "default":
+                        sets.append(f"trace.mesh_epsilon={me}")
                     st = Settings.build(preset=pr, scene_settings=sc.settings, overrides=sets)
                     r = Renderer(sc, device=None, settings=st, width=w, height=h)
                     r.render()  # warm-up: builds, fields, first-frame work
@@ -86,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
                         f"packet={pk} "
                         + (f"preset={pr} " if pr else "")
                         + (f"eps={he} " if he != "default" else "")
+                        + (f"mesh_eps={me} " if me != "default" else "")
                         + f"refine={rf}"
                     )
                     variants.append((label, r))

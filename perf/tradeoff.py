@@ -45,6 +45,7 @@ RESULTS = ROOT / "perf" / "results"
 SWEEPS: dict[str, list] = {
     "trace.max_steps": [32, 64, 128, 250, 500],
     "trace.hit_epsilon": [0.1, 0.25, 0.5, 1.0, 2.0],
+    "trace.mesh_epsilon": [0.05, 0.1, 0.2, 0.5],
     "trace.refine": [0, 1, 2, 4, 6],
     "trace.relax": [1.0, 1.2, 1.4, 1.6],
     "shadow.divisor": [1, 2, 4],

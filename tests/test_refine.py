@@ -257,3 +257,91 @@ def test_mesh_hits_within_a_cell(device):
     assert (
         np.mean(np.abs(dp[bp] - ref.depth[bp]) <= cell) >= 0.985
     )  # measured 98.97 %: the 99 % target missed
+
+
+def _mesh_case(name: str, rotation, height: float, field: dict | None = None) -> Scene:
+    """One mesh of the repository standing on a plane, ``height`` tall, turned 30 degrees, 128-node field
+    (the issue's cases), at 240x160."""
+    from clsdf.scenegen import mesh_bounds, place_mesh
+    from clsdf.transform import rotation_matrix
+
+    path = REPO / "scenes" / "assets" / name
+    lo, hi = mesh_bounds(path)
+    scale = height / float(np.abs(rotation_matrix(rotation) @ (hi - lo))[1])
+    rot = (rotation[0], rotation[1] + 30.0, rotation[2])
+    pos = [float(v) for v in place_mesh(lo, hi, rot, scale, (0.0, -0.6, 0.0))]
+    obj = {"mesh": str(path), "field": {"resolution": 128, **(field or {})}, "position": pos}
+    obj.update(rotation=list(rot), scale=float(scale))
+    return scene(
+        [obj, {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": -0.62}}}],
+        camera={
+            "position": [0.0, 1.2, 4.0],
+            "target": [0.0, 0.1, 0.0],
+            "resolution": [240, 160],
+            "fov": 35.0,
+        },
+    )
+
+
+def _within_cell(r, f, ref) -> float:
+    from clsdf.measure import mesh_hit_cells
+
+    e = mesh_hit_cells(r, f.aovs["depth"], ref)
+    assert e.size > 1000, e.size  # the mesh fills much of the view
+    return float(np.mean(e <= 1.0))
+
+
+@pytest.mark.parametrize(
+    "name, rotation, height",
+    [
+        ("knot.ply", (0.0, 0.0, 0.0), 1.4),  # closed
+        ("dragon.ply", (0.0, 0.0, 0.0), 1.4),  # small holes
+        ("bowl.ply", (180.0, 0.0, 0.0), 0.8),  # open: a hemisphere shell
+    ],
+)
+def test_mesh_hits_within_a_cell_at_whole_fields(device, name, rotation, height):
+    """The issue's three kinds of mesh (closed, with holes, open), 128-node fields, 240x160: at least 99 % of
+    the mesh hits within one field cell of Embree's exact depth at the defaults. Each field lost no part
+    (Field.whole), so hits take trace.mesh_epsilon's band; at trace.hit_epsilon's (the band of before) the
+    grazing rays beside a silhouette stop short of it. Measured (Intel, PoCL alike): knot 99.75 % (98.92 % in
+    the wide band), dragon 99.50 % (94.51 %), bowl 99.72 % (99.72 %)."""
+    sc = _mesh_case(name, rotation, height)
+    r, f = _frame(sc, device, 240, 160)
+    assert next(iter(r.fields.values())).whole
+    ref = reference_frame(r)
+    within = _within_cell(r, f, ref)
+    assert within >= 0.99, within
+    if name == "dragon.ply":
+        rw, fw = _frame(sc, device, 240, 160, **{"trace.mesh_epsilon": 0.5})
+        assert _within_cell(rw, fw, ref) < 0.97
+
+
+@pytest.mark.parametrize(
+    "level, form", [("naive", "packet"), ("deferred", "packet"), ("perbox", "packet"), ("hybrid", "packet"),
+                    ("culled", "scalar"), ("perbox", "scalar")]
+)  # fmt: skip
+def test_every_level_takes_the_mesh_band(device, scalar_device, level, form):
+    """The single kernel, the fullscreen trace without tile lists and the per-box paths read the whole flag
+    too (scene_eval.h, scene_listed.h, trace_box.cl), in both kernel forms: the knot's hits within a cell."""
+    sc = _mesh_case("knot.ply", (0.0, 0.0, 0.0), 1.4)
+    dev = device if form == "packet" else scalar_device
+    r, f = _frame(sc, dev, 240, 160, **{"accel.level": level})
+    assert _within_cell(r, f, reference_frame(r)) >= 0.99
+
+
+def test_a_field_that_lost_a_part_keeps_the_wide_band(device):
+    """The teapot at 128 nodes loses one node's worth of a thin part (clsdf.thin.lost_nodes), so it keeps
+    trace.hit_epsilon's band, which shows such parts' dips (tests/test_extremes.py::test_thin_mesh, the plate):
+    trace.mesh_epsilon changes nothing there. With field.thin (a shell around the lost part) it is whole and
+    takes the mesh band."""
+    sc = _mesh_case("teapot.ply", (-90.0, 0.0, 0.0), 1.2)
+    r, f = _frame(sc, device, 240, 160)
+    fld = next(iter(r.fields.values()))
+    assert not fld.whole and fld.lost_nodes > 0
+    _, fw = _frame(sc, device, 240, 160, **{"trace.mesh_epsilon": 0.5})
+    assert np.array_equal(f.aovs["depth"], fw.aovs["depth"])
+    st = _mesh_case("teapot.ply", (-90.0, 0.0, 0.0), 1.2, field={"thin": 1.0})
+    rt, ft = _frame(st, device, 240, 160)
+    assert next(iter(rt.fields.values())).whole
+    _, ftw = _frame(st, device, 240, 160, **{"trace.mesh_epsilon": 0.5})
+    assert not np.array_equal(ft.aovs["depth"], ftw.aovs["depth"])

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clsdf.thin import thicken, thin_nodes
+from clsdf.thin import WHOLE_SHELL, lost_nodes, thicken, thin_nodes
 from tests.conftest import REPO
 
 
@@ -116,6 +116,41 @@ def test_only_the_thin_part_of_a_mixed_field_moves():
     assert (out[p[..., 0] > 0.5] <= 0).any()
 
 
+def test_lost_nodes_count_the_lost_part_alone():
+    """clsdf.thin.lost_nodes, which decides whether a field is whole (Field.whole, the mesh band of
+    kernels/include/march.h): a block is whole at any tilt, a sheet 0.03 cell thick beside it is not, and a
+    sheet 0.3 cell thick that nodes fall into is whole again."""
+    cell = 0.1
+    p = _grid(32, cell)
+    for tilt in (0.0, 17.0, 41.0):
+        block = _box(p - [-0.8, 0.0, 0.0], np.array([0.4, 0.4, 0.4]), _rot(tilt, 9.0))
+        assert lost_nodes(block.astype(np.float32), cell) == 0
+        for half, lost in ((0.0015, True), (0.15, False)):  # sheets 0.03 and 3 cells thick
+            sheet = _box(p - [0.9, 0.0, 0.0], np.array([half, 0.6, 0.6]), _rot(tilt, 0.0))
+            n = lost_nodes(np.minimum(block, sheet).astype(np.float32), cell)
+            assert (n > 0) == lost, (tilt, half, n)
+
+
+def test_bricks_count_lost_parts_as_dense_does_or_more(device):
+    """A brick field's count (clsdf.bricks.lost_nodes, one brick layer at a time) against its dense twin's:
+    equal on the teapot at 64 nodes (1 node) and the dragon at 96 (0: whole); on the man at 64 the codes'
+    rounding toward zero reads a few nodes as lost that dense does not (19 against 3), never the other way."""
+    from clsdf import fieldcache
+
+    assets = REPO / "scenes" / "assets"
+    for mesh, res in (("teapot.ply", 64), ("dragon.ply", 96), ("man.ply", 64)):
+        dense = fieldcache.get_field(assets / mesh, resolution=res, device=device)
+        bricks = fieldcache.get_field(assets / mesh, resolution=res, storage="bricks", device=device)
+        from clsdf.bricks import lost_nodes as brick_lost
+
+        nd, nb = lost_nodes(dense.values, dense.cell), brick_lost(bricks)
+        assert nd == dense.lost_nodes and nb == bricks.lost_nodes
+        assert nb >= nd and (nb == 0) == (nd == 0), (mesh, nd, nb)
+        if mesh != "man.ply":
+            assert nb == nd, (mesh, nd, nb)
+        assert dense.whole == bricks.whole == (nd == 0)
+
+
 def test_off_is_the_identity():
     v = np.linspace(-1, 1, 8**3, dtype=np.float32).reshape(8, 8, 8)
     out, info = thicken(v, 0.1, 0.0)
@@ -174,6 +209,9 @@ def test_the_shell_is_baked_into_the_cached_field(tmp_path, monkeypatch, device)
     off, on = fields[0.0], fields[0.9]
     assert "thin" not in off.settings and on.settings["thin"] == 0.9
     assert off.info["thin_nodes"] == 0 < on.info["thin_nodes"]
+    # the plate is lost without the shell and whole with it (WHOLE_SHELL = sqrt(3)/2 cell: 0.9 is above it)
+    assert off.lost_nodes > 0 and not off.whole
+    assert on.whole and 0.9 >= WHOLE_SHELL
     assert (off.values > 0).mean() > 0.99 and (on.values <= 0).any()
     again = fieldcache.get_field(plate, resolution=12, thin=0.9, device=device, report=(rep := {}))
     assert not rep["baked"] and np.array_equal(again.values, on.values)

@@ -74,7 +74,7 @@ class Naive(KernelStage):
         th = p.thickness or ThicknessParams()
         args = (
             *size_args(cam.width, cam.height), *view_args(cam),
-            f4([tp.hit_epsilon * fp, tp.fallback_epsilon * fp, tp.far, tp.relax]),
+            f4([tp.hit_epsilon * fp, tp.fallback_epsilon * fp, tp.far, tp.relax]), np.float32(tp.mesh_band * fp),
             f4([tp.normal_epsilon * fp, tp.normal_min, 0.0, 0.0]), np.int32(tp.max_steps), np.int32(tp.refine_arg),
             f4([sw.least_angle, sw.offset * fp, sw.margin, 0.0]), np.int32(sw.max_steps if p.shadow else 0),
             f4([ao.radius, ao.offset * fp, ao.strength, 0.0]), np.int32(ao.taps),

@@ -23,7 +23,9 @@ class TraceParams:
     hit_epsilon, fallback_epsilon and normal_epsilon are in pixel footprints; far and normal_min in scene units;
     refine: hit refinement (kernels/include/march.h), 0 off, 1 the march's secant, n > 1 with n - 1 samples;
     pass_by: a refined ray found passing a surface by marches on: "off", "analytic" (where its nearest object
-        is analytic: trace.pass_by auto) or "all" (mesh fields too: on).
+        is analytic: trace.pass_by auto) or "all" (mesh fields too: on);
+    mesh_epsilon: the hit band where the nearest object is a whole mesh field (clsdf.bake.Field.whole), in
+        pixel footprints, at most hit_epsilon (None: hit_epsilon; kernels/include/march.h march_band).
     """
 
     max_steps: int = 250
@@ -35,6 +37,14 @@ class TraceParams:
     normal_min: float = 1e-6
     refine: int = 0
     pass_by: str = "off"
+    mesh_epsilon: float | None = None
+
+    @property
+    def mesh_band(self) -> float:
+        """The hit band at whole mesh fields, in pixel footprints."""
+        if self.mesh_epsilon is None:
+            return self.hit_epsilon
+        return min(self.hit_epsilon, self.mesh_epsilon)
 
     @property
     def refine_arg(self) -> int:
@@ -127,6 +137,7 @@ class Trace(KernelStage):
             *size_args(cam.width, cam.height),
             *view,
             f4([p.hit_epsilon * fp, p.fallback_epsilon * fp, p.far, p.relax]),
+            np.float32(p.mesh_band * fp),
             f4([p.normal_epsilon * fp, p.normal_min, 0.0, 0.0]),
             np.int32(p.max_steps),
             np.int32(p.refine_arg),

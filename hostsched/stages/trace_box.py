@@ -295,6 +295,7 @@ class TraceBox(KernelStage):
                     *size_args(w, hgt),
                     *view_args(cam),
                     tp,
+                    np.float32(p.mesh_band * fp),
                     np.int32(p.max_steps),
                     np.int32(p.refine_arg),
                     boxes,

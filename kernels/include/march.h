@@ -21,6 +21,12 @@
  * Fallback hits (out of steps) are not refined: their two samples need not bracket anything. Samples count
  * as steps (the steps AOV), within max_steps.
  *
+ * The hit band eps_hit is per lane: the caller's march_band gives the mesh band (trace.mesh_epsilon, at most
+ * trace.hit_epsilon) where the sample's nearest object is a whole mesh field (mesh_objects.h Instance.whole).
+ * Grazing rays stop within the band of a mesh's silhouette, where pass-by (off at mesh fields) does not move
+ * them: a narrow band is what puts a mesh's hits within a cell of its surface. A field that lost a thin part
+ * keeps the wide band, whose dips below it are what shows that part.
+ *
  * Needs: PW, RELAX, ID_BITS (ID_NONE from gbuffer.h).
  */
 #ifndef CLSDF_MARCH_H
@@ -95,11 +101,19 @@ inline VF march_secant(VF pt, VF pd, VF t, VF d, float reach) {
     return vmax(t + d / march_slope(pt, pd, t, d, reach), VF_(0.0f));
 }
 
+/* Each lane's hit band: eps_mesh where wh (the nearest object a whole mesh field), else eps_hit. A blend, not
+ * a select of two splats: Oclgrind 19.10's uninitialized-value check crashes on that select (a segfault in
+ * Uninitialized::instructionExecuted at packets 8 and 16). */
+inline VF march_band(VI wh, float eps_hit, float eps_mesh) {
+    return VF_(eps_hit) + (eps_mesh - eps_hit) * VI_TO_VF(wh & 1);
+}
+
 /* One step of every lane. d, did: the distance and object ID at dir * m->t (read only on marching and refining
  * lanes); an: the lanes whose nearest object there is analytic (for pass-by); wl: marching lanes whose d is a
- * world-field step (or another lower bound); t_lim: where a ray leaves (far plane, box exit).
+ * world-field step (or another lower bound); eps_hit: each lane's hit band there (march_band); t_lim: where a
+ * ray leaves (far plane, box exit).
  * Returns the lanes whose t became final in this step (hits, refined): the caller samples their normals. */
-inline VI march_step(March *m, VF d, VI did, VI an, VI wl, float eps_hit, float eps_fb, VF t_lim, int max_steps,
+inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps_fb, VF t_lim, int max_steps,
                      int refine_arg) {
     const int refine = MARCH_SAMPLES(refine_arg);
     const VF ad = vabs(d);

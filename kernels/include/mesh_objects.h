@@ -5,6 +5,8 @@
  *   scale       world distance = field distance * scale
  *   field       index of the field descriptor
  *   id          object ID
+ *   whole       1 where every part of the field's mesh crosses zero in it (clsdf.bake.Field.whole): hits in
+ *               the mesh band (march.h), 0 where the bake lost thin parts, whose dips need the wide one
  * The parameters exist in every build (dummies when HAS_MESH is 0) so kernel signatures never change.
  *
  * Needs: HAS_MESH, FIELD_HALF.
@@ -20,7 +22,7 @@ typedef struct {
     float scale;
     int field;
     int id;
-    int pad;
+    int whole;
 } Instance;
 
 #define MESH_PARAMS __global const FIELD_T *atlas, __global const FieldDesc *fdesc, \
@@ -57,9 +59,17 @@ inline VF mesh_union(V3 p, MESH_PARAMS) {
     return d;
 }
 
+/* Tags carried with an object ID through a union's selects (a bit above every ID, uniform per object: one
+ * scalar OR per object, where a mask of its own would be one more vector select per object). */
+#define TAG_WHOLE 0x40000000 /* the object is a whole mesh field (Instance.whole) */
+#define TAG_MESH 0x20000000  /* the object is a mesh field */
+#define TAGS (TAG_WHOLE | TAG_MESH)
+inline int instance_tag(__global const Instance *in) { return TAG_MESH | (in->whole ? TAG_WHOLE : 0); }
+
 /* ``bound``: the running minimum of the union this joins (the analytic objects'), for field_dist_below.
- * ``*lb``: the lanes whose minimum is only a lower bound of its instance's distance (field.h field_dist_lb). */
-inline VF mesh_union_id(V3 p, VI *id, VI *lb, VF bound, MESH_PARAMS) {
+ * ``*lb``: the lanes whose minimum is only a lower bound of its instance's distance (field.h field_dist_lb);
+ * ``*wh``: the lanes whose minimum is a whole field's (Instance.whole). */
+inline VF mesh_union_id(V3 p, VI *id, VI *lb, VI *wh, VF bound, MESH_PARAMS) {
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     VI only = VI_(0);
@@ -68,11 +78,12 @@ inline VF mesh_union_id(V3 p, VI *id, VI *lb, VF bound, MESH_PARAMS) {
         VF di = instance_dist_lb(p, inst + i, atlas, fdesc, vmin(d, bound), &bi);
         VI closer = di < d;
         d = select(d, di, closer);
-        best = select(best, VI_(inst[i].id), closer);
+        best = select(best, VI_(inst[i].id | instance_tag(inst + i)), closer);
         only = select(only, bi, closer);
     }
-    *id = best;
+    *id = best & ~TAGS;
     *lb = only;
+    *wh = (best & TAG_WHOLE) != 0;
     return d;
 }
 #else

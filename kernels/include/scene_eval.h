@@ -32,24 +32,27 @@
 
 /* p in camera space. *lb: the lanes where the distance is only a lower bound (a brick field's clamp:
  * field.h field_dist_lb), which the primary tracers step by but never take as a hit; *an: the lanes whose
- * nearest object is analytic (march.h: pass-by). */
-inline VF scene_dist_id(V3 p, VI *id, VI *lb, VI *an, SCENE_PARAMS) {
+ * nearest object is analytic (march.h: pass-by); *wh: those whose nearest object is a whole mesh field
+ * (mesh_objects.h Instance.whole; march.h: the mesh band). */
+inline VF scene_dist_id(V3 p, VI *id, VI *lb, VI *an, VI *wh, SCENE_PARAMS) {
     p = SCENE_AT(p);
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     VI only = VI_(0);
     *an = VI_(MASK_ALL);
+    *wh = VI_(0);
 #if HAS_ANALYTIC
     d = scene_analytic_id(p, &best, obj_xf);
 #endif
 #if HAS_MESH
-    VI mid, mlb;
-    VF dm = mesh_union_id(p, &mid, &mlb, d, MESH_ARGS);
+    VI mid, mlb, mwh;
+    VF dm = mesh_union_id(p, &mid, &mlb, &mwh, d, MESH_ARGS);
     VI closer = dm < d;
     d = select(d, dm, closer);
     best = select(best, mid, closer);
     only = closer & mlb;
     *an = !closer;
+    *wh = closer & mwh;
 #endif
     *id = best;
     *lb = only;
@@ -81,7 +84,7 @@ inline VF scene_dist_subset(V3 p, const ushort *list, int n, int all, __global c
 /* Distance only: the ID selects are dead code and the compiler drops them. Call either function from one
  * place per kernel: each call site inlines the whole scene. */
 inline VF scene_dist(V3 p, SCENE_PARAMS) {
-    VI unused, unused_lb, unused_an;
-    return scene_dist_id(p, &unused, &unused_lb, &unused_an, SCENE_ARGS);
+    VI unused, unused_lb, unused_an, unused_wh;
+    return scene_dist_id(p, &unused, &unused_lb, &unused_an, &unused_wh, SCENE_ARGS);
 }
 #endif

@@ -36,42 +36,48 @@
     const int tl_n = tl_all ? N_OBJECTS : tl_count;                                                         \
     __global const obj_id_t *tl_ids = tile_ids + (size_t)tl_tile * (size_t)tile_max;
 
-/* *lb, *an: as scene_dist_id's. */
-inline VF scene_dist_id_listed(V3 p, VI *id, VI *lb, VI *an, __global const obj_id_t *list, int n, int all,
-                               __global const int *obj_inst, SCENE_PARAMS) {
+/* *lb, *an, *wh: as scene_dist_id's. */
+inline VF scene_dist_id_listed(V3 p, VI *id, VI *lb, VI *an, VI *wh, __global const obj_id_t *list, int n,
+                               int all, __global const int *obj_inst, SCENE_PARAMS) {
     p = SCENE_AT(p); /* camera space -> scene space (scene_eval.h) */
     VF d = VF_(MAXFLOAT);
     VI best = VI_(ID_NONE);
     VI only = VI_(0);
-    VI mesh = VI_(0);
     for (int k = 0; k < n; ++k) {
         const int oid = all ? k : (int)list[k];
         VF di = VF_(MAXFLOAT);
 #if HAS_ANALYTIC
         di = scene_analytic_obj(p, oid, obj_xf);
 #endif
-        VI bi = VI_(0), mi = VI_(0);
+        VI bi = VI_(0);
+        int tag = oid; /* the ID and its kind (mesh_objects.h TAGS) */
 #if HAS_MESH
         const int ii = obj_inst[oid];
         if (ii >= 0) {
             di = instance_dist_lb(p, inst + ii, atlas, fdesc, d, &bi);
-            mi = VI_(MASK_ALL);
+            tag |= instance_tag(inst + ii);
         }
 #endif
         VI closer = di < d;
         d = select(d, di, closer);
-        best = select(best, VI_(oid), closer);
+        best = select(best, VI_(tag), closer);
         only = select(only, bi, closer);
-        mesh = select(mesh, mi, closer);
     }
+#if HAS_MESH
+    *id = best & ~TAGS;
+    *an = (best & TAG_MESH) == 0;
+    *wh = (best & TAG_WHOLE) != 0;
+#else
     *id = best;
+    *an = VI_(MASK_ALL);
+    *wh = VI_(0);
+#endif
     *lb = only;
-    *an = !mesh;
     return d;
 }
 
-#define SCENE_DIST_ID_LISTED(p, id, lb, an) \
-    scene_dist_id_listed(p, id, lb, an, tl_ids, tl_n, tl_all, obj_inst, SCENE_ARGS)
+#define SCENE_DIST_ID_LISTED(p, id, lb, an, wh) \
+    scene_dist_id_listed(p, id, lb, an, wh, tl_ids, tl_n, tl_all, obj_inst, SCENE_ARGS)
 #else
 #define TILE_PARAMS
 #endif
