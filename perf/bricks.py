@@ -38,11 +38,12 @@ RESULTS = REPO / "perf" / "results"
 
 
 def with_storage(scene, storage: str, resolution: int | None = None):
-    """``scene`` with every mesh object's field in ``storage`` (and at ``resolution`` if given)."""
+    """``scene`` with every mesh object's field in ``storage`` (and at ``resolution`` if given), without the
+    thin-part shell (``field.thin``: dense fields only), so that both storages hold the same distances."""
     objs = []
     for o in scene.objects:
         if o.mesh is not None:
-            m = dataclasses.replace(o.mesh, storage=storage)
+            m = dataclasses.replace(o.mesh, storage=storage, thin=0.0)
             if resolution is not None:
                 m = dataclasses.replace(m, resolution=resolution, cell=None)
             o = dataclasses.replace(o, mesh=m)
