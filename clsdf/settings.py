@@ -236,30 +236,29 @@ PRESETS: dict[str, dict[str, object]] = {
 # Each preset's measured error, with margin: the documented bound (tests/test_presets.py checks it on a scene
 # the presets were not chosen on). Measured by `python -m perf.tradeoff --only preset` (and `--size 160x90`)
 # on scenes/room.toml and clsdf.scenegen.family(10) at 320x180 and 160x90, Intel's CPU runtime, 8 lanes
-# (AVX2), on the shared 2-core CPU, 2026-12-18 (trace.refine 4, trace.pass_by auto: pass-by where the nearest
-# object is analytic, both scenes having mesh fields as well): the worst of those four, x1.5 (PSNR: minus 3
-# dB). The depth p99 (balanced: 6.9 px at 320x180, 19.0 at 160x90; 62 px before pass-by reached the analytic
-# objects of scenes with meshes) is the grazing rays that the hit test stops within its band of a mesh's
-# silhouette; with trace.pass_by=on it is 0.40 px at 320x180 (perf/README.md, Hit refinement). The runs:
-# perf/results/tradeoff_preset_passby*.json. No silhouette bound: in the closed hall every ray hits, so the
-# study cannot measure it.
+# (AVX2), on the shared 2-core CPU, 2026-12-18 (trace.refine 4, trace.pass_by auto, trace.mesh_epsilon 0.1
+# at whole fields, the room's 64-node fields baked with thin = 1.0): the worst of those four, x1.5 (PSNR: minus
+# 3 dB). Balanced's depth p99 is 0.33 px at 320x180 (room; 6.9 before the mesh band, 62 before pass-by reached
+# the analytic objects) and 10.9 px at 160x90, where a pixel is four times the area and more of the grazing
+# rays stop within the band of a silhouette. The runs: perf/results/tradeoff_preset_meshband_*.json. No
+# silhouette bound: in the closed hall every ray hits, so the study cannot measure it.
 # Metric names as clsdf.metrics.METRICS (psnr a lower bound, the rest upper) against the exact G-buffer and
 # the reference preset's image (float fields at 2x); id_mismatch is the tie-aware count (perf.tradeoff.
 # id_wrong), since the study scenes' coplanar floor and hall make ~17 % of either ID right.
 PRESET_BOUNDS: dict[str, dict[str, float]] = {
     "fast": {
-        "depth_px_p99": 26.4,
+        "depth_px_p99": 19.8,
         "normal_deg_p99": 75.7,
-        "id_mismatch": 0.0293,
-        "psnr": 16.5,
-        "flip": 0.218,
+        "id_mismatch": 0.0182,
+        "psnr": 16.9,
+        "flip": 0.213,
     },
     "balanced": {
-        "depth_px_p99": 28.5,
-        "normal_deg_p99": 67.2,
-        "id_mismatch": 0.0285,
-        "psnr": 18.3,
-        "flip": 0.140,
+        "depth_px_p99": 16.4,
+        "normal_deg_p99": 65.2,
+        "id_mismatch": 0.0178,
+        "psnr": 18.8,
+        "flip": 0.134,
     },
     "reference": {
         "depth_px_p99": 0.218,
