@@ -92,7 +92,7 @@ def verdict_line(checks: list[Check]) -> str:
     bad = [c for c in checks if not c.ok]
     if bad:
         return "FAIL: " + ", ".join(c.text() for c in bad)
-    return f"ok: {len(checks)} budget{'s' if len(checks) != 1 else ''} hold" + (
+    return f"ok: {len(checks)} budget{'s hold' if len(checks) != 1 else ' holds'}" + (
         " (" + ", ".join(c.text() for c in checks) + ")" if checks else ""
     )
 

@@ -39,14 +39,14 @@
 #define PH_SHADOW 3
 #define PH_DONE 4
 
-/* tp, eps_mesh, np_, refine: as trace.cl. shp: x least angular radius of a light, y start offset per unit t, z step clamp
- * per unit distance to the light (shadow.cl, penumbra.h; each light's radius is lights[i].pos_radius.w). ap: x
- * radius, y start offset per unit t, z strength (ao.cl). thp: x max thickness, y start offset per unit t
- * (thickness.cl). sp: x ambient, y attenuation, z exposure (shade.cl). */
+/* tp, eps_mesh, np_, refine: as trace.cl. shp: x least angular radius of a light, y start offset per unit t,
+ * z step clamp per unit distance to the light (shadow.cl, penumbra.h; each light's radius is
+ * lights[i].pos_radius.w). ap: x radius, y start offset per unit t, z strength (ao.cl). thp: x max thickness,
+ * y start offset per unit t (thickness.cl). sp: x ambient, y attenuation, z exposure (shade.cl). */
 __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
-                    float eps_mesh, float4 np_, int max_steps, int refine, float4 shp, int shadow_steps, float4 ap, int taps,
-                    __global const float4 *dirs, int n_dirs, float4 thp, int sss_steps, float4 sp, float4 zen,
-                    float4 hor, float4 gnd, __global const ushort *obj_material,
+                    float eps_mesh, float4 np_, int max_steps, int refine, float4 shp, int shadow_steps,
+                    float4 ap, int taps, __global const float4 *dirs, int n_dirs, float4 thp, int sss_steps,
+                    float4 sp, float4 zen, float4 hor, float4 gnd, __global const ushort *obj_material,
                     __global const Material *materials, __global const Light *lights, int n_lights,
                     __global const uchar *obj_sss, __global const float *obj_bias, __global float *depth,
                     __global uint *normal, __global obj_id_t *ids, __global ushort *steps,

@@ -36,9 +36,9 @@
  *         n - 1 more samples), bit 8 pass-by (MARCH_SAMPLES).
  * np_: x normal step per unit t, y minimal normal step (scene units). */
 __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
-                    float eps_mesh, float4 np_, int max_steps, int refine, __global float *depth, __global uint *normal, __global obj_id_t *ids,
-                    __global ushort *steps, __global const float *t_start, int start_tile,
-                    SCENE_PARAMS TILE_PARAMS WORLD_PARAMS) {
+                    float eps_mesh, float4 np_, int max_steps, int refine, __global float *depth,
+                    __global uint *normal, __global obj_id_t *ids, __global ushort *steps,
+                    __global const float *t_start, int start_tile, SCENE_PARAMS TILE_PARAMS WORLD_PARAMS) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);

@@ -86,9 +86,9 @@ __kernel void box_seed(int width, int height, __global const float *depth, __glo
 
 /* tp: x eps_hit, y eps_fallback (per unit t), z t_far, w omega; eps_mesh, refine: as trace.cl. */
 __kernel void trace_box(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 tp,
-                        float eps_mesh, int max_steps, int refine, __global const Bounds *boxes, __global const int2 *items, int item0,
-                        int n_items, __global const int *obj_inst, __global key_t *key, __global uint *box_steps,
-                        SCENE_PARAMS WORLD_PARAMS) {
+                        float eps_mesh, int max_steps, int refine, __global const Bounds *boxes,
+                        __global const int2 *items, int item0, int n_items, __global const int *obj_inst,
+                        __global key_t *key, __global uint *box_steps, SCENE_PARAMS WORLD_PARAMS) {
     const int per_item = (8 / TILE_W) * (8 / TILE_H);
     const int gid = (int)get_global_id(0);
     const int item = item0 + gid / per_item;

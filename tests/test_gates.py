@@ -125,7 +125,7 @@ def test_budget_at_under_and_over_the_value(pair, metric, tmp_path, capsys):
         out = capsys.readouterr().out
         assert rc == (0 if ok else 1), (budget, out)
         verdict = out.strip().splitlines()[-1]
-        assert verdict.startswith("ok: 1 budget hold" if ok else "FAIL: ") and metric in verdict
+        assert verdict.startswith("ok: 1 budget holds" if ok else "FAIL: ") and metric in verdict
         if not ok:
             assert f"{budget:g}" in verdict  # the line names the metric, its value and its budget
 
