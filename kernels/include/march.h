@@ -53,7 +53,7 @@ typedef struct {
     VI hit;      /* lanes that hit (refining or done) */
     VI nsteps;   /* march steps and refinement samples */
     VI id;       /* the hit's object ID */
-    VF best_t, best_r;
+    VF best_t, best_d; /* the best candidate's t and |d| (smallest |d| / t, compared without dividing) */
     VI best_id;
     VF pt, pd; /* the previous sample (t, d): the secant's other end; pt == t means none */
     VI nref;   /* refinement samples left */
@@ -71,8 +71,8 @@ inline March march_begin(VF t0, VI marching, float omega) {
     m.hit = VI_(0);
     m.nsteps = VI_(0);
     m.id = VI_(ID_NONE);
-    m.best_t = VF_(0.0f);
-    m.best_r = VF_(MAXFLOAT);
+    m.best_t = VF_(1.0f);
+    m.best_d = VF_(MAXFLOAT);
     m.best_id = VI_(ID_NONE);
     m.pt = t0;
     m.pd = VF_(0.0f);
@@ -171,9 +171,8 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
     /* d <= 0 as well: at t = 0 (the eye on a surface) d = 0 is not below eps_hit * t, the step is 0 and the
      * ray would spin through every step before the fallback kept the same t = 0. */
     const VI hnow = ok & ((d < eps_hit * m->es * m->t) | (d <= 0.0f));
-    const VF ratio = ad / vmax(m->t, VF_(1e-30f));
-    const VI better = ok & (ratio < m->best_r);
-    m->best_r = select(m->best_r, ratio, better);
+    const VI better = ok & (ad * m->best_t < m->best_d * m->t);
+    m->best_d = select(m->best_d, ad, better);
     m->best_t = select(m->best_t, m->t, better);
     m->best_id = select(m->best_id, did, better);
     const VI go = ok & !hnow;
@@ -196,7 +195,7 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
     const VI out_far = (go | wl) & (m->t >= t_lim);
     /* Out of steps: the best candidate, if it is close enough to a surface. */
     const VI exhausted = m->marching & !hnow & !out_far & (m->nsteps >= max_steps);
-    const VI fb = exhausted & (m->best_r < eps_fb);
+    const VI fb = exhausted & (m->best_d < eps_fb * m->best_t);
     m->t = select(m->t, m->best_t, fb);
     const VI newhit = hnow | fb;
     m->id = select(m->id, select(m->best_id, did, hnow), newhit);
