@@ -102,7 +102,7 @@ inline VF march_secant(VF pt, VF pd, VF t, VF d, float reach) {
 }
 
 /* Each lane's hit band: eps_mesh where wh (the nearest object a whole mesh field), else eps_hit. A blend, not
- * a select of two splats: Oclgrind 19.10's uninitialized-value check crashes on that select (a segfault in
+ * a select of two splats: Oclgrind 21.10's uninitialized-value check crashes on that select (a segfault in
  * Uninitialized::instructionExecuted at packets 8 and 16). */
 inline VF march_band(VI wh, float eps_hit, float eps_mesh) {
     return VF_(eps_hit) + (eps_mesh - eps_hit) * VI_TO_VF(wh & 1);
