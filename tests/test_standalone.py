@@ -20,7 +20,7 @@ import pytest
 
 from tests.skipguard import REPO, outside_paths
 
-# "../" + "shared" spelled in two pieces so that this file does not match its own search.
+# The development folder's name, spelled in pieces so that this file does not match its own search.
 SHARED = re.compile(r"\.\./" + "shared" + r"\b|\bshared/(?:DESIGN|STYLE|notes|peers|meshes|devices)\b")
 # A path climbing out of the folder of the file that names it.
 CLIMB = re.compile(r"(?<![\w./-])(?:\.\./)+[\w./-]*")
@@ -109,7 +109,7 @@ def test_tests_and_benchmarks_read_only_the_repository():
 
 def test_outside_paths():
     assert outside_paths("/nowhere/meshes/dragon.ply is absent") == ["/nowhere/meshes/dragon.ply"]
-    assert outside_paths("../" + "shared/meshes absent") == ["../" + "shared/meshes"]
+    assert outside_paths("../beside/meshes absent") == ["../beside/meshes"]
     assert outside_paths(f"{REPO}/scenes/assets/dragon.ply is absent") == []
     assert outside_paths("scenes/assets/x.ply is absent") == []  # relative to the root: inside
     assert outside_paths("CLSDF_BUILTINS=1 needs AVX-512 / avx512f") == []
@@ -124,7 +124,7 @@ def test_outside():
     pytest.skip("/nowhere/beside/meshes/dragon.ply is absent")
 
 def test_climbs():
-    pytest.skip("../" + "shared/meshes absent")
+    pytest.skip("../beside/meshes absent")
 
 @pytest.mark.skipif(True, reason="needs AVX-512 (avx512f)")
 def test_isa():
