@@ -250,16 +250,13 @@ def _parts_line(f) -> str:
     """Whether the field holds every part of its mesh, and so which hit band the tracer uses at it."""
     from clsdf.thin import WHOLE_SHELL
 
-    if f.whole:
-        how = (
-            "a shell around lost parts (field.thin)"
-            if f.settings.get("thin", 0) >= WHOLE_SHELL
-            else "no part lost"
-        )
+    lost = f.lost_nodes
+    if f.whole:  # whole with lost nodes: a shell around them (Field.whole)
+        how = "no part lost" if lost == 0 else "a shell around lost parts (field.thin)"
         return f"parts      whole ({how}): hits in trace.mesh_epsilon's band"
     return (
-        f"parts      {f.lost_nodes} node{'s' if f.lost_nodes != 1 else ''} beside parts thinner than the grid resolves: hits in trace.hit_epsilon's "
-        f"wider band, which shows them (field.thin >= {WHOLE_SHELL:.2f} gives them a shell)"
+        f"parts      {lost} node{'s' if lost != 1 else ''} beside parts thinner than the grid resolves: hits "
+        f"in trace.hit_epsilon's wider band, which shows them (field.thin >= {WHOLE_SHELL:.2f} gives them a shell)"
     )
 
 
