@@ -2,9 +2,10 @@
  *
  * Reads:  planes x (lh, lw) uchar factors (lo), and planes2 more (lo2: a second set, the same weights);
  *         full-resolution depth and normal; each low-resolution sample's point and decoded normal
- *         (upsample.cl upsample_samples); the spatial weights by pixel residue (wtab)
- * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the
- *         full-resolution ray missed
+ *         (upsample.cl upsample_samples); the spatial weights by pixel residue (wtab); and optionally a set
+ *         at another divisor with its own samples and weights (the _b arguments)
+ * Writes: planes x (height, width) uchar factors (out; the second set to out2, the other divisor's to
+ *         out_b); 255 where the full-resolution ray missed
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (platform.h), padded to the work-group size;
  *         out-of-image lanes are masked.
  * Needs:  PW, CLSDF_BUILTINS, ID_BITS
@@ -55,44 +56,24 @@ inline void packet_tap(VI ii, VI jj, VF ws, int lw, int lh, V3 p, V3 nrm, float 
     *cnt += select(VI_(0), VI_(1), ok);
 }
 
-/* up_p: x depth_sigma (scene units), y normal power (integer), z unused here (the spatial weights are wtab). */
-__kernel void upsample_bilateral(int width, int height, int lw, int lh, int div, float4 up_p, float4 right,
-                                 float4 up, float4 fwd, float4 jit, __global const float *depth,
-                                 __global const uint *normal, __global const uchar *lo, int planes,
-                                 __global const float4 *spos, __global const float4 *snrm,
-                                 __global const float *wtab, __global uchar *out, __global const uchar *lo2,
-                                 int planes2, __global uchar *out2) {
-    const int bx = (int)get_global_id(0) * TILE_W;
-    const int by = (int)get_global_id(1) * TILE_H;
-    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
-    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
-    const VI inside = (lx < width) & (ly < height);
+/* One factor set at divisor div over the packet's pixels (lanes (lx, ly), clamped to the image as (xc, yc);
+ * hit: the lanes whose pixel is inside and was hit; p, nrm: each pixel's point and normal): its 2x2 taps from
+ * the set's low-resolution samples (spos, snrm; lw x lh of them), their weights, and every plane of (lo, planes,
+ * out) and of (lo2, planes2, out2) (the same weights), as upsample_factors' bilateral branch. */
+inline void bilateral_set(int bx, int by, int width, int height, VI xc, VI yc, VI hit, V3 p, V3 nrm,
+                          float inv_ds, int npow, int lw, int lh, int div, __global const float4 *spos,
+                          __global const float4 *snrm, __global const float *wtab, __global const uchar *lo,
+                          int planes, __global uchar *out, __global const uchar *lo2, int planes2,
+                          __global uchar *out2) {
     const size_t full = (size_t)width * height, low = (size_t)lw * lh;
-
-    VF t = VF_(-1.0f), wx0, wx1, wy0, wy1;
-    VI raw = VI_(0);
+    VF wx0, wx1, wy0, wy1;
     for (int l = 0; l < PW; ++l) {
-        const int x = bx + l % TILE_W, y = by + l / TILE_W;
-        const int xc = x < width ? x : width - 1, yc = y < height ? y : height - 1;
-        const int o = yc * width + xc;
-        LANE(t, l) = LANEI(inside, l) ? depth[o] : -1.0f;
-        LANEI(raw, l) = (int)normal[o];
-        const int mx = xc % div, my = yc % div;
+        const int mx = LANEI(xc, l) % div, my = LANEI(yc, l) % div;
         LANE(wx0, l) = wtab[mx];
         LANE(wx1, l) = wtab[div + mx];
         LANE(wy0, l) = wtab[my];
         LANE(wy1, l) = wtab[div + my];
     }
-    const VI hit = inside & (t >= 0.0f);
-    const VI xc = select(lx, VI_(width - 1), lx >= width), yc = select(ly, VI_(height - 1), ly >= height);
-
-    /* gbuffer.h oct_decode, per lane in vector form: the halves sign-extended by shifts. */
-    const VF ex = VI_TO_VF((raw << 16) >> 16) / 32767.0f, ey = VI_TO_VF(raw >> 16) / 32767.0f;
-    V3 nrm = v3(ex, ey, 1.0f - vabs(ex) - vabs(ey));
-    const VI fold = nrm.z < 0.0f;
-    nrm.x = select(nrm.x, (1.0f - vabs(ey)) * select(VF_(1.0f), VF_(-1.0f), ex < 0.0f), fold);
-    nrm.y = select(nrm.y, (1.0f - vabs(ex)) * select(VF_(1.0f), VF_(-1.0f), ey < 0.0f), fold);
-    nrm = v3_scale(nrm, 1.0f / vsqrt(vmax(v3_dot(nrm, nrm), VF_(1e-30f))));
 
     /* The pixel in low-resolution coordinates (sample i sits at full-resolution x = i * div + div / 2),
      * floored without the call: u, v >= -1/2, so the truncation is off by one only below 0. */
@@ -101,16 +82,6 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
     const VI tu = VF_TO_VI(u), tv = VF_TO_VI(v);
     const VI i0 = select(tu, tu - 1, VI_TO_VF(tu) > u), j0 = select(tv, tv - 1, VI_TO_VF(tv) > v);
 
-    /* The pixel's camera-relative point, with upsample.cl up_ray's normalization. */
-    const VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    const VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
-    const V3 r = v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                    fwd.z + sx * right.z + sy * up.z);
-    /* (r * inv) * t, in up_ray's order: r * (inv * t) rounds differently and moved a factor by 1 now and then. */
-    const V3 p = v3_scale(v3_scale(r, 1.0f / vsqrt(vmax(v3_dot(r, r), VF_(1e-30f)))), t);
-
-    const float inv_ds = 1.0f / up_p.x;
-    const int npow = (int)up_p.y;
     VF best = VF_(MAXFLOAT), wsum = VF_(0.0f), w0, w1, w2, w3;
     VI best_i = VI_(-1), cnt = VI_(0), k0, k1, k2, k3;
     packet_tap(i0, j0, wx0 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w0, &k0, &wsum, &best, &best_i, &cnt);
@@ -159,4 +130,61 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
             if (x < width && y < height) dst[(size_t)y * width + x] = (uchar)LANE(q, l);
         }
     }
+}
+
+/* up_p: x depth_sigma (scene units), y normal power (integer), z unused here (the spatial weights are wtab).
+ * Set A: divisor div (lw x lh samples spos, snrm; weights wtab), its planes lo -> out and lo2 -> out2. Set B
+ * (planes_b > 0; none when 0): another divisor's (the shadow planes at 2 and AO at 4, the defaults), with its
+ * own samples and weights: the pixel's depth, normal and point are read and computed once for both, where two
+ * launches would each do so (hostsched/stages/upsample.py). */
+__kernel void upsample_bilateral(int width, int height, int lw, int lh, int div, float4 up_p, float4 right,
+                                 float4 up, float4 fwd, float4 jit, __global const float *depth,
+                                 __global const uint *normal, __global const uchar *lo, int planes,
+                                 __global const float4 *spos, __global const float4 *snrm,
+                                 __global const float *wtab, __global uchar *out, __global const uchar *lo2,
+                                 int planes2, __global uchar *out2, int lw_b, int lh_b, int div_b,
+                                 __global const uchar *lo_b, int planes_b, __global const float4 *spos_b,
+                                 __global const float4 *snrm_b, __global const float *wtab_b,
+                                 __global uchar *out_b) {
+    const int bx = (int)get_global_id(0) * TILE_W;
+    const int by = (int)get_global_id(1) * TILE_H;
+    const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
+    const VI ly = VI_(by) + (LANE_IDS / TILE_W);
+    const VI inside = (lx < width) & (ly < height);
+
+    VF t = VF_(-1.0f);
+    VI raw = VI_(0);
+    for (int l = 0; l < PW; ++l) {
+        const int x = bx + l % TILE_W, y = by + l / TILE_W;
+        const int xc = x < width ? x : width - 1, yc = y < height ? y : height - 1;
+        const int o = yc * width + xc;
+        LANE(t, l) = LANEI(inside, l) ? depth[o] : -1.0f;
+        LANEI(raw, l) = (int)normal[o];
+    }
+    const VI hit = inside & (t >= 0.0f);
+    const VI xc = select(lx, VI_(width - 1), lx >= width), yc = select(ly, VI_(height - 1), ly >= height);
+
+    /* gbuffer.h oct_decode, per lane in vector form: the halves sign-extended by shifts. */
+    const VF ex = VI_TO_VF((raw << 16) >> 16) / 32767.0f, ey = VI_TO_VF(raw >> 16) / 32767.0f;
+    V3 nrm = v3(ex, ey, 1.0f - vabs(ex) - vabs(ey));
+    const VI fold = nrm.z < 0.0f;
+    nrm.x = select(nrm.x, (1.0f - vabs(ey)) * select(VF_(1.0f), VF_(-1.0f), ex < 0.0f), fold);
+    nrm.y = select(nrm.y, (1.0f - vabs(ex)) * select(VF_(1.0f), VF_(-1.0f), ey < 0.0f), fold);
+    nrm = v3_scale(nrm, 1.0f / vsqrt(vmax(v3_dot(nrm, nrm), VF_(1e-30f))));
+
+    /* The pixel's camera-relative point, with upsample.cl up_ray's normalization. */
+    const VF sx = (VI_TO_VF(lx) + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
+    const VF sy = 1.0f - (VI_TO_VF(ly) + 0.5f + jit.y) * (2.0f / (float)height);
+    const V3 r = v3(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
+                    fwd.z + sx * right.z + sy * up.z);
+    /* (r * inv) * t, in up_ray's order: r * (inv * t) rounds differently and moved a factor by 1 now and then. */
+    const V3 p = v3_scale(v3_scale(r, 1.0f / vsqrt(vmax(v3_dot(r, r), VF_(1e-30f)))), t);
+
+    const float inv_ds = 1.0f / up_p.x;
+    const int npow = (int)up_p.y;
+    bilateral_set(bx, by, width, height, xc, yc, hit, p, nrm, inv_ds, npow, lw, lh, div, spos, snrm, wtab, lo, planes,
+                  out, lo2, planes2, out2);
+    if (planes_b > 0)
+        bilateral_set(bx, by, width, height, xc, yc, hit, p, nrm, inv_ds, npow, lw_b, lh_b, div_b, spos_b, snrm_b,
+                      wtab_b, lo_b, planes_b, out_b, lo_b, 0, out_b);
 }

@@ -204,8 +204,10 @@ class Effects:
                 g.resource("ao_lists", "uint8", (ch, cw, LIST_STRIDE))
                 writes.append("ao_lists")
             g.add_pass("light_cull", reads=("depth",), writes=tuple(writes), run=self._run_cull)
-        # Shadow and AO at one divisor share the upsampling's weights: one pass for both (lossless).
-        joint = bool(c.shadow and c.ao and c.shadow.divisor == c.ao.divisor > 1)
+        # Shadow and AO both upsampled: one pass for both (lossless). At one divisor they share the weights;
+        # at two (the defaults, 2 and 4) the bilateral packet kernel shares each pixel's reads and point, and
+        # elsewhere the pass is two launches (Upsample.enqueue's ``other``).
+        joint = bool(c.shadow and c.ao and c.shadow.divisor > 1 and c.ao.divisor > 1)
         if c.shadow:
             d = c.shadow.divisor
             lw, lh = low_size(width, height, d)
@@ -329,35 +331,45 @@ class Effects:
             packet_lists=self.packet_cull,
         )
 
-    def _upsample(self, ctx, factors: tuple[str, ...]) -> cl.Event:
-        """One upsample launch for ``factors`` (shadow, ao, or both at one divisor: the second set shares the
-        first's weights), from each one's ``*_lo`` buffer to its full-resolution one."""
+    def _upsample(self, ctx, factors: tuple[str, ...]) -> list:
+        """One upsample pass for ``factors`` (shadow, ao, or both: at one divisor the second set shares the
+        first's weights, at two it is Upsample.enqueue's ``other``), from each one's ``*_lo`` buffer to its
+        full-resolution one."""
         cam, prof, _ = self.frame()
         planes = {"shadow": self.n_lights, "ao": 1}
-        sets = [(ctx.buffer(f"{k}_lo"), planes[k], ctx.buffer(k)) for k in factors]
-        lo, n, out = sets[0]
+        sets = [
+            (getattr(self.cfg, k).divisor, ctx.buffer(f"{k}_lo"), planes[k], ctx.buffer(k)) for k in factors
+        ]
+        div, lo, n, out = sets[0]
+        second = other = None
+        if len(sets) > 1:
+            if sets[1][0] == div:
+                second = sets[1][1:]
+            else:
+                other = sets[1]
         return self.upsample.enqueue(
             prof,
             ctx.queue,
             cam,
             self.cfg.upsample,
-            getattr(self.cfg, factors[0]).divisor,
+            div,
             n,
             self._gb(ctx, _DN),
             lo,
             out,
             name="upsample " + "+".join(factors),
             wait_for=ctx.wait_for,
-            second=sets[1] if len(sets) > 1 else None,
+            second=second,
+            other=other,
         )
 
-    def _run_up_shadow(self, ctx) -> cl.Event:
+    def _run_up_shadow(self, ctx) -> list:
         return self._upsample(ctx, ("shadow",))
 
-    def _run_up_ao(self, ctx) -> cl.Event:
+    def _run_up_ao(self, ctx) -> list:
         return self._upsample(ctx, ("ao",))
 
-    def _run_up_shadow_ao(self, ctx) -> cl.Event:
+    def _run_up_shadow_ao(self, ctx) -> list:
         return self._upsample(ctx, ("shadow", "ao"))
 
     def _run_thickness(self, ctx) -> cl.Event:

@@ -70,6 +70,32 @@ class Upsample(KernelStage):
         """Bytes of the bilateral sample buffers allocated so far."""
         return sum(a.size + b.size for a, b in self._samples.values())
 
+    def joins_divisors(self, p: UpsampleParams) -> bool:
+        """Whether one launch upsamples two divisors' sets (``enqueue``'s ``other``): the bilateral packet form
+        does; elsewhere ``enqueue`` launches the other set on its own."""
+        return p.method == "bilateral" and self.packet_kernel is not None
+
+    def _sample_points(
+        self, prof, queue, cam: CameraFrame, p: UpsampleParams, divisor: int, gb: dict, name, wait_for
+    ):
+        """The bilateral weights of ``divisor`` and its low-resolution samples' points and normals: (lw, lh,
+        wtab, spos, snrm, the samples' launch)."""
+        lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
+        wtab = self._weights(divisor, p.sigma)
+        if (lw, lh) not in self._samples:
+            mf = cl.mem_flags.READ_WRITE
+            self._samples[(lw, lh)] = (
+                cl.Buffer(self.context, mf, 16 * lw * lh),
+                cl.Buffer(self.context, mf, 16 * lw * lh),
+            )
+        spos, snrm = self._samples[(lw, lh)]
+        shape = (*size_args(cam.width, cam.height), np.int32(lw), np.int32(lh), np.int32(divisor))
+        args = (*shape, *view_args(cam), gb["depth"], gb["normal"], spos, snrm)
+        ev = self.launch(
+            prof, queue, args, lw, lh, kernel=self.samples_kernel, name=f"{name} samples", wait_for=wait_for
+        )
+        return lw, lh, wtab, spos, snrm, ev
+
     def enqueue(
         self,
         prof,
@@ -84,37 +110,28 @@ class Upsample(KernelStage):
         name: str = "upsample",
         wait_for=None,
         second: tuple[cl.Buffer, int, cl.Buffer] | None = None,
-    ) -> cl.Event:
+        other: tuple[int, cl.Buffer, int, cl.Buffer] | None = None,
+    ) -> list[cl.Event]:
         """``lo``: (planes, ceil(H/divisor), ceil(W/divisor)) uchar; ``out``: (planes, H, W) uchar.
 
         ``second``: (lo2, planes2, out2), another factor set at the same divisor, upsampled in the same launch
-        with the same weights (each plane as it would be alone): the shadow planes and AO share one pass."""
+        with the same weights (each plane as it would be alone): the shadow planes and AO share one pass.
+        ``other``: (divisor, lo, planes, out), a set at another divisor: in the same launch where
+        :meth:`joins_divisors` (each pixel's depth, normal and point read once for both), else in a launch of
+        its own; the same bytes either way. Returns the launches' events."""
         if p.method not in METHODS:
             raise ValueError(f"upsample method {p.method!r}; expected one of {', '.join(METHODS)}")
+        if other is not None and not self.joins_divisors(p):
+            first = self.enqueue(prof, queue, cam, p, divisor, planes, gb, lo, out, name, wait_for, second)
+            od, olo, oplanes, oout = other
+            return first + self.enqueue(prof, queue, cam, p, od, oplanes, gb, olo, oout, name, wait_for)
         lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
         view = view_args(cam)
         shape = (*size_args(cam.width, cam.height), np.int32(lw), np.int32(lh), np.int32(divisor))
         spos = snrm = wtab = self._dummy
+        given = list(wait_for or [])
         if p.method == "bilateral":
-            wtab = self._weights(divisor, p.sigma)
-            if (lw, lh) not in self._samples:
-                mf = cl.mem_flags.READ_WRITE
-                self._samples[(lw, lh)] = (
-                    cl.Buffer(self.context, mf, 16 * lw * lh),
-                    cl.Buffer(self.context, mf, 16 * lw * lh),
-                )
-            spos, snrm = self._samples[(lw, lh)]
-            args = (*shape, *view, gb["depth"], gb["normal"], spos, snrm)
-            ev = self.launch(
-                prof,
-                queue,
-                args,
-                lw,
-                lh,
-                kernel=self.samples_kernel,
-                name=f"{name} samples",
-                wait_for=wait_for,
-            )
+            lw, lh, wtab, spos, snrm, ev = self._sample_points(prof, queue, cam, p, divisor, gb, name, given)
             wait_for = [ev]
         up_p = f4([p.depth_sigma, p.normal_power, p.sigma, 0.0])
         lo2, planes2, out2 = second if second is not None else (self._dummy, 0, self._dummy)
@@ -132,17 +149,38 @@ class Upsample(KernelStage):
             out2,
         )
         if p.method == "bilateral" and self.packet_kernel is not None:
-            return self.launch(
-                prof,
-                queue,
-                (*shape, up_p, *view, *data),
-                cam.width,
-                cam.height,
-                kernel=self.packet_kernel,
-                tile=self.packet_tile,
-                local=self.packet_local,
-                name=name,
-                wait_for=wait_for,
-            )
+            d = self._dummy
+            set_b = (np.int32(1), np.int32(1), np.int32(1), d, np.int32(0), d, d, d, d)
+            if other is not None:
+                od, olo, oplanes, oout = other
+                lwb, lhb, wtb, spb, snb, evb = self._sample_points(
+                    prof, queue, cam, p, od, gb, f"{name} 1/{od}", given
+                )
+                wait_for = [*wait_for, evb]
+                set_b = (
+                    np.int32(lwb),
+                    np.int32(lhb),
+                    np.int32(od),
+                    olo,
+                    np.int32(oplanes),
+                    spb,
+                    snb,
+                    wtb,
+                    oout,
+                )
+            return [
+                self.launch(
+                    prof,
+                    queue,
+                    (*shape, up_p, *view, *data, *set_b),
+                    cam.width,
+                    cam.height,
+                    kernel=self.packet_kernel,
+                    tile=self.packet_tile,
+                    local=self.packet_local,
+                    name=name,
+                    wait_for=wait_for,
+                )
+            ]
         args = (*shape, np.int32(METHODS.index(p.method)), up_p, *view, *data)
-        return self.launch(prof, queue, args, cam.width, cam.height, name=name, wait_for=wait_for)
+        return [self.launch(prof, queue, args, cam.width, cam.height, name=name, wait_for=wait_for)]

@@ -190,21 +190,67 @@ def test_two_sets_in_one_launch_equal_two_launches(device, method):
             assert np.array_equal(got["ja"], got["a"]) and np.array_equal(got["jb"], got["b"]), (pw, div)
 
 
-def test_one_pass_for_shadow_and_ao_at_one_divisor(device):
-    """The frame graph: shadow and AO at the same divisor share one upsample pass (``upsample_shadow_ao``),
-    at different divisors each has its own; the fast preset (both at 4) gives the factors its own passes
-    would: the same bytes as the shadow plane and AO rendered with the other effect at full resolution."""
+@pytest.mark.parametrize("method", METHODS)
+def test_two_divisors_in_one_launch_equal_two_launches(device, method):
+    """``other``: a factor set at another divisor (AO at 4 beside the shadow planes at 2, the defaults) in the
+    same call is every byte of its own launch, in both kernel forms and both orders; the packet form makes it
+    one launch (bilateral), the others two."""
+    sc = _ball_on_plane([0.3, 1.7, 3.0], [37, 23])
+    r = Renderer(sc, device=device)
+    f = r.render(("depth", "normal"))
+    cam = r.camera()
+    h, w = f.aovs["depth"].shape
+    ctx, q = device.context, device.queue
+    mf = cl.mem_flags
+    bufs = {k: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")}
+    rng = np.random.default_rng(11)
+    p = UpsampleParams(method=method)
+
+    def low(div, planes):
+        lh, lw = (h + div - 1) // div, (w + div - 1) // div
+        a = rng.integers(0, 256, (planes, lh, lw), dtype=np.uint8)
+        return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
+
+    def read(buf, planes):
+        got = np.empty((planes, h, w), np.uint8)
+        cl.enqueue_copy(q, got, buf)
+        return got
+
+    for pw in sorted({r.features.pw, 1}):
+        up = Upsample(ctx, r.features.with_(pw=pw))
+        for da, db in ((2, 4), (4, 2)):
+            la, lb = low(da, 2), low(db, 1)
+            oa, ob, ja, jb = (cl.Buffer(ctx, mf.WRITE_ONLY, n * h * w) for n in (2, 1, 2, 1))
+            prof = Profiler(enabled=False)
+            up.enqueue(prof, q, cam, p, da, 2, bufs, la, oa)
+            up.enqueue(prof, q, cam, p, db, 1, bufs, lb, ob)
+            evs = up.enqueue(prof, q, cam, p, da, 2, bufs, la, ja, other=(db, lb, 1, jb))
+            q.finish()
+            assert np.array_equal(read(ja, 2), read(oa, 2)), (pw, da, db)
+            assert np.array_equal(read(jb, 1), read(ob, 1)), (pw, da, db)
+            # The samples' launches aside: one launch of the upsample kernel where it joins the divisors.
+            joined = up.joins_divisors(p)
+            assert joined == (pw > 1 and method == "bilateral")
+            assert len(evs) == (1 if joined else 2)
+
+
+@pytest.mark.parametrize("shadow_div", [4, 2])
+def test_one_pass_for_shadow_and_ao(device, shadow_div):
+    """The frame graph: shadow and AO, both upsampled, share one pass (``upsample_shadow_ao``), at one divisor
+    (4: the fast preset's) and at two (2 and 4: the defaults); it gives the factors their own passes would:
+    the same bytes as the shadow planes and AO rendered with the other effect at full resolution."""
     sc = Scene.load(REPO / "scenes" / "room.toml")
 
     def renderer(**sets):
         st = Settings.build(scene_settings=sc.settings, overrides=sets)
         return Renderer(sc, device=device, width=48, height=27, settings=st)
 
-    assert "upsample_shadow_ao" in renderer(**{"shadow.divisor": 4}).info()["stages"]
-    sep = renderer().info()["stages"]  # shadow 2, AO 4: the defaults
-    assert "upsample_shadow" in sep and "upsample_ao" in sep and "upsample_shadow_ao" not in sep
-    joint = renderer(**{"shadow.divisor": 4}).render(("shadow", "ao")).aovs
-    only_shadow = renderer(**{"shadow.divisor": 4, "ao.divisor": 1}).render(("shadow",)).aovs
+    stages = renderer(**{"shadow.divisor": shadow_div}).info()["stages"]
+    assert "upsample_shadow_ao" in stages and "upsample_shadow" not in stages and "upsample_ao" not in stages
+    alone = renderer(**{"ao.divisor": 1}).info()["stages"]
+    assert "upsample_shadow" in alone and "upsample_shadow_ao" not in alone
+    joint = renderer(**{"shadow.divisor": shadow_div}).render(("shadow", "ao")).aovs
+    only_shadow = renderer(**{"shadow.divisor": shadow_div, "ao.divisor": 1}).render(("shadow",)).aovs
     only_ao = renderer(**{"shadow.divisor": 1}).render(("ao",)).aovs
     assert np.array_equal(joint["shadow"], only_shadow["shadow"])
     assert np.array_equal(joint["ao"], only_ao["ao"])
