@@ -39,8 +39,14 @@ class Shade(KernelStage):
     name = "shade"
 
     def __init__(self, context: cl.Context, features: FeatureSet):
-        # Shading is one pixel per work-item everywhere: it has no loop for packets to help.
-        super().__init__(context, features, pw=1)
+        # One pixel per work-item on GPUs (PW 1, shade.cl); on packet devices the packet form alone
+        # (shade_packet.cl, one TILE_W x TILE_H tile per work-item): PoCL does not vectorize the one-pixel
+        # kernel across work-items (its loop over the lights), and Intel's vectorizer masks each of its
+        # branches. Room 640x360: perf/README.md, "Shading in packets".
+        if features.pw > 1:
+            super().__init__(context, features, source="shade_packet", kernels=("shade_packet",))
+        else:
+            super().__init__(context, features, pw=1)
 
     def enqueue(
         self,
