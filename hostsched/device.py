@@ -53,6 +53,7 @@ class DeviceProfile:
     max_alloc: int
     impl: str = "other"
     builtins: int = 0
+    permute: int = 0
     vector_width: int = 1
     local_packet: tuple[int, int] = (4, 4)
     local_scalar: tuple[int, int] = (8, 8)
@@ -83,6 +84,7 @@ class DeviceInfo:
     max_work_group_size: int = 256
     native_vector_width_float: int = 1
     preferred_vector_width_float: int = 1
+    native_vector_width_int: int = 0  # 0: not recorded
     extensions: tuple[str, ...] = ()
     global_mem_size: int = 0
     max_mem_alloc_size: int = 0
@@ -102,6 +104,7 @@ class DeviceInfo:
             max_work_group_size=int(dev.max_work_group_size),
             native_vector_width_float=int(dev.native_vector_width_float),
             preferred_vector_width_float=int(dev.preferred_vector_width_float),
+            native_vector_width_int=int(dev.native_vector_width_int),
             extensions=tuple(dev.extensions.split()),
             global_mem_size=int(dev.global_mem_size),
             max_mem_alloc_size=int(dev.max_mem_alloc_size),
@@ -129,6 +132,7 @@ class DeviceInfo:
             max_work_group_size=int(d.get("max_work_group_size", 256)),
             native_vector_width_float=int(d.get("native_vector_width_float", 1)),
             preferred_vector_width_float=int(d.get("preferred_vector_width_float", 1)),
+            native_vector_width_int=int(d.get("native_vector_width_int", 0)),
             extensions=tuple(d.get("extensions", ())),
             global_mem_size=int(d.get("global_mem_size", 0)),
             max_mem_alloc_size=int(d.get("max_mem_alloc_size", 0)),
@@ -187,6 +191,11 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     - Built-ins (``CLSDF_BUILTINS``): only on PoCL for x86, whose wheel calls sqrt, floor and conversions out
       of line; the sqrt builtins need a register that holds the packet: AVX (8 floats) for p8, AVX-512
       (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width.
+    - Permutes (``permute``): with the builtins at p8 and 256-bit integer vectors (AVX2, which PoCL reports
+      as ``native_vector_width_int`` 8; AVX alone reports 4), the bilateral upsampling picks a packet's taps
+      from a window of samples with the AVX2 permute (hostsched/stages/upsample.py; the room's upsampling
+      0.69x on PoCL here). OpenCL's shuffle() did the same more slowly than per-lane loads on both PoCL and
+      Intel, so elsewhere it stays off.
     - Local sizes: packets in 4x4 work-groups (16 packets, the tile list's 8x8 pixels at p4 and more),
       one ray per work-item in 8x8; both clamped to the device's ``max_work_group_size``. Measured per
       implementation (``python -m perf.local_sizes``, the room at 640x360, p8, same run): no other shape of
@@ -227,6 +236,13 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             if builtins
             else f"portable built-ins: {'not x86' if not _x86(info) else f'{packet} lanes exceed the native {width}'}"
         )
+    permute = int(builtins and packet == 8 and info.native_vector_width_int >= 8)
+    if builtins and packet == 8:
+        why.append(
+            "AVX2 permutes on"
+            if permute
+            else f"no AVX2 permutes: native_vector_width_int {info.native_vector_width_int or 'not reported'}"
+        )
     wg = max(1, info.max_work_group_size)
 
     def fit(shape: tuple[int, int]) -> tuple[int, int]:
@@ -245,6 +261,7 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
         max_alloc=info.max_mem_alloc_size,
         impl=impl,
         builtins=builtins,
+        permute=permute,
         vector_width=width,
         local_packet=fit((4, 4)),
         local_scalar=fit((8, 8)),
@@ -466,7 +483,8 @@ def devices_table(spec: str | None = None, verbose: bool = False) -> str:
         if verbose:
             p = profile_of(dev)
             lines.append(
-                f"      profile: {p.impl}, packet {p.packet}, builtins {p.builtins}, local {p.local(p.packet)}"
+                f"      profile: {p.impl}, packet {p.packet}, builtins {p.builtins}, permute {p.permute},"
+                f" local {p.local(p.packet)}"
                 f" ({p.why})"
             )
     if not entries:

@@ -5,10 +5,10 @@
  *         for full-resolution pixel (i * div + div / 2, j * div + div / 2), clamped, as in shadow.cl and ao.cl)
  * Writes: planes x (height, width) uchar factors (out; the second set to out2); 255 where the full-resolution
  *         ray missed; and, from upsample_samples (bilateral only), each low-resolution sample's point and
- *         decoded normal
+ *         depth (spos) and decoded normal (snrm), as up_samples.h lays them out
  * Grid:   2-D, one work-item per full-resolution pixel (upsample_samples: per low-resolution sample), padded
  *         to the work-group size; padding work-items return at once (no barrier in this kernel).
- * Needs:  ID_BITS (through features.h), nothing else: the method is a run-time argument.
+ * Needs:  ID_BITS (through features.h), SAMPLES_SOA (up_samples.h); the method is a run-time argument.
  *
  * Methods (run-time, so switching never rebuilds): 0 nearest sample; 1 bilinear over the 2x2 around the
  * pixel; 2 Gaussian over the 4x4 around it (sigma in low-resolution pixels); 3 bilateral: over the 2x2, the
@@ -27,6 +27,7 @@
  */
 #include "features.h"
 #include "gbuffer.h"
+#include "up_samples.h"
 
 inline float3 up_ray(int x, int y, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
     const float sx = ((float)x + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
@@ -42,34 +43,34 @@ inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float
                               fwd.z + sx * right.z + sy * up.z));
 }
 
-/* Low-resolution sample (i, j): its pixel's camera-relative point (xyz) and depth (w; < 0 missed), and its
- * decoded normal, for the bilateral weights. */
+/* Low-resolution sample (i, j): its pixel's camera-relative point and depth (< 0 missed), and its decoded
+ * normal, for the bilateral weights (up_samples.h). */
 __kernel void upsample_samples(int width, int height, int lw, int lh, int div, float4 right, float4 up,
                                float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,
-                               __global float4 *spos, __global float4 *snrm) {
+                               __global float *spos, __global float *snrm) {
     const int i = (int)get_global_id(0), j = (int)get_global_id(1);
     if (i >= lw || j >= lh) return;
     const int sx = min(i * div + div / 2, width - 1), sy = min(j * div + div / 2, height - 1);
     const int so = sy * width + sx;
     const float ts = depth[so];
     const float3 ps = up_ray(sx, sy, width, height, right, up, fwd, jit) * ts;
-    spos[j * lw + i] = (float4)(ps, ts);
-    snrm[j * lw + i] = (float4)(oct_decode(normal[so]), 0.0f);
+    sample_store(spos, snrm, (size_t)j * lw + i, (size_t)lw * lh, ps, ts, oct_decode(normal[so]));
 }
 
 /* One tap of the bilateral 2x2: sample (ii, jj) with spatial weight ws. A tap outside the low-resolution
  * image or on a missed sample is left out (weight 0, index 0, not counted). */
 inline void bilateral_tap(int ii, int jj, float ws, int lw, int lh, float3 p, float3 nrm, float inv_ds, int npow,
-                          __global const float4 *spos, __global const float4 *snrm, float *w, int *idx,
+                          __global const float *spos, __global const float *snrm, float *w, int *idx,
                           float *wsum, float *best, int *best_i, int *cnt) {
     /* Straight-line code (an outside tap reads sample 0 and is masked off): without branches or early
      * returns PoCL vectorizes the work-group loop across pixels. Adding a masked tap's 0 changes no sum. */
     const int in = ii >= 0 && jj >= 0 && ii < lw && jj < lh;
     const int kk = in ? jj * lw + ii : 0;
-    const float4 s = spos[kk];
+    const size_t low = (size_t)lw * lh;
+    const float4 s = sample_point(spos, kk, low);
     const int ok = in && s.w >= 0.0f;
     const float plane = s_abs(s_dot(nrm, s.xyz - p));
-    const float nd = s_dot(nrm, snrm[kk].xyz);
+    const float nd = s_dot(nrm, sample_normal(snrm, kk, low));
     const float ndot = nd > 0.0f ? nd : 0.0f;
     const float g = plane * inv_ds;
     /* exp(-g^2) in shape, without the call: 1 / (1 + g^2 + g^4 / 2). */
@@ -110,8 +111,8 @@ inline void four_taps(__global const uchar *lo, int planes, __global uchar *out,
 /* up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma (low-resolution pixels). */
 __kernel void upsample_factors(int width, int height, int lw, int lh, int div, int method, float4 up_p, float4 right,
                        float4 up, float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,
-                       __global const uchar *lo, int planes, __global const float4 *spos,
-                       __global const float4 *snrm, __global const float *wtab, __global uchar *out,
+                       __global const uchar *lo, int planes, __global const float *spos,
+                       __global const float *snrm, __global const float *wtab, __global uchar *out,
                        __global const uchar *lo2, int planes2, __global uchar *out2) {
     const int x = (int)get_global_id(0), y = (int)get_global_id(1);
     if (x >= width || y >= height) return;

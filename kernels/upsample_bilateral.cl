@@ -8,7 +8,7 @@
  *         out_b); 255 where the full-resolution ray missed
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (platform.h), padded to the work-group size;
  *         out-of-image lanes are masked.
- * Needs:  PW, CLSDF_BUILTINS, ID_BITS
+ * Needs:  PW, CLSDF_BUILTINS, ID_BITS, SAMPLES_SOA (up_samples.h)
  *
  * The same weights, taps, fallback and sums, in the same order, as upsample_factors' bilateral branch (its
  * comment has the method): there one pixel is one work-item, and the per-pixel loops over the normal power
@@ -18,30 +18,87 @@
 #include "platform.h"
 #include "features.h"
 #include "gbuffer.h"
+#include "up_samples.h"
 
-/* One tap of the 2x2: sample (ii, jj) with spatial weight ws; a tap outside the low-resolution image or on a
- * missed sample gets weight 0 and index 0 and is not counted (a 0 added changes no sum). */
-inline void packet_tap(VI ii, VI jj, VF ws, int lw, int lh, V3 p, V3 nrm, float inv_ds, int npow,
-                       __global const float4 *spos, __global const float4 *snrm, VF *w, VI *idx, VF *wsum,
-                       VF *best, VI *best_i, VI *cnt) {
-    const VI in = (ii >= 0) & (jj >= 0) & (ii < lw) & (jj < lh);
-    const VI kk = select(VI_(0), jj * lw + ii, in);
-    V3 sp, sn;
-    VF sw;
+/* The sample values one tap weighs, per lane: point, depth (< 0: missed) and normal. */
+typedef struct {
+    V3 p;
+    VF t;
+    V3 n;
+} Tap;
+
+/* Tap values from the sample at each lane's index kk (spos, snrm: upsample.cl upsample_samples' planes). */
+inline Tap tap_gather(VI kk, __global const float *spos, __global const float *snrm, size_t low) {
+    Tap s;
     for (int l = 0; l < PW; ++l) {
         const int k = LANEI(kk, l);
-        const float4 s = spos[k], n = snrm[k];
-        LANE(sp.x, l) = s.x;
-        LANE(sp.y, l) = s.y;
-        LANE(sp.z, l) = s.z;
-        LANE(sw, l) = s.w;
-        LANE(sn.x, l) = n.x;
-        LANE(sn.y, l) = n.y;
-        LANE(sn.z, l) = n.z;
+        const float4 a = sample_point(spos, k, low);
+        const float3 b = sample_normal(snrm, k, low);
+        LANE(s.p.x, l) = a.x;
+        LANE(s.p.y, l) = a.y;
+        LANE(s.p.z, l) = a.z;
+        LANE(s.t, l) = a.w;
+        LANE(s.n.x, l) = b.x;
+        LANE(s.n.y, l) = b.y;
+        LANE(s.n.z, l) = b.z;
     }
-    const VI ok = in & (sw >= 0.0f);
-    const VF plane = vabs(v3_dot(nrm, v3_sub(sp, p)));
-    const VF nd = v3_dot(nrm, sn);
+    return s;
+}
+
+/* Each lane's window entry q (0..15) from a 4x4 window of samples: two AVX2 permutes and a blend, on the
+ * planes of SAMPLES_SOA (which the host sets exactly here). Only there: OpenCL's shuffle() with a run-time mask
+ * was slower than a load per lane and tap on both implementations here (room 640x360, the upsampling: PoCL
+ * 1.23x, Intel 1.07x), and Intel's compiler has no x86 builtins. The window is two float8 (rows 0-1, 2-3): a
+ * float16 would pass between functions in memory on AVX2 (clang's -Wpsabi note). */
+#if SAMPLES_SOA
+#if !(CLSDF_BUILTINS && PW == 8)
+#error "SAMPLES_SOA needs CLSDF_BUILTINS and PW 8 (hostsched/stages/upsample.py)"
+#endif
+typedef struct {
+    float8 lo, hi; /* entries 4 * row + column: rows 0 and 1, rows 2 and 3 */
+} Window;
+
+/* Rows j_lo..j_lo + 3, columns i_lo..i_lo + 3 of plane src, every sample inside the image (the caller
+ * checks). */
+inline Window window_f(__global const float *src, int lw, int i_lo, int j_lo) {
+    __global const float *r = src + (size_t)j_lo * lw + i_lo;
+    Window w;
+    w.lo = (float8)(r[0], r[1], r[2], r[3], r[lw], r[lw + 1], r[lw + 2], r[lw + 3]);
+    r += 2 * lw;
+    w.hi = (float8)(r[0], r[1], r[2], r[3], r[lw], r[lw + 1], r[lw + 2], r[lw + 3]);
+    return w;
+}
+inline Window window_u8(__global const uchar *src, int lw, int i_lo, int j_lo) {
+    __global const uchar *r = src + (size_t)j_lo * lw + i_lo;
+    Window w;
+    w.lo = convert_float8((uchar8)(r[0], r[1], r[2], r[3], r[lw], r[lw + 1], r[lw + 2], r[lw + 3]));
+    r += 2 * lw;
+    w.hi = convert_float8((uchar8)(r[0], r[1], r[2], r[3], r[lw], r[lw + 1], r[lw + 2], r[lw + 3]));
+    return w;
+}
+inline VF window_pick(Window w, VI q) {
+    const VI q7 = q & 7;
+    return select(__builtin_ia32_permvarsf256(w.lo, q7), __builtin_ia32_permvarsf256(w.hi, q7), q > 7);
+}
+/* Tap values from window entry q of the seven component windows. */
+inline Tap window_tap(Window px, Window py, Window pz, Window pt, Window nx, Window ny, Window nz, VI q) {
+    Tap s;
+    s.p = v3(window_pick(px, q), window_pick(py, q), window_pick(pz, q));
+    s.t = window_pick(pt, q);
+    s.n = v3(window_pick(nx, q), window_pick(ny, q), window_pick(nz, q));
+    return s;
+}
+#endif
+
+/* One tap of the 2x2 from its values s, with spatial weight ws; in: the lanes whose tap lies inside the
+ * low-resolution image; q: the tap's index (the sample's, or its window entry), kept for the planes' reads. A
+ * tap outside the image or on a missed sample gets weight 0 and index 0 and is not counted (a 0 added changes
+ * no sum). */
+inline void packet_tap(Tap s, VI in, VI q, VF ws, V3 p, V3 nrm, float inv_ds, int npow, VF *w, VI *idx, VF *wsum,
+                       VF *best, VI *best_i, VI *cnt) {
+    const VI ok = in & (s.t >= 0.0f);
+    const VF plane = vabs(v3_dot(nrm, v3_sub(s.p, p)));
+    const VF nd = v3_dot(nrm, s.n);
     const VF ndot = select(VF_(0.0f), nd, nd > 0.0f);
     const VF g = plane * inv_ds;
     VF nw = VF_(1.0f);
@@ -49,20 +106,25 @@ inline void packet_tap(VI ii, VI jj, VF ws, int lw, int lh, V3 p, V3 nrm, float 
     const VF wk = ws * (nw / (1.0f + g * g * (1.0f + 0.5f * g * g)));
     const VI closer = ok & (plane < *best);
     *best = select(*best, plane, closer);
-    *best_i = select(*best_i, kk, closer);
+    *best_i = select(*best_i, q, closer);
     *w = select(VF_(0.0f), wk, ok);
-    *idx = select(VI_(0), kk, ok);
+    *idx = select(VI_(0), q, ok);
     *wsum += *w;
     *cnt += select(VI_(0), VI_(1), ok);
 }
 
-/* One factor set at divisor div over the packet's pixels (lanes (lx, ly), clamped to the image as (xc, yc);
- * hit: the lanes whose pixel is inside and was hit; p, nrm: each pixel's point and normal): its 2x2 taps from
- * the set's low-resolution samples (spos, snrm; lw x lh of them), their weights, and every plane of (lo, planes,
- * out) and of (lo2, planes2, out2) (the same weights), as upsample_factors' bilateral branch. */
+/* One factor set at divisor div over the packet's pixels (lanes clamped to the image as (xc, yc); hit: the
+ * lanes whose pixel is inside and was hit; p, nrm: each pixel's point and normal): its 2x2 taps from the set's
+ * low-resolution samples (spos, snrm; lw x lh of them), their weights, and every plane of (lo, planes, out)
+ * and of (lo2, planes2, out2) (the same weights), as upsample_factors' bilateral branch.
+ *
+ * A packet's taps lie in a 4x4 window of samples (its 4 columns of pixels span at most 3 samples at divisors
+ * >= 2, and so do its rows): where that window is inside the image, each component and plane is read once per
+ * packet as a window, and each lane picks its taps from it (shuffle), in place of a load per lane and tap; at
+ * the image's borders the taps are read per lane. Both read the same values, so give the same bytes. */
 inline void bilateral_set(int bx, int by, int width, int height, VI xc, VI yc, VI hit, V3 p, V3 nrm,
-                          float inv_ds, int npow, int lw, int lh, int div, __global const float4 *spos,
-                          __global const float4 *snrm, __global const float *wtab, __global const uchar *lo,
+                          float inv_ds, int npow, int lw, int lh, int div, __global const float *spos,
+                          __global const float *snrm, __global const float *wtab, __global const uchar *lo,
                           int planes, __global uchar *out, __global const uchar *lo2, int planes2,
                           __global uchar *out2) {
     const size_t full = (size_t)width * height, low = (size_t)lw * lh;
@@ -81,16 +143,45 @@ inline void bilateral_set(int bx, int by, int width, int height, VI xc, VI yc, V
     const VF v = (VI_TO_VF(yc) - (float)(div / 2)) / (float)div;
     const VI tu = VF_TO_VI(u), tv = VF_TO_VI(v);
     const VI i0 = select(tu, tu - 1, VI_TO_VF(tu) > u), j0 = select(tv, tv - 1, VI_TO_VF(tv) > v);
+#if SAMPLES_SOA
+    /* Lane 0 is the packet's top-left pixel: its i0 and j0 are the least. */
+    const int i_lo = LANEI(i0, 0), j_lo = LANEI(j0, 0);
+    const int windowed = i_lo >= 0 && j_lo >= 0 && i_lo + 3 < lw && j_lo + 3 < lh;
+#endif
 
     VF best = VF_(MAXFLOAT), wsum = VF_(0.0f), w0, w1, w2, w3;
     VI best_i = VI_(-1), cnt = VI_(0), k0, k1, k2, k3;
-    packet_tap(i0, j0, wx0 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w0, &k0, &wsum, &best, &best_i, &cnt);
-    packet_tap(i0 + 1, j0, wx1 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w1, &k1, &wsum, &best, &best_i,
-               &cnt);
-    packet_tap(i0, j0 + 1, wx0 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w2, &k2, &wsum, &best, &best_i,
-               &cnt);
-    packet_tap(i0 + 1, j0 + 1, wx1 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w3, &k3, &wsum, &best,
-               &best_i, &cnt);
+    const VF ws0 = wx0 * wy0, ws1 = wx1 * wy0, ws2 = wx0 * wy1, ws3 = wx1 * wy1;
+#if SAMPLES_SOA
+    if (windowed) {
+        const VI q = (j0 - j_lo) * 4 + (i0 - i_lo); /* tap (i0, j0); the others are q + 1, q + 4, q + 5 */
+        const Window px = window_f(spos, lw, i_lo, j_lo), py = window_f(spos + low, lw, i_lo, j_lo);
+        const Window pz = window_f(spos + 2 * low, lw, i_lo, j_lo), pt = window_f(spos + 3 * low, lw, i_lo, j_lo);
+        const Window nx = window_f(snrm, lw, i_lo, j_lo), ny = window_f(snrm + low, lw, i_lo, j_lo);
+        const Window nz = window_f(snrm + 2 * low, lw, i_lo, j_lo);
+        const VI all = VI_(MASK_ALL);
+#define WTAP(qc) window_tap(px, py, pz, pt, nx, ny, nz, qc)
+        packet_tap(WTAP(q), all, q, ws0, p, nrm, inv_ds, npow, &w0, &k0, &wsum, &best, &best_i, &cnt);
+        packet_tap(WTAP(q + 1), all, q + 1, ws1, p, nrm, inv_ds, npow, &w1, &k1, &wsum, &best, &best_i, &cnt);
+        packet_tap(WTAP(q + 4), all, q + 4, ws2, p, nrm, inv_ds, npow, &w2, &k2, &wsum, &best, &best_i, &cnt);
+        packet_tap(WTAP(q + 5), all, q + 5, ws3, p, nrm, inv_ds, npow, &w3, &k3, &wsum, &best, &best_i, &cnt);
+#undef WTAP
+    } else
+#endif
+    {
+        const VI i1 = i0 + 1, j1 = j0 + 1;
+        const VI in_i0 = (i0 >= 0) & (i0 < lw), in_i1 = (i1 >= 0) & (i1 < lw);
+        const VI in_j0 = (j0 >= 0) & (j0 < lh), in_j1 = (j1 >= 0) & (j1 < lh);
+        const VI in0 = in_i0 & in_j0, in1 = in_i1 & in_j0, in2 = in_i0 & in_j1, in3 = in_i1 & in_j1;
+        const VI q0 = select(VI_(0), j0 * lw + i0, in0), q1 = select(VI_(0), j0 * lw + i1, in1);
+        const VI q2 = select(VI_(0), j1 * lw + i0, in2), q3 = select(VI_(0), j1 * lw + i1, in3);
+#define GTAP(qc) tap_gather(qc, spos, snrm, low)
+        packet_tap(GTAP(q0), in0, q0, ws0, p, nrm, inv_ds, npow, &w0, &k0, &wsum, &best, &best_i, &cnt);
+        packet_tap(GTAP(q1), in1, q1, ws1, p, nrm, inv_ds, npow, &w1, &k1, &wsum, &best, &best_i, &cnt);
+        packet_tap(GTAP(q2), in2, q2, ws2, p, nrm, inv_ds, npow, &w2, &k2, &wsum, &best, &best_i, &cnt);
+        packet_tap(GTAP(q3), in3, q3, ws3, p, nrm, inv_ds, npow, &w3, &k3, &wsum, &best, &best_i, &cnt);
+#undef GTAP
+    }
     /* No tap has weight: the one nearest the tangent plane alone, if any. */
     const VI none = !(wsum > 1e-12f);
     cnt = select(cnt, select(VI_(0), VI_(1), best_i >= 0), none);
@@ -110,11 +201,22 @@ inline void bilateral_set(int bx, int by, int width, int height, VI xc, VI yc, V
         __global const uchar *src = c < planes ? lo + (size_t)c * low : lo2 + (size_t)(c - planes) * low;
         __global uchar *dst = c < planes ? out + (size_t)c * full : out2 + (size_t)(c - planes) * full;
         VF s0, s1, s2, s3;
-        for (int l = 0; l < PW; ++l) {
-            LANE(s0, l) = (float)src[LANEI(k0, l)];
-            LANE(s1, l) = (float)src[LANEI(k1, l)];
-            LANE(s2, l) = (float)src[LANEI(k2, l)];
-            LANE(s3, l) = (float)src[LANEI(k3, l)];
+#if SAMPLES_SOA
+        if (windowed) {
+            const Window f = window_u8(src, lw, i_lo, j_lo);
+            s0 = window_pick(f, k0);
+            s1 = window_pick(f, k1);
+            s2 = window_pick(f, k2);
+            s3 = window_pick(f, k3);
+        } else
+#endif
+        {
+            for (int l = 0; l < PW; ++l) {
+                LANE(s0, l) = (float)src[LANEI(k0, l)];
+                LANE(s1, l) = (float)src[LANEI(k1, l)];
+                LANE(s2, l) = (float)src[LANEI(k2, l)];
+                LANE(s3, l) = (float)src[LANEI(k3, l)];
+            }
         }
         VF acc = VF_(0.0f);
         acc += w0 * s0;
@@ -140,11 +242,11 @@ inline void bilateral_set(int bx, int by, int width, int height, VI xc, VI yc, V
 __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div, float4 up_p, float4 right,
                                  float4 up, float4 fwd, float4 jit, __global const float *depth,
                                  __global const uint *normal, __global const uchar *lo, int planes,
-                                 __global const float4 *spos, __global const float4 *snrm,
+                                 __global const float *spos, __global const float *snrm,
                                  __global const float *wtab, __global uchar *out, __global const uchar *lo2,
                                  int planes2, __global uchar *out2, int lw_b, int lh_b, int div_b,
-                                 __global const uchar *lo_b, int planes_b, __global const float4 *spos_b,
-                                 __global const float4 *snrm_b, __global const float *wtab_b,
+                                 __global const uchar *lo_b, int planes_b, __global const float *spos_b,
+                                 __global const float *snrm_b, __global const float *wtab_b,
                                  __global uchar *out_b) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;

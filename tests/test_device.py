@@ -203,6 +203,24 @@ def test_decide_from_recorded_descriptions(clean_env, stem, plat, packet, builti
     assert hd.decide(info, 1).builtins == 0
 
 
+def test_permutes_follow_the_integer_width(clean_env):
+    """The upsampling's AVX2 permutes (DeviceProfile.permute): PoCL on the recorded AVX2 EPYC at p8; never on
+    Intel (no x86 builtins), at p16 or p1, on an AVX-only CPU (PoCL reports 4 ints) or where the width is not
+    recorded; an AVX-512 CPU has them when p8 is asked for."""
+    avx2 = _recorded("avx2-epyc", "Portable")
+    assert avx2.native_vector_width_int == 8
+    p = hd.decide(avx2)
+    assert p.permute == 1 and "AVX2 permutes on" in p.why
+    assert hd.decide(_recorded("avx2-epyc", "Intel")).permute == 0
+    assert hd.decide(avx2, 16).permute == 0 and hd.decide(avx2, 1).permute == 0
+    avx = replace(avx2, native_vector_width_int=4)
+    assert (hd.decide(avx).builtins, hd.decide(avx).permute) == (1, 0)
+    assert "native_vector_width_int 4" in hd.decide(avx).why
+    assert hd.decide(replace(avx2, native_vector_width_int=0)).permute == 0
+    avx512 = _recorded("avx512-xeon-derived", "Portable")
+    assert hd.decide(avx512).permute == 0 and hd.decide(avx512, 8).permute == 1
+
+
 def test_recorded_files_cover_avx2_and_round_trip():
     assert DEVICE_FILES, "tests/data/devices is empty"
     for f in DEVICE_FILES:

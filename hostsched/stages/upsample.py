@@ -39,11 +39,22 @@ class Upsample(KernelStage):
         # the scalar kernel across work-items (its per-pixel loops); the packet form took family(20) at 640x360
         # from 12.8 to 8.5 ms of upsampling (shadow and AO; the per-lane gathers of the taps are what is left).
         # the kernel is upsample_factors: upsample() is an OpenCL built-in
-        super().__init__(context, features, kernels=("upsample_factors", "upsample_samples"), pw=1)
+        # The samples' layout (kernels/include/up_samples.h): one plane per component where the packet kernel
+        # reads 4x4 windows of them and picks taps from them with AVX2 permutes (the device profile's
+        # ``permute``: PoCL on x86 with AVX2 at PW 8; the room's upsampling 0.69x, perf/README.md); a float4
+        # per sample elsewhere.
+        from hostsched.device import profile_of
+
+        permute = profile_of(context.devices[0], features.pw).permute
+        self.soa = int(features.pw == 8 and bool(features.clsdf_builtins) and bool(permute))
+        soa = [f"-DSAMPLES_SOA={self.soa}"]
+        super().__init__(
+            context, features, kernels=("upsample_factors", "upsample_samples"), pw=1, options=soa
+        )
         self.samples_kernel = self.kernels["upsample_samples"]
         self.packet_kernel = None
         if features.pw > 1:
-            prog = build(context, "upsample_bilateral", features.options())
+            prog = build(context, "upsample_bilateral", features.options() + soa)
             self.packet_kernel = CACHE.kernel(prog, "upsample_bilateral")
             self.packet_tile = tile_of(features.pw)
             self.packet_local = (4, 4)

@@ -104,7 +104,8 @@ def test_packet_bilateral_equals_scalar(device):
     """The packet form of the bilateral method (upsample_bilateral.cl, packet devices) gives every byte of
     the one-pixel-per-work-item kernel: random cameras and jitters, sizes that are no multiple of the 4x4
     packet, divisors 2 and 4, two planes (a first version rounded the pixel's point in another order and
-    moved one byte by 1 in 5 of these 12 cases)."""
+    moved one byte by 1 in 5 of these 12 cases); on PoCL with AVX2 the packets read their taps from windows
+    of the samples' planes (most packets of 160x90), elsewhere per lane."""
     objs = [
         {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}},
         {"shape": {"sphere": {"radius": 0.6}}, "position": [0.0, 0.6, 0.0]},
@@ -137,6 +138,8 @@ def test_packet_bilateral_equals_scalar(device):
         }
         ups = {pw: Upsample(ctx, r.features.with_(pw=pw)) for pw in (r.features.pw, 1)}
         assert ups[1].packet_kernel is None and ups[r.features.pw].packet_kernel is not None
+        # The samples' planes and the packets' windows (up_samples.h) where the profile has the permutes.
+        assert ups[r.features.pw].soa == device.profile.permute and ups[1].soa == 0
         for div in (2, 4):
             lh, lw = (h + div - 1) // div, (w + div - 1) // div
             lo = rng.integers(0, 256, (2, lh, lw), dtype=np.uint8)
