@@ -72,15 +72,16 @@ __kernel void light_cull(int width, int height, int cells_w, int cells_h, float4
     const float3 c = pixel_ray(x0, y0, width, height, right, up, fwd, jit) +
                      pixel_ray(x1 - 1, y1 - 1, width, height, right, up, fwd, jit);
     const float3 centre = s_norm(c) * (0.5f * (tmin + tmax));
-    float rad = 0.0f;
+    float rad2 = 0.0f; /* the largest squared distance: sqrt is monotone, so one root after the loop is the same */
     for (int y = y0; y < y1; ++y)
         for (int x = x0; x < x1; ++x) {
             float t = depth[y * width + x];
             if (t >= 0.0f) {
                 const float3 dp = pixel_ray(x, y, width, height, right, up, fwd, jit) * t - centre;
-                rad = s_max(rad, s_sqrt(s_dot(dp, dp)));
+                rad2 = s_max(rad2, s_dot(dp, dp));
             }
         }
+    float rad = s_sqrt(rad2);
     /* Rounding: the effect kernels rebuild the points in their own (packet) arithmetic. */
     rad += 1e-5f * tmax + 1e-6f;
 
