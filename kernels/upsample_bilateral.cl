@@ -13,7 +13,8 @@
  * The same weights, taps, fallback and sums, in the same order, as upsample_factors' bilateral branch (its
  * comment has the method): there one pixel is one work-item, and the per-pixel loops over the normal power
  * and the planes keep PoCL from vectorizing across work-items, so the CPU ran it one pixel at a time. Here the
- * lanes are the pixels: the arithmetic is vector code, the gathers are per-lane loads.
+ * lanes are the pixels: the arithmetic is vector code, the taps' reads are per-lane loads, or with SAMPLES_SOA
+ * (AVX2) picks from one 4x4 window per packet (bilateral_set).
  */
 #include "platform.h"
 #include "features.h"

@@ -42,7 +42,7 @@ class Shade(KernelStage):
         # One pixel per work-item on GPUs (PW 1, shade.cl); on packet devices the packet form alone
         # (shade_packet.cl, one TILE_W x TILE_H tile per work-item): PoCL does not vectorize the one-pixel
         # kernel across work-items (its loop over the lights), and Intel's vectorizer masks each of its
-        # branches. Room 640x360: perf/README.md, "Shading in packets".
+        # branches. Room 640x360: perf/README.md, "Shading and upsampling in packets".
         if features.pw > 1:
             super().__init__(context, features, source="shade_packet", kernels=("shade_packet",))
         else:
