@@ -191,11 +191,11 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     - Built-ins (``CLSDF_BUILTINS``): only on PoCL for x86, whose wheel calls sqrt, floor and conversions out
       of line; the sqrt builtins need a register that holds the packet: AVX (8 floats) for p8, AVX-512
       (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width.
-    - Permutes (``permute``): with the builtins at p8 and 256-bit integer vectors (AVX2, which PoCL reports
-      as ``native_vector_width_int`` 8; AVX alone reports 4), the bilateral upsampling picks a packet's taps
-      from a window of samples with the AVX2 permute (hostsched/stages/upsample.py; the room's upsampling
-      0.69x on PoCL here). OpenCL's shuffle() did the same more slowly than per-lane loads on both PoCL and
-      Intel, so elsewhere it stays off.
+    - Permutes (``permute``): at p8 with 256-bit integer vectors (AVX2, which PoCL and Intel report as
+      ``native_vector_width_int`` 8; AVX alone reports 4), the bilateral upsampling picks a packet's taps from
+      a 4x4 window of samples (hostsched/stages/upsample.py): on PoCL with the builtins' AVX2 permute (its
+      shuffle() is an out-of-line call, slower than per-lane loads), on Intel with shuffle() of float8,
+      which its compiler makes a permute. The room's upsampling here: PoCL 0.69x, Intel 0.78x.
     - Local sizes: packets in 4x4 work-groups (16 packets, the tile list's 8x8 pixels at p4 and more),
       one ray per work-item in 8x8; both clamped to the device's ``max_work_group_size``. Measured per
       implementation (``python -m perf.local_sizes``, the room at 640x360, p8, same run): no other shape of
@@ -236,8 +236,8 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             if builtins
             else f"portable built-ins: {'not x86' if not _x86(info) else f'{packet} lanes exceed the native {width}'}"
         )
-    permute = int(builtins and packet == 8 and info.native_vector_width_int >= 8)
-    if builtins and packet == 8:
+    permute = int(packet == 8 and info.native_vector_width_int >= 8 and (bool(builtins) or impl == "intel"))
+    if packet == 8 and (builtins or impl == "intel"):
         why.append(
             "AVX2 permutes on"
             if permute

@@ -46,14 +46,14 @@ inline Tap tap_gather(VI kk, __global const float *spos, __global const float *s
     return s;
 }
 
-/* Each lane's window entry q (0..15) from a 4x4 window of samples: two AVX2 permutes and a blend, on the
- * planes of SAMPLES_SOA (which the host sets exactly here). Only there: OpenCL's shuffle() with a run-time mask
- * was slower than a load per lane and tap on both implementations here (room 640x360, the upsampling: PoCL
- * 1.23x, Intel 1.07x), and Intel's compiler has no x86 builtins. The window is two float8 (rows 0-1, 2-3): a
- * float16 would pass between functions in memory on AVX2 (clang's -Wpsabi note). */
+/* Each lane's window entry q (0..15) from a 4x4 window of samples: two permutes and a blend, on the planes of
+ * SAMPLES_SOA (the device profile's permute: AVX2 at PW 8). With CLSDF_BUILTINS (PoCL) the AVX2 builtin, since
+ * PoCL's shuffle() is an out-of-line call (the room's upsampling 2.2x the builtin's time); else shuffle() of a
+ * float8, which Intel's compiler makes a permute (0.78x the per-lane loads; of a float16, 1.07x). The window is two
+ * float8 (rows 0-1, 2-3): a float16 would pass between functions in memory on AVX2 (clang's -Wpsabi note). */
 #if SAMPLES_SOA
-#if !(CLSDF_BUILTINS && PW == 8)
-#error "SAMPLES_SOA needs CLSDF_BUILTINS and PW 8 (hostsched/stages/upsample.py)"
+#if PW != 8
+#error "SAMPLES_SOA needs PW 8 (hostsched/stages/upsample.py)"
 #endif
 typedef struct {
     float8 lo, hi; /* entries 4 * row + column: rows 0 and 1, rows 2 and 3 */
@@ -79,7 +79,11 @@ inline Window window_u8(__global const uchar *src, int lw, int i_lo, int j_lo) {
 }
 inline VF window_pick(Window w, VI q) {
     const VI q7 = q & 7;
+#if CLSDF_BUILTINS
     return select(__builtin_ia32_permvarsf256(w.lo, q7), __builtin_ia32_permvarsf256(w.hi, q7), q > 7);
+#else
+    return select(shuffle(w.lo, as_uint8(q7)), shuffle(w.hi, as_uint8(q7)), q > 7);
+#endif
 }
 /* Tap values from window entry q of the seven component windows. */
 inline Tap window_tap(Window px, Window py, Window pz, Window pt, Window nx, Window ny, Window nz, VI q) {

@@ -204,14 +204,18 @@ def test_decide_from_recorded_descriptions(clean_env, stem, plat, packet, builti
 
 
 def test_permutes_follow_the_integer_width(clean_env):
-    """The upsampling's AVX2 permutes (DeviceProfile.permute): PoCL on the recorded AVX2 EPYC at p8; never on
-    Intel (no x86 builtins), at p16 or p1, on an AVX-only CPU (PoCL reports 4 ints) or where the width is not
-    recorded; an AVX-512 CPU has them when p8 is asked for."""
+    """The upsampling's AVX2 permutes (DeviceProfile.permute): PoCL (with its builtins) and Intel on the
+    recorded AVX2 EPYC at p8; never at p16 or p1, on PoCL without the builtins (its shuffle() is a call), on
+    Oclgrind, on an AVX-only CPU (4 ints) or where the width is not recorded; an AVX-512 CPU has them when
+    p8 is asked for."""
     avx2 = _recorded("avx2-epyc", "Portable")
     assert avx2.native_vector_width_int == 8
     p = hd.decide(avx2)
     assert p.permute == 1 and "AVX2 permutes on" in p.why
-    assert hd.decide(_recorded("avx2-epyc", "Intel")).permute == 0
+    intel = _recorded("avx2-epyc", "Intel")
+    assert hd.decide(intel).permute == 1 and hd.decide(replace(intel, native_vector_width_int=4)).permute == 0
+    assert hd.decide(_recorded("avx2-epyc", "Oclgrind"), 8).permute == 0
+    assert hd.decide(replace(avx2, version="OpenCL 3.0 PoCL HSTR: pthread-aarch64-linux-gnu-a64fx")).permute == 0
     assert hd.decide(avx2, 16).permute == 0 and hd.decide(avx2, 1).permute == 0
     avx = replace(avx2, native_vector_width_int=4)
     assert (hd.decide(avx).builtins, hd.decide(avx).permute) == (1, 0)

@@ -19,6 +19,12 @@ from hostsched.stages.common import KernelStage, f4, size_args, tile_of, view_ar
 METHODS = ("nearest", "bilinear", "gaussian", "bilateral")
 
 
+def samples_options(soa: int) -> list[str]:
+    """The build options of the samples' layout (kernels/include/up_samples.h): 1 one plane per component, 0 a
+    float4 per sample; both upsampling programs take them."""
+    return [f"-DSAMPLES_SOA={int(soa)}"]
+
+
 @dataclass(frozen=True)
 class UpsampleParams:
     """method: one of METHODS; depth_sigma: tangent-plane distance scale (scene units); normal_power: exponent
@@ -41,13 +47,13 @@ class Upsample(KernelStage):
         # the kernel is upsample_factors: upsample() is an OpenCL built-in
         # The samples' layout (kernels/include/up_samples.h): one plane per component where the packet kernel
         # reads 4x4 windows of them and picks taps from them with AVX2 permutes (the device profile's
-        # ``permute``: PoCL on x86 with AVX2 at PW 8; the room's upsampling 0.69x, perf/README.md); a float4
-        # per sample elsewhere.
+        # ``permute``: PoCL and Intel with AVX2 at PW 8; the room's upsampling 0.69x and 0.78x,
+        # perf/README.md); a float4 per sample elsewhere.
         from hostsched.device import profile_of
 
         permute = profile_of(context.devices[0], features.pw).permute
-        self.soa = int(features.pw == 8 and bool(features.clsdf_builtins) and bool(permute))
-        soa = [f"-DSAMPLES_SOA={self.soa}"]
+        self.soa = int(features.pw == 8 and bool(permute))
+        soa = samples_options(self.soa)
         super().__init__(
             context, features, kernels=("upsample_factors", "upsample_samples"), pw=1, options=soa
         )

@@ -4,7 +4,7 @@
  *
  * Two layouts, by SAMPLES_SOA (hostsched/stages/upsample.py): 0, a float4 per sample (xyz, t; normal xyz,
  * 0), read by one vector load per tap; 1, one plane per component (spos: x, y, z, t; snrm: x, y, z), which
- * upsample_bilateral.cl reads a packet's 4x4 window of from (where it picks taps with AVX2 permutes).
+ * upsample_bilateral.cl reads a packet's 4x4 window of (and picks its taps from with AVX2 permutes).
  *
  * Needs: SAMPLES_SOA.
  */
