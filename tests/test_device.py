@@ -215,7 +215,9 @@ def test_permutes_follow_the_integer_width(clean_env):
     intel = _recorded("avx2-epyc", "Intel")
     assert hd.decide(intel).permute == 1 and hd.decide(replace(intel, native_vector_width_int=4)).permute == 0
     assert hd.decide(_recorded("avx2-epyc", "Oclgrind"), 8).permute == 0
-    assert hd.decide(replace(avx2, version="OpenCL 3.0 PoCL HSTR: pthread-aarch64-linux-gnu-a64fx")).permute == 0
+    assert (
+        hd.decide(replace(avx2, version="OpenCL 3.0 PoCL HSTR: pthread-aarch64-linux-gnu-a64fx")).permute == 0
+    )
     assert hd.decide(avx2, 16).permute == 0 and hd.decide(avx2, 1).permute == 0
     avx = replace(avx2, native_vector_width_int=4)
     assert (hd.decide(avx).builtins, hd.decide(avx).permute) == (1, 0)
