@@ -149,6 +149,19 @@ def _logs(prg: cl.Program, ctx: cl.Context) -> str:
     return "\n".join(x.strip() for x in logs if x and x.strip())
 
 
+def simulator_options(ctx: cl.Context) -> list[str]:
+    """``-cl-opt-disable`` on Oclgrind: the simulator then runs the program as written, access for access.
+
+    Oclgrind 21.10 executes some of the vector IR that its own optimizer makes wrongly: in naive.cl at packets
+    8 and 16, the room's floor (object 1, the nearest object at every floor hit) came out as ``ID_NONE``, so
+    the shading read the per-object tables at index 255. PoCL, Intel and Oclgrind without optimization all
+    give object 1 (tests/stages/test_naive.py). What Oclgrind is for here, the accesses and values of our
+    source, is checked best without the optimizer between them."""
+    if any("oclgrind" in d.platform.name.lower() for d in ctx.devices):
+        return ["-cl-opt-disable"]
+    return []
+
+
 class ProgramCache:
     """Built programs and their kernels, keyed by context, source text and options.
 
@@ -165,6 +178,7 @@ class ProgramCache:
         self.logs: deque[BuildLog] = deque(maxlen=256)  # the latest builds; a viewer builds without end
 
     def program(self, ctx: cl.Context, src: str, options: list[str], name: str = "program") -> cl.Program:
+        options = [*options, *simulator_options(ctx)]
         digest = hashlib.sha256(src.encode()).hexdigest()
         key = (ctx.int_ptr, digest, tuple(options))
         prg = self._programs.get(key)
