@@ -19,6 +19,11 @@ from hostsched.stages.common import KernelStage, f4, size_args, tile_of, view_ar
 METHODS = ("nearest", "bilinear", "gaussian", "bilateral")
 
 
+def _low_size(cam: CameraFrame, divisor: int) -> tuple[int, int]:
+    """The low-resolution size of a factor set at ``divisor``: (ceil(W / divisor), ceil(H / divisor))."""
+    return (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
+
+
 def samples_options(soa: int) -> list[str]:
     """The build options of the samples' layout (kernels/include/up_samples.h): 1 one plane per component, 0 a
     float4 per sample; both upsampling programs take them."""
@@ -51,8 +56,7 @@ class Upsample(KernelStage):
         # perf/README.md); a float4 per sample elsewhere.
         from hostsched.device import profile_of
 
-        permute = profile_of(context.devices[0], features.pw).permute
-        self.soa = int(features.pw == 8 and bool(permute))
+        self.soa = int(bool(profile_of(context.devices[0], features.pw).permute))  # only ever at PW 8
         soa = samples_options(self.soa)
         super().__init__(
             context, features, kernels=("upsample_factors", "upsample_samples"), pw=1, options=soa
@@ -95,9 +99,9 @@ class Upsample(KernelStage):
     def _sample_points(
         self, prof, queue, cam: CameraFrame, p: UpsampleParams, divisor: int, gb: dict, name, wait_for
     ):
-        """The bilateral weights of ``divisor`` and its low-resolution samples' points and normals: (lw, lh,
-        wtab, spos, snrm, the samples' launch)."""
-        lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
+        """The bilateral weights of ``divisor`` and its low-resolution samples' points and normals: (wtab,
+        spos, snrm, the samples' launch)."""
+        lw, lh = _low_size(cam, divisor)
         wtab = self._weights(divisor, p.sigma)
         if (lw, lh) not in self._samples:
             mf = cl.mem_flags.READ_WRITE
@@ -111,7 +115,7 @@ class Upsample(KernelStage):
         ev = self.launch(
             prof, queue, args, lw, lh, kernel=self.samples_kernel, name=f"{name} samples", wait_for=wait_for
         )
-        return lw, lh, wtab, spos, snrm, ev
+        return wtab, spos, snrm, ev
 
     def enqueue(
         self,
@@ -142,13 +146,13 @@ class Upsample(KernelStage):
             first = self.enqueue(prof, queue, cam, p, divisor, planes, gb, lo, out, name, wait_for, second)
             od, olo, oplanes, oout = other
             return first + self.enqueue(prof, queue, cam, p, od, oplanes, gb, olo, oout, name, wait_for)
-        lw, lh = (cam.width + divisor - 1) // divisor, (cam.height + divisor - 1) // divisor
+        lw, lh = _low_size(cam, divisor)
         view = view_args(cam)
         shape = (*size_args(cam.width, cam.height), np.int32(lw), np.int32(lh), np.int32(divisor))
         spos = snrm = wtab = self._dummy
         given = list(wait_for or [])
         if p.method == "bilateral":
-            lw, lh, wtab, spos, snrm, ev = self._sample_points(prof, queue, cam, p, divisor, gb, name, given)
+            wtab, spos, snrm, ev = self._sample_points(prof, queue, cam, p, divisor, gb, name, given)
             wait_for = [ev]
         up_p = f4([p.depth_sigma, p.normal_power, p.sigma, 0.0])
         lo2, planes2, out2 = second if second is not None else (self._dummy, 0, self._dummy)
@@ -170,9 +174,8 @@ class Upsample(KernelStage):
             set_b = (np.int32(1), np.int32(1), np.int32(1), d, np.int32(0), d, d, d, d)
             if other is not None:
                 od, olo, oplanes, oout = other
-                lwb, lhb, wtb, spb, snb, evb = self._sample_points(
-                    prof, queue, cam, p, od, gb, f"{name} 1/{od}", given
-                )
+                wtb, spb, snb, evb = self._sample_points(prof, queue, cam, p, od, gb, f"{name} 1/{od}", given)
+                lwb, lhb = _low_size(cam, od)
                 wait_for = [*wait_for, evb]
                 set_b = (
                     np.int32(lwb),

@@ -154,18 +154,24 @@ def test_packet_bilateral_equals_scalar(device):
             assert np.all(got[1][:, f.aovs["depth"] < 0] == 255)
 
 
-@pytest.mark.parametrize("method", METHODS)
-def test_two_sets_in_one_launch_equal_two_launches(device, method):
-    """``second``: a second factor set (the AO plane after the shadow planes, when their divisors agree) in
-    the same launch is every byte of its own launch, in both kernel forms; and the first set too."""
+def _ball_gbuffer(device):
+    """The ball on its plane at 37x23: the renderer, its camera, the frame's size, the context and queue, and
+    the G-buffer's depth and normal as device buffers (the joint-launch tests' input)."""
     sc = _ball_on_plane([0.3, 1.7, 3.0], [37, 23])
     r = Renderer(sc, device=device)
     f = r.render(("depth", "normal"))
-    cam = r.camera()
     h, w = f.aovs["depth"].shape
     ctx, q = device.context, device.queue
     mf = cl.mem_flags
     bufs = {k: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")}
+    return r, r.camera(), h, w, ctx, q, mf, bufs
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_two_sets_in_one_launch_equal_two_launches(device, method):
+    """``second``: a second factor set (the AO plane after the shadow planes, when their divisors agree) in
+    the same launch is every byte of its own launch, in both kernel forms; and the first set too."""
+    r, cam, h, w, ctx, q, mf, bufs = _ball_gbuffer(device)
     rng = np.random.default_rng(7)
     p = UpsampleParams(method=method)
     for pw in sorted({r.features.pw, 1}):
@@ -198,14 +204,7 @@ def test_two_divisors_in_one_launch_equal_two_launches(device, method):
     """``other``: a factor set at another divisor (AO at 4 beside the shadow planes at 2, the defaults) in the
     same call is every byte of its own launch, in both kernel forms and both orders; the packet form makes it
     one launch (bilateral), the others two."""
-    sc = _ball_on_plane([0.3, 1.7, 3.0], [37, 23])
-    r = Renderer(sc, device=device)
-    f = r.render(("depth", "normal"))
-    cam = r.camera()
-    h, w = f.aovs["depth"].shape
-    ctx, q = device.context, device.queue
-    mf = cl.mem_flags
-    bufs = {k: cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")}
+    r, cam, h, w, ctx, q, mf, bufs = _ball_gbuffer(device)
     rng = np.random.default_rng(11)
     p = UpsampleParams(method=method)
 
