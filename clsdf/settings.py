@@ -244,7 +244,8 @@ PRESETS: dict[str, dict[str, object]] = {
 # silhouette bound: in the closed hall every ray hits, so the study cannot measure it.
 # Metric names as clsdf.metrics.METRICS (psnr a lower bound, the rest upper) against the exact G-buffer and
 # the reference preset's image (float fields at 2x); id_mismatch is the tie-aware count (perf.tradeoff.
-# id_wrong), since the study scenes' coplanar floor and hall make ~17 % of either ID right.
+# id_wrong), since the study scenes' coplanar floor and hall made ~17 % of either ID right (the room's floor
+# and hall no longer tie since 2026-12-22: its plain count is 0.0079 at balanced, perf/README.md).
 PRESET_BOUNDS: dict[str, dict[str, float]] = {
     "fast": {
         "depth_px_p99": 19.8,

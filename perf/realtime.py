@@ -11,8 +11,8 @@ so that all see the same machine state; the figure is the median over rounds of 
 (the sum of its stages' OpenCL event times, readback excluded), with the per-stage medians. The errors are
 measured once per (implementation, level) at ``--error-size`` (the presets table's size) against the exact
 G-buffer and the reference image (``clsdf.measure.measure``), and checked with ``within``; ``id_mismatch`` is
-the tie-aware count the bounds were measured with (``perf.tradeoff.id_wrong``; the plain count, which the room's
-coplanar floors fail at every level, is kept as ``id_mismatch_ties``).
+the tie-aware count the bounds were measured with (``perf.tradeoff.id_wrong``; the plain count, which coplanar
+faces fail at every level, is kept as ``id_mismatch_ties``).
 
 ``--packets`` lists the kernel forms per implementation: ``native`` (the device profile's width), or a width.
 Times are comparable within one run only; the JSON records the device, the CPU and the commit.
@@ -120,8 +120,9 @@ def run(args) -> dict:
             dev = row["renderer"].device
             st = Settings.build(scene_settings=scene.settings, overrides={"accel.level": row["level"]})
             m = measure(scene, st, ew, eh, refs, device=dev, frames=1)
-            # PRESET_BOUNDS' id_mismatch is the tie-aware count (perf.tradeoff.id_wrong): the room's floor lies
-            # on the hall's, and the plain count's ~19 % of coplanar ties fail every level alike
+            # PRESET_BOUNDS' id_mismatch is the tie-aware count (perf.tradeoff.id_wrong), which a scene whose
+            # objects tie (a floor on another's face: the room's until 2026-12-22) needs: the plain count fails
+            # every level alike there
             m["id_mismatch_ties"] = m["id_mismatch"]
             m["id_mismatch"] = _id_wrong(scene, st, ew, eh, refs, dev)
             errors[key] = {k: m[k] for k in (*bounds, "id_mismatch_ties") if k in m}
