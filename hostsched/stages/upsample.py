@@ -44,7 +44,10 @@ class UpsampleParams:
 class Upsample(KernelStage):
     name = "upsample"
 
-    def __init__(self, context: cl.Context, features: FeatureSet):
+    def __init__(self, context: cl.Context, features: FeatureSet, soa: int | None = None):
+        """``soa``: the samples' layout and the packets' windows (1, PW 8 only) or not (0); None, the device
+        profile's ``permute``. Tests set it to run the windows where the profile does not choose them
+        (Oclgrind, whose check of the windows' reads is worth having on any machine)."""
         # One pixel per work-item for every method; on packet devices the bilateral one, the default and the
         # only one with real arithmetic, has its packet form (upsample_bilateral.cl): PoCL does not vectorize
         # the scalar kernel across work-items (its per-pixel loops); the packet form took family(20) at 640x360
@@ -56,7 +59,11 @@ class Upsample(KernelStage):
         # perf/README.md); a float4 per sample elsewhere.
         from hostsched.device import profile_of
 
-        self.soa = int(bool(profile_of(context.devices[0], features.pw).permute))  # only ever at PW 8
+        if soa is None:
+            soa = profile_of(context.devices[0], features.pw).permute  # only ever at PW 8
+        elif soa and features.pw != 8:
+            raise ValueError(f"the samples' windows need packet 8, not {features.pw}")
+        self.soa = int(bool(soa))
         soa = samples_options(self.soa)
         super().__init__(
             context, features, kernels=("upsample_factors", "upsample_samples"), pw=1, options=soa

@@ -167,6 +167,49 @@ def _ball_gbuffer(device):
     return r, r.camera(), h, w, ctx, q, mf, bufs
 
 
+@pytest.mark.oclgrind
+def test_sample_windows_clean_under_oclgrind(capfd, device):
+    """The packets' 4x4 windows of the samples (up_samples.h, SAMPLES_SOA; the profile chooses them only on x86
+    with AVX2, so Oclgrind never would): shadow planes at 1/2 and AO at 1/4 in one launch, on a 37x23 frame
+    (interior packets take the windows, border ones the per-lane loads), under Oclgrind's invalid-access
+    checks. The bytes equal those of the per-lane loads (soa 0) on Oclgrind and of PoCL's one-pixel kernel."""
+    from tests.conftest import assert_oclgrind_clean, oclgrind_device
+
+    og = oclgrind_device(8)
+    r, cam, h, w, ctx, q, mf, bufs = _ball_gbuffer(device)
+    f = r.render(("depth", "normal"))
+    octx, oq = og.context, og.queue
+    obufs = {
+        k: cl.Buffer(octx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")
+    }
+    rng = np.random.default_rng(5)
+    lows = {
+        div: rng.integers(0, 256, (n, (h + div - 1) // div, (w + div - 1) // div), dtype=np.uint8)
+        for div, n in ((2, 2), (4, 1))
+    }
+    p = UpsampleParams()
+
+    def run(c, qq, gb, up):
+        lo = {d: cl.Buffer(c, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a) for d, a in lows.items()}
+        out = {d: cl.Buffer(c, mf.WRITE_ONLY, a.shape[0] * h * w) for d, a in lows.items()}
+        up.enqueue(Profiler(enabled=False), qq, cam, p, 2, 2, gb, lo[2], out[2], other=(4, lo[4], 1, out[4]))
+        got = {d: np.empty((a.shape[0], h, w), np.uint8) for d, a in lows.items()}
+        for d in got:
+            cl.enqueue_copy(qq, got[d], out[d])
+        qq.finish()
+        return got
+
+    feats = r.features.with_(pw=8, clsdf_builtins=0)
+    windows = Upsample(octx, feats, soa=1)
+    assert windows.soa == 1 and windows.joins_divisors(p)
+    got = run(octx, oq, obufs, windows)
+    assert_oclgrind_clean(capfd.readouterr().err)
+    lanes = run(octx, oq, obufs, Upsample(octx, feats, soa=0))
+    one = run(ctx, q, bufs, Upsample(ctx, r.features.with_(pw=1)))
+    for d in lows:
+        assert np.array_equal(got[d], lanes[d]) and np.array_equal(got[d], one[d]), d
+
+
 @pytest.mark.parametrize("method", METHODS)
 def test_two_sets_in_one_launch_equal_two_launches(device, method):
     """``second``: a second factor set (the AO plane after the shadow planes, when their divisors agree) in
