@@ -328,9 +328,10 @@ def generate(
 # The nearest object, ties to the lowest ID whatever the order of evaluation (groups, then unique objects):
 # the same (distance, ID) as a walk in ascending ID with a strict "closer", as before instancing.
 _CLOSER = "VI closer = (di < d) | ((di == d) & (VI_({oid}) < best));"
-# Without groups the walk is in ascending ID, where a strict "closer" gives that already. Oclgrind 21.10 ran
-# the tie test wrong at 8-lane packets (the room's floor got ID 254, an out-of-range read in naive.cl); the
-# generated code of scenes without instances is what it was before instancing.
+# Without groups the walk is in ascending ID, where a strict "closer" gives that already, so the generated code
+# of scenes without instances is what it was before instancing. (Oclgrind 21.10 ran the tie test wrong at
+# 8-lane packets: the room's floor got ID 254, an out-of-range read in naive.cl. That was its optimized IR, as
+# was a later wrong floor ID; it now builds unoptimized: hostsched.program.simulator_options.)
 _STRICT = "VI closer = di < d;"
 
 
