@@ -9,8 +9,8 @@
  * loop over the lights with a branch per light kept PoCL from vectorizing across work-items (the CPU shaded
  * one pixel at a time), while Intel's vectorizer masked every branch. Here the lanes are the pixels: the
  * arithmetic is vector code, the branches are selects (a lane's value is the one its branch gives), and the
- * G-buffer, material and factor reads are per-lane loads. exp2 and log2 are scalar_math.h's polynomials over
- * packets, so both forms round alike.
+ * G-buffer and factor reads are per-lane loads, and so are the materials unless the packet has one (then one
+ * read, splat). exp2 and log2 are scalar_math.h's polynomials over packets, so both forms round alike.
  */
 #include "platform.h"
 #include "features.h"
@@ -45,8 +45,7 @@ __kernel void shade_packet(int width, int height, float4 right, float4 up, float
 
     /* Per-lane reads; a lane outside the image or on a missed ray reads pixel 0's factors and material 0. */
     VF t = VF_(-1.0f), occl = VF_(1.0f), thr = VF_(0.0f);
-    VI raw = VI_(0), offs = VI_(0);
-    VMaterial m;
+    VI raw = VI_(0), offs = VI_(0), mat = VI_(0);
     for (int l = 0; l < PW; ++l) {
         const int x = bx + l % TILE_W, y = by + l / TILE_W;
         const int o = LANEI(inside, l) ? y * width + x : 0;
@@ -54,30 +53,58 @@ __kernel void shade_packet(int width, int height, float4 right, float4 up, float
         const float tl = LANEI(inside, l) ? depth[o] : -1.0f;
         LANE(t, l) = tl;
         LANEI(raw, l) = (int)normal[o];
-        const int mi = tl >= 0.0f ? (int)obj_material[(int)ids[o]] : 0;
-        __global const Material *mm = materials + mi;
-        const float4 a = mm->albedo_ks, s = mm->spec_sss;
-        LANE(m.albedo.x, l) = a.x;
-        LANE(m.albedo.y, l) = a.y;
-        LANE(m.albedo.z, l) = a.z;
-        LANE(m.ks, l) = a.w;
-        LANE(m.spec, l) = s.x;
+        LANEI(mat, l) = tl >= 0.0f ? (int)obj_material[(int)ids[o]] : 0;
 #if HAS_SSS
-        const float4 c = mm->sss_color_power, k = mm->sss_scale;
-        LANE(m.has_sss, l) = s.y;
-        LANE(m.density, l) = s.z;
-        LANE(m.distortion, l) = s.w;
-        LANE(m.sss.x, l) = c.x;
-        LANE(m.sss.y, l) = c.y;
-        LANE(m.sss.z, l) = c.z;
-        LANE(m.power, l) = c.w;
-        LANE(m.scale, l) = k.x;
-        LANE(m.th_scale, l) = k.y;
         LANE(thr, l) = (float)thickness[o];
 #endif
 #if HAS_AO
         LANE(occl, l) = (float)ao[o] * (1.0f / 255.0f);
 #endif
+    }
+    /* The lanes' materials: one read for the packet where they share one (most packets: a 4x2 tile lies on
+     * one object), else per lane. The same values either way. */
+    VMaterial m;
+    const int m0 = LANEI(mat, 0);
+    int shared = 1;
+    for (int l = 1; l < PW; ++l) shared &= LANEI(mat, l) == m0;
+    if (shared) {
+        __global const Material *mm = materials + m0;
+        const float4 a = mm->albedo_ks, s = mm->spec_sss;
+        m.albedo = v3s(a.x, a.y, a.z);
+        m.ks = VF_(a.w);
+        m.spec = VF_(s.x);
+#if HAS_SSS
+        const float4 c = mm->sss_color_power, k = mm->sss_scale;
+        m.has_sss = VF_(s.y);
+        m.density = VF_(s.z);
+        m.distortion = VF_(s.w);
+        m.sss = v3s(c.x, c.y, c.z);
+        m.power = VF_(c.w);
+        m.scale = VF_(k.x);
+        m.th_scale = VF_(k.y);
+#endif
+    } else {
+        for (int l = 0; l < PW; ++l) {
+            __global const Material *mm = materials + LANEI(mat, l);
+            const float4 a = mm->albedo_ks, s = mm->spec_sss;
+            LANE(m.albedo.x, l) = a.x;
+            LANE(m.albedo.y, l) = a.y;
+            LANE(m.albedo.z, l) = a.z;
+            LANE(m.ks, l) = a.w;
+            LANE(m.spec, l) = s.x;
+#if HAS_SSS
+            const float4 c = mm->sss_color_power, k = mm->sss_scale;
+            LANE(m.has_sss, l) = s.y;
+            LANE(m.density, l) = s.z;
+            LANE(m.distortion, l) = s.w;
+            LANE(m.sss.x, l) = c.x;
+            LANE(m.sss.y, l) = c.y;
+            LANE(m.sss.z, l) = c.z;
+            LANE(m.power, l) = c.w;
+            LANE(m.scale, l) = k.x;
+            LANE(m.th_scale, l) = k.y;
+#endif
+        }
     }
     const VI hit = inside & (t >= 0.0f);
 
