@@ -236,8 +236,9 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             if builtins
             else f"portable built-ins: {'not x86' if not _x86(info) else f'{packet} lanes exceed the native {width}'}"
         )
-    permute = int(packet == 8 and info.native_vector_width_int >= 8 and (bool(builtins) or impl == "intel"))
-    if packet == 8 and (builtins or impl == "intel"):
+    can_permute = packet == 8 and (bool(builtins) or impl == "intel")  # an AVX2 builtin, or Intel's shuffle()
+    permute = int(can_permute and info.native_vector_width_int >= 8)
+    if can_permute:
         why.append(
             "AVX2 permutes on"
             if permute

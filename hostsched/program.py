@@ -178,11 +178,11 @@ class ProgramCache:
         self.logs: deque[BuildLog] = deque(maxlen=256)  # the latest builds; a viewer builds without end
 
     def program(self, ctx: cl.Context, src: str, options: list[str], name: str = "program") -> cl.Program:
-        options = [*options, *simulator_options(ctx)]
         digest = hashlib.sha256(src.encode()).hexdigest()
-        key = (ctx.int_ptr, digest, tuple(options))
+        key = (ctx.int_ptr, digest, tuple(options))  # the simulator's options follow from the context
         prg = self._programs.get(key)
         if prg is None:
+            options = [*options, *simulator_options(ctx)]
             prg = cl.Program(ctx, src)
             printed, err = _build_quietly(prg, options)
             log = _logs(prg, ctx)

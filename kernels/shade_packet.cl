@@ -29,6 +29,26 @@ typedef struct {
 #endif
 } VMaterial;
 
+/* Reads one Material (shading.h) at mm and gives each VMaterial field with its value to X(field, value):
+ * the one list of the fields for both ways of filling a VMaterial (below). */
+#if HAS_SSS
+#define MATERIAL_SSS(mr, s, X)                                                                            \
+    {                                                                                                     \
+        const float4 c = (mr)->sss_color_power, k = (mr)->sss_scale;                                      \
+        X(has_sss, s.y) X(density, s.z) X(distortion, s.w) X(sss.x, c.x) X(sss.y, c.y) X(sss.z, c.z)      \
+        X(power, c.w) X(scale, k.x) X(th_scale, k.y)                                                      \
+    }
+#else
+#define MATERIAL_SSS(mr, s, X)
+#endif
+#define MATERIAL_READ(mm, X)                                                                              \
+    {                                                                                                     \
+        __global const Material *mr = (mm);                                                               \
+        const float4 a = mr->albedo_ks, s = mr->spec_sss;                                                 \
+        X(albedo.x, a.x) X(albedo.y, a.y) X(albedo.z, a.z) X(ks, a.w) X(spec, s.x)                        \
+        MATERIAL_SSS(mr, s, X)                                                                            \
+    }
+
 __kernel void shade_packet(int width, int height, float4 right, float4 up, float4 fwd, float4 jit, float4 sp,
                            float4 zen, float4 hor, float4 gnd, __global const float *depth,
                            __global const uint *normal, __global const obj_id_t *ids,
@@ -67,45 +87,17 @@ __kernel void shade_packet(int width, int height, float4 right, float4 up, float
     const int m0 = LANEI(mat, 0);
     int shared = 1;
     for (int l = 1; l < PW; ++l) shared &= LANEI(mat, l) == m0;
+#define SPLAT(f, v) m.f = VF_(v);
+#define SET_LANE(f, v) LANE(m.f, l) = (v);
     if (shared) {
-        __global const Material *mm = materials + m0;
-        const float4 a = mm->albedo_ks, s = mm->spec_sss;
-        m.albedo = v3s(a.x, a.y, a.z);
-        m.ks = VF_(a.w);
-        m.spec = VF_(s.x);
-#if HAS_SSS
-        const float4 c = mm->sss_color_power, k = mm->sss_scale;
-        m.has_sss = VF_(s.y);
-        m.density = VF_(s.z);
-        m.distortion = VF_(s.w);
-        m.sss = v3s(c.x, c.y, c.z);
-        m.power = VF_(c.w);
-        m.scale = VF_(k.x);
-        m.th_scale = VF_(k.y);
-#endif
+        MATERIAL_READ(materials + m0, SPLAT)
     } else {
         for (int l = 0; l < PW; ++l) {
-            __global const Material *mm = materials + LANEI(mat, l);
-            const float4 a = mm->albedo_ks, s = mm->spec_sss;
-            LANE(m.albedo.x, l) = a.x;
-            LANE(m.albedo.y, l) = a.y;
-            LANE(m.albedo.z, l) = a.z;
-            LANE(m.ks, l) = a.w;
-            LANE(m.spec, l) = s.x;
-#if HAS_SSS
-            const float4 c = mm->sss_color_power, k = mm->sss_scale;
-            LANE(m.has_sss, l) = s.y;
-            LANE(m.density, l) = s.z;
-            LANE(m.distortion, l) = s.w;
-            LANE(m.sss.x, l) = c.x;
-            LANE(m.sss.y, l) = c.y;
-            LANE(m.sss.z, l) = c.z;
-            LANE(m.power, l) = c.w;
-            LANE(m.scale, l) = k.x;
-            LANE(m.th_scale, l) = k.y;
-#endif
+            MATERIAL_READ(materials + LANEI(mat, l), SET_LANE)
         }
     }
+#undef SPLAT
+#undef SET_LANE
     const VI hit = inside & (t >= 0.0f);
 
     /* gbuffer.h camera_ray, per lane. */

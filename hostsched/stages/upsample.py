@@ -64,14 +64,14 @@ class Upsample(KernelStage):
         elif soa and features.pw != 8:
             raise ValueError(f"the samples' windows need packet 8, not {features.pw}")
         self.soa = int(bool(soa))
-        soa = samples_options(self.soa)
+        layout = samples_options(self.soa)
         super().__init__(
-            context, features, kernels=("upsample_factors", "upsample_samples"), pw=1, options=soa
+            context, features, kernels=("upsample_factors", "upsample_samples"), pw=1, options=layout
         )
         self.samples_kernel = self.kernels["upsample_samples"]
         self.packet_kernel = None
         if features.pw > 1:
-            prog = build(context, "upsample_bilateral", features.options() + soa)
+            prog = build(context, "upsample_bilateral", features.options() + layout)
             self.packet_kernel = CACHE.kernel(prog, "upsample_bilateral")
             self.packet_tile = tile_of(features.pw)
             self.packet_local = (4, 4)
