@@ -50,15 +50,65 @@ def mesh_cell(renderer) -> float | None:
     return min(cells) if cells else None
 
 
+def _field_cells(renderer) -> np.ndarray:
+    """Each object's field cell in world units (the cell times the object's scale); inf for analytic ones."""
+    cell_of = np.full(max(1, len(renderer.scene.objects)), np.inf)
+    for i, f in renderer.fields.items():
+        cell_of[i] = f.cell * renderer.scene.objects[i].scale
+    return cell_of
+
+
+def _mesh_hits(renderer, depth: np.ndarray, ref) -> np.ndarray:
+    """The pixels whose exact hit is a mesh object and that ``depth`` hits too."""
+    return np.isin(ref.id, list(renderer.fields)) & (ref.depth >= 0) & (depth >= 0)
+
+
 def mesh_hit_cells(renderer, depth: np.ndarray, ref) -> np.ndarray:
     """Each pixel's depth error in its exact hit object's field cells (world units: the cell times the
     object's scale), over pixels whose exact hit is a mesh object and that ``depth`` hits too; ``ref`` a
     :func:`clsdf.reference.reference_frame`. Empty without mesh objects in view."""
-    cell_of = np.full(len(renderer.scene.objects), np.inf)
-    for i, f in renderer.fields.items():
-        cell_of[i] = f.cell * renderer.scene.objects[i].scale
-    hit = np.isin(ref.id, list(renderer.fields)) & (ref.depth >= 0) & (depth >= 0)
-    return np.abs(depth - ref.depth)[hit] / cell_of[ref.id[hit]]
+    hit = _mesh_hits(renderer, depth, ref)
+    return np.abs(depth - ref.depth)[hit] / _field_cells(renderer)[ref.id[hit]]
+
+
+# A depth step between neighbours, in the pixel's own field cells, that makes an outline (an object over
+# itself: an arm before the body). Steps along a smooth surface seen at a slant stay well below it at the
+# sizes measured (perf.refine).
+OUTLINE_STEP_CELLS = 3.0
+
+
+def outline_pixels(ref, cell_of: np.ndarray, step: float = OUTLINE_STEP_CELLS) -> np.ndarray:
+    """(H, W) bool: the pixels of the exact G-buffer ``ref`` on an outline, where a 4-neighbour is another
+    object or a miss, or lies more than ``step`` of the pixel's object's cells ``cell_of`` nearer or farther.
+
+    At an outline, a field whose surface lies a fraction of a cell off the mesh puts a grazing ray on the
+    other side of it (the background, or the part behind), many cells from the exact depth, however the
+    tracer ends its march; elsewhere the depth error is the field's offset over the cosine. Measured apart,
+    the two shares show what the tracer gives away and what the field's resolution does."""
+    rid = np.asarray(ref.id, np.int64)
+    depth = np.where(ref.depth >= 0, np.asarray(ref.depth, np.float64), np.inf)
+    ids = np.where(ref.depth >= 0, rid, -1)
+    cell = np.asarray(cell_of, np.float64)[np.clip(rid, 0, len(cell_of) - 1)]
+    cell = np.where(np.isfinite(cell), cell, np.inf)  # analytic objects: only another ID makes an outline
+    pid = np.pad(ids, 1, mode="edge")
+    pdp = np.pad(depth, 1, mode="edge")
+    out = np.zeros(ids.shape, bool)
+    h, w = ids.shape
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        nid = pid[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        nd = pdp[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        with np.errstate(invalid="ignore"):
+            out |= (nid != ids) | (np.abs(nd - depth) > step * cell)
+    return out
+
+
+def mesh_hit_split(renderer, depth: np.ndarray, ref) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`mesh_hit_cells` split by :func:`outline_pixels`: the errors away from outlines, then at them."""
+    cell_of = _field_cells(renderer)
+    hit = _mesh_hits(renderer, depth, ref)
+    edge = outline_pixels(ref, cell_of)
+    err = np.abs(depth - ref.depth) / cell_of[np.clip(ref.id, 0, len(cell_of) - 1)]
+    return err[hit & ~edge], err[hit & edge]
 
 
 def measure(

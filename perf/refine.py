@@ -9,7 +9,8 @@ default, the defaults) and ``trace.refine`` value, one renderer; frames are rend
 (in an order drawn afresh every round: perf.round_order) and the medians of the trace stage and of the whole
 frame are printed with their ratio to the first refine value's, with the depth
 error against the exact G-buffer (clsdf/reference.py) in pixel footprints (p50, p99, over pixels where both
-hit) and the share of pixels whose hit/miss differs. The JSON goes to ``perf/results/refine.json``.
+hit), the share of pixels whose hit/miss differs, and the mesh hits within a field cell of the exact depth,
+over all and split at the exact G-buffer's outlines (clsdf.measure.outline_pixels). The JSON goes to ``perf/results/refine.json``.
 
 The same script measures the shared march step against an older tree: run it with ``PYTHONPATH`` set to the
 other tree's root and ``--refine 0`` (a tree without the setting takes ``--refine none``).
@@ -46,13 +47,25 @@ def _rev() -> str:
         return "?"
 
 
-def mesh_within_cell(r: Renderer, depth: np.ndarray, ref) -> float | None:
+def mesh_within_cell(r: Renderer, depth: np.ndarray, ref) -> dict[str, float | None]:
     """The share of pixels whose exact hit is a mesh object that hit within one of its field's cells of the
-    exact depth (clsdf.measure.mesh_hit_cells); None without mesh objects in view."""
-    from clsdf.measure import mesh_hit_cells
+    exact depth (clsdf.measure.mesh_hit_cells): ``mesh_within_cell`` over all of them, ``_inner`` and
+    ``_outline`` away from and on the exact G-buffer's outlines (clsdf.measure.mesh_hit_split), and
+    ``mesh_outline_share``, the outlines' part of those pixels; None without mesh objects in view."""
+    from clsdf.measure import mesh_hit_split
 
-    e = mesh_hit_cells(r, depth, ref)
-    return float(np.mean(e <= 1.0)) if e.size else None
+    inner, edge = mesh_hit_split(r, depth, ref)
+    n = inner.size + edge.size
+
+    def share(e: np.ndarray) -> float | None:
+        return float(np.mean(e <= 1.0)) if e.size else None
+
+    return {
+        "mesh_within_cell": share(np.concatenate([inner, edge])) if n else None,
+        "mesh_within_cell_inner": share(inner),
+        "mesh_within_cell_outline": share(edge),
+        "mesh_outline_share": edge.size / n if n else None,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -118,13 +131,16 @@ def main(argv: list[str] | None = None) -> int:
             row["depth_px_p50"] = float(np.median(e))
             row["depth_px_p99"] = float(np.percentile(e, 99))
             row["hit_mismatch"] = float(np.mean((d >= 0) != (ref.depth >= 0)))
-            row["mesh_within_cell"] = mesh_within_cell(r, d, ref)
+            row.update(mesh_within_cell(r, d, ref))
         rows.append(row)
         extra = (
             f"  depth px p50 {row['depth_px_p50']:.3f} p99 {row['depth_px_p99']:.3f}"
             f"  hit/miss differs {100 * row['hit_mismatch']:.2f} %"
             + (
                 f"  mesh hits within a cell {100 * row['mesh_within_cell']:.2f} %"
+                f" (away from outlines {100 * (row['mesh_within_cell_inner'] or 0):.2f} %,"
+                f" at outlines {100 * (row['mesh_within_cell_outline'] or 0):.2f} %,"
+                f" which are {100 * row['mesh_outline_share']:.1f} % of them)"
                 if row["mesh_within_cell"] is not None
                 else ""
             )

@@ -329,6 +329,29 @@ def test_every_level_takes_the_mesh_band(device, scalar_device, level, form):
     assert _within_cell(r, f, reference_frame(r)) >= 0.99
 
 
+def test_outline_pixels_mark_object_edges_and_depth_steps():
+    """clsdf.measure.outline_pixels on a G-buffer built by hand: another object or a miss beside a pixel, or a
+    depth step of more than OUTLINE_STEP_CELLS of the pixel's own cells, makes it an outline; a slant within
+    the step does not, and an analytic object (no cells) has outlines only where the ID changes."""
+    from types import SimpleNamespace
+
+    from clsdf.measure import OUTLINE_STEP_CELLS, outline_pixels
+
+    ids = np.zeros((5, 8), np.int64)
+    ids[:, 6:] = 1  # object 1 (analytic) on the right
+    depth = np.tile(np.linspace(1.0, 1.14, 8), (5, 1))  # a slant of 0.02 a pixel: 0.2 cells, no step
+    depth[0, 0] = -1.0  # a miss in the corner
+    depth[2, 2] += (OUTLINE_STEP_CELLS + 1.0) * 0.1  # a part of object 0 behind the rest: a step
+    depth[4, 7] = 9.0  # a depth step on the analytic object: no outline there
+    cells = np.array([0.1, np.inf])
+    got = outline_pixels(SimpleNamespace(id=ids, depth=depth), cells)
+    want = np.zeros_like(got)
+    want[:, 5:7] = True  # both sides of the ID change
+    want[0, 0] = want[0, 1] = want[1, 0] = True  # the miss and its neighbours
+    want[2, 2] = want[1, 2] = want[3, 2] = want[2, 1] = want[2, 3] = True  # the step and its neighbours
+    assert np.array_equal(got, want), np.argwhere(got != want)
+
+
 def test_a_field_that_lost_a_part_keeps_the_wide_band(device):
     """The teapot at 128 nodes loses one node's worth of a thin part (clsdf.thin.lost_nodes), so it keeps
     trace.hit_epsilon's band, which shows such parts' dips (tests/test_extremes.py::test_thin_mesh, the plate):
@@ -345,3 +368,11 @@ def test_a_field_that_lost_a_part_keeps_the_wide_band(device):
     assert next(iter(rt.fields.values())).whole
     _, ftw = _frame(st, device, 240, 160, **{"trace.mesh_epsilon": 0.5})
     assert not np.array_equal(ft.aovs["depth"], ftw.aovs["depth"])
+    # Its hits fall short of 99 % within a cell only at the outlines, where a field a fraction of a cell off
+    # the mesh puts grazing rays on the other side (measured: 100.00 % away from them, 92.91 % at them, which
+    # hold 15.4 % of the hits; 98.91 % over all; perf/README.md, "Mesh hits at the outlines").
+    from clsdf.measure import mesh_hit_split
+
+    inner, edge = mesh_hit_split(rt, ft.aovs["depth"], reference_frame(rt))
+    assert inner.size > 4000 and edge.size > 500, (inner.size, edge.size)
+    assert np.mean(inner <= 1.0) >= 0.99, np.mean(inner <= 1.0)
