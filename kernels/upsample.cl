@@ -8,11 +8,12 @@
  *         depth (spos) and decoded normal (snrm), as up_samples.h lays them out
  * Grid:   2-D, one work-item per full-resolution pixel (upsample_samples: per low-resolution sample), padded
  *         to the work-group size; padding work-items return at once (no barrier in this kernel).
- * Needs:  ID_BITS (through features.h), SAMPLES_SOA (up_samples.h); the method is a run-time argument.
+ * Needs:  ID_BITS (through features.h), SAMPLES_SOA (up_samples.h); the method picks the kernel (below).
  *
- * Methods (run-time, so switching never rebuilds): 0 nearest sample; 1 bilinear over the 2x2 around the
- * pixel; 2 Gaussian over the 4x4 around it (sigma in low-resolution pixels); 3 bilateral: over the 2x2, the
- * Gaussian times
+ * Methods, each a kernel of the same program and parameters (so switching never rebuilds): upsample_factors
+ * for 0 nearest sample and 2 Gaussian over the 4x4 around the pixel (sigma in low-resolution pixels);
+ * upsample_bilinear for 1, bilinear over the 2x2 around it; upsample_bilateral_px for 3, bilateral: over the
+ * 2x2, the Gaussian times
  * a geometry weight w(|n . (p_i - p)| / depth_sigma) * max(n . n_i, 0)^normal_power (an integer), with
  * w(g) = 1 / (1 + g^2 + g^4 / 2) (the shape of exp(-g^2) without its call), where p, n are the
  * pixel's point and normal and p_i, n_i the sample's. |n . (p_i - p)| is the sample's distance from the
@@ -34,13 +35,6 @@ inline float3 up_ray(int x, int y, int width, int height, float4 right, float4 u
     const float sy = 1.0f - ((float)y + 0.5f + jit.y) * (2.0f / (float)height);
     return s_norm((float3)(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
                             fwd.z + sx * right.z + sy * up.z));
-}
-
-inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float4 up, float4 fwd, float4 jit) {
-    float sx = ((float)x + 0.5f + jit.x) * (2.0f / (float)width) - 1.0f;
-    float sy = 1.0f - ((float)y + 0.5f + jit.y) * (2.0f / (float)height);
-    return normalize((float3)(fwd.x + sx * right.x + sy * up.x, fwd.y + sx * right.y + sy * up.y,
-                              fwd.z + sx * right.z + sy * up.z));
 }
 
 /* Low-resolution sample (i, j): its pixel's camera-relative point and depth (< 0 missed), and its decoded
@@ -108,82 +102,108 @@ inline void four_taps(__global const uchar *lo, int planes, __global uchar *out,
     }
 }
 
-/* up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma (low-resolution pixels). */
-__kernel void upsample_factors(int width, int height, int lw, int lh, int div, int method, float4 up_p, float4 right,
-                       float4 up, float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,
-                       __global const uchar *lo, int planes, __global const float *spos,
-                       __global const float *snrm, __global const float *wtab, __global uchar *out,
-                       __global const uchar *lo2, int planes2, __global uchar *out2) {
-    const int x = (int)get_global_id(0), y = (int)get_global_id(1);
-    if (x >= width || y >= height) return;
-    const int o = y * width + x;
-    const size_t full = (size_t)width * height, low = (size_t)lw * lh;
-    const float t = depth[o];
-    if (!(t >= 0.0f)) {
-        for (int c = 0; c < planes + planes2; ++c) PLANE_OUT(c)[o] = 255;
-        return;
+/* The per-pixel kernels' parameters, the same for all three (the host picks one by method; a kernel ignores
+ * what its method does not read). up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma
+ * (low-resolution pixels). */
+#define UP_PARAMS                                                                                             \
+    int width, int height, int lw, int lh, int div, int method, float4 up_p, float4 right, float4 up,          \
+        float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,                      \
+        __global const uchar *lo, int planes, __global const float *spos, __global const float *snrm,         \
+        __global const float *wtab, __global uchar *out, __global const uchar *lo2, int planes2,              \
+        __global uchar *out2
+
+/* The launch's pixel (x, y): its index o and depth t, and where it lies among the low-resolution samples
+ * (sample i sits at full-resolution x = i * div + div / 2): the cell (i0, j0) below and left of it and the
+ * fractions (fu, fv). 0 for a padding work-item, and for a missed pixel, whose planes it writes 255. */
+inline int up_pixel(int x, int y, int width, int height, int div, __global const float *depth, int planes,
+                    __global uchar *out, int planes2, __global uchar *out2, int *o, float *t, int *i0, int *j0,
+                    float *fu, float *fv) {
+    if (x >= width || y >= height) return 0;
+    const size_t full = (size_t)width * height;
+    *o = y * width + x;
+    *t = depth[*o];
+    if (!(*t >= 0.0f)) {
+        for (int c = 0; c < planes + planes2; ++c) PLANE_OUT(c)[*o] = 255;
+        return 0;
     }
-    /* The pixel in low-resolution coordinates: sample i sits at full-resolution x = i * div + div / 2. */
     const float u = ((float)x - (float)(div / 2)) / (float)div;
     const float v = ((float)y - (float)(div / 2)) / (float)div;
     /* floor without the call (an out-of-line built-in on PoCL): u, v >= -1/2, so the truncation is off by
      * one only for negative non-integers. */
     const int tu = (int)u, tv = (int)v;
-    const int i0 = tu - ((float)tu > u), j0 = tv - ((float)tv > v);
-    const float fu = u - (float)i0, fv = v - (float)j0;
+    *i0 = tu - ((float)tu > u);
+    *j0 = tv - ((float)tv > v);
+    *fu = u - (float)*i0;
+    *fv = v - (float)*j0;
+    return 1;
+}
 
-    if (method == 3) {
-        /* The bilateral 2x2: taps (i0, j0), (i0 + 1, j0), (i0, j0 + 1), (i0 + 1, j0 + 1), in the order of the
-         * generic gather below (which it replaced), so sums round the same way. */
-        /* The spatial Gaussian depends only on x, y mod div (divisors are powers of two, so the fractions are
-         * exact): wtab[m] = exp(-f^2 / 2 sigma^2), wtab[div + m] = exp(-(1 - f)^2 / 2 sigma^2) for residue m. */
-        const int mx = x % div, my = y % div;
-        const float wx0 = wtab[mx], wx1 = wtab[div + mx];
-        const float wy0 = wtab[my], wy1 = wtab[div + my];
-        const float3 p = up_ray(x, y, width, height, right, up, fwd, jit) * t;
-        const float3 nrm = oct_decode(normal[o]);
-        const float inv_ds = 1.0f / up_p.x;
-        const int npow = (int)up_p.y;
-        float best = MAXFLOAT, wsum = 0.0f, w0, w1, w2, w3;
-        int best_i = -1, cnt = 0, k0, k1, k2, k3;
-        bilateral_tap(i0, j0, wx0 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w0, &k0, &wsum, &best, &best_i,
-                      &cnt);
-        bilateral_tap(i0 + 1, j0, wx1 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w1, &k1, &wsum, &best,
-                      &best_i, &cnt);
-        bilateral_tap(i0, j0 + 1, wx0 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w2, &k2, &wsum, &best,
-                      &best_i, &cnt);
-        bilateral_tap(i0 + 1, j0 + 1, wx1 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w3, &k3, &wsum, &best,
-                      &best_i, &cnt);
-        if (!(wsum > 1e-12f)) { /* no tap has weight: the one nearest the tangent plane alone, if any */
-            cnt = best_i >= 0;
-            w0 = 1.0f;
-            k0 = best_i >= 0 ? best_i : 0;
-            w1 = w2 = w3 = 0.0f;
-            k1 = k2 = k3 = 0;
-            wsum = 1.0f;
-        }
-        const float inv = 1.0f / wsum;
-        four_taps(lo, planes, out, lo2, planes2, out2, low, full, o, k0, k1, k2, k3, w0, w1, w2, w3, inv, cnt > 0);
+#define UP_PIXEL()                                                                                            \
+    const int x = (int)get_global_id(0), y = (int)get_global_id(1);                                           \
+    const size_t full = (size_t)width * height, low = (size_t)lw * lh;                                        \
+    int o, i0, j0;                                                                                            \
+    float t, fu, fv;                                                                                          \
+    if (!up_pixel(x, y, width, height, div, depth, planes, out, planes2, out2, &o, &t, &i0, &j0, &fu, &fv))  \
         return;
-    }
 
-    if (method == 1) {
-        /* Bilinear, its four taps named: the generic gather below in the same order (so every sum rounds the
-         * same way), without its run-time-indexed private arrays. */
-        const int xa = clamp(i0, 0, lw - 1), xb = clamp(i0 + 1, 0, lw - 1);
-        const int ya = clamp(j0, 0, lh - 1) * lw, yb = clamp(j0 + 1, 0, lh - 1) * lw;
-        const int k0 = ya + xa, k1 = ya + xb, k2 = yb + xa, k3 = yb + xb;
-        const float w0 = (1.0f - fu) * (1.0f - fv), w1 = fu * (1.0f - fv), w2 = (1.0f - fu) * fv, w3 = fu * fv;
-        float wsum = 0.0f;
-        wsum += w0;
-        wsum += w1;
-        wsum += w2;
-        wsum += w3;
-        const float inv = wsum > 0.0f ? 1.0f / wsum : 0.0f;
-        four_taps(lo, planes, out, lo2, planes2, out2, low, full, o, k0, k1, k2, k3, w0, w1, w2, w3, inv, 1);
-        return;
+/* Method 3, bilateral, one pixel per work-item (PW 1 devices; packet devices run upsample_bilateral.cl). The
+ * 2x2 taps (i0, j0), (i0 + 1, j0), (i0, j0 + 1), (i0 + 1, j0 + 1), in the order of the generic gather that
+ * this replaced, so sums round the same way. The spatial Gaussian depends only on x, y mod div (divisors are
+ * powers of two, so the fractions are exact): wtab[m] = exp(-f^2 / 2 sigma^2), wtab[div + m] =
+ * exp(-(1 - f)^2 / 2 sigma^2) for residue m. */
+__kernel void upsample_bilateral_px(UP_PARAMS) {
+    UP_PIXEL()
+    const int mx = x % div, my = y % div;
+    const float wx0 = wtab[mx], wx1 = wtab[div + mx];
+    const float wy0 = wtab[my], wy1 = wtab[div + my];
+    const float3 p = up_ray(x, y, width, height, right, up, fwd, jit) * t;
+    const float3 nrm = oct_decode(normal[o]);
+    const float inv_ds = 1.0f / up_p.x;
+    const int npow = (int)up_p.y;
+    float best = MAXFLOAT, wsum = 0.0f, w0, w1, w2, w3;
+    int best_i = -1, cnt = 0, k0, k1, k2, k3;
+    bilateral_tap(i0, j0, wx0 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w0, &k0, &wsum, &best, &best_i,
+                  &cnt);
+    bilateral_tap(i0 + 1, j0, wx1 * wy0, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w1, &k1, &wsum, &best,
+                  &best_i, &cnt);
+    bilateral_tap(i0, j0 + 1, wx0 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w2, &k2, &wsum, &best,
+                  &best_i, &cnt);
+    bilateral_tap(i0 + 1, j0 + 1, wx1 * wy1, lw, lh, p, nrm, inv_ds, npow, spos, snrm, &w3, &k3, &wsum, &best,
+                  &best_i, &cnt);
+    if (!(wsum > 1e-12f)) { /* no tap has weight: the one nearest the tangent plane alone, if any */
+        cnt = best_i >= 0;
+        w0 = 1.0f;
+        k0 = best_i >= 0 ? best_i : 0;
+        w1 = w2 = w3 = 0.0f;
+        k1 = k2 = k3 = 0;
+        wsum = 1.0f;
     }
+    const float inv = 1.0f / wsum;
+    four_taps(lo, planes, out, lo2, planes2, out2, low, full, o, k0, k1, k2, k3, w0, w1, w2, w3, inv, cnt > 0);
+}
 
+/* Method 1, bilinear over the 2x2 around the pixel, its four taps named (clamped to the image): the generic
+ * gather below in the same order (so every sum rounds the same way), without its run-time-indexed private
+ * arrays. A kernel of its own: in one kernel with the other methods, Intel's CPU compiler took 13.2 ms for
+ * the room's shadow and AO at 640x360, here 2.0 (perf/README.md). */
+__kernel void upsample_bilinear(UP_PARAMS) {
+    UP_PIXEL()
+    const int xa = clamp(i0, 0, lw - 1), xb = clamp(i0 + 1, 0, lw - 1);
+    const int ya = clamp(j0, 0, lh - 1) * lw, yb = clamp(j0 + 1, 0, lh - 1) * lw;
+    const int k0 = ya + xa, k1 = ya + xb, k2 = yb + xa, k3 = yb + xb;
+    const float w0 = (1.0f - fu) * (1.0f - fv), w1 = fu * (1.0f - fv), w2 = (1.0f - fu) * fv, w3 = fu * fv;
+    float wsum = 0.0f;
+    wsum += w0;
+    wsum += w1;
+    wsum += w2;
+    wsum += w3;
+    const float inv = wsum > 0.0f ? 1.0f / wsum : 0.0f;
+    four_taps(lo, planes, out, lo2, planes2, out2, low, full, o, k0, k1, k2, k3, w0, w1, w2, w3, inv, 1);
+}
+
+/* Methods 0 (nearest sample) and 2 (Gaussian over the 4x4 around the pixel): a generic gather. */
+__kernel void upsample_factors(UP_PARAMS) {
+    UP_PIXEL()
     int idx[16];
     float wt[16];
     int n = 0;
@@ -200,52 +220,14 @@ __kernel void upsample_factors(int width, int height, int lw, int lh, int div, i
             wx[a] = exp(-du * du * inv2s2);
             wy[a] = exp(-dv * dv * inv2s2);
         }
-        const float3 p = pixel_ray(x, y, width, height, right, up, fwd, jit) * t;
-        const float3 nrm = oct_decode(normal[o]);
-        const float inv_ds = 1.0f / up_p.x;
-        const int npow = (int)up_p.y;
-        float best = MAXFLOAT;
-        int best_i = -1;
-        float wsum = 0.0f;
-        /* Gaussian: the 4x4 around the pixel; bilateral: the 2x2 (its geometry weight does the rest, and
-         * each of its samples costs a ray and a normal decode). */
-        const int r0 = method == 3 ? 1 : 0, r1 = method == 3 ? 2 : 3;
-        for (int b = r0; b <= r1; ++b)
-            for (int a = r0; a <= r1; ++a) {
+        for (int b = 0; b <= 3; ++b)
+            for (int a = 0; a <= 3; ++a) {
                 const int ii = i0 + a - 1, jj = j0 + b - 1;
                 if (ii < 0 || jj < 0 || ii >= lw || jj >= lh) continue;
-                float w = wx[a] * wy[b];
-                if (method == 3) {
-                    const int sx = min(ii * div + div / 2, width - 1), sy = min(jj * div + div / 2, height - 1);
-                    const int so = sy * width + sx;
-                    const float ts = depth[so];
-                    if (!(ts >= 0.0f)) continue;
-                    const float3 ps = pixel_ray(sx, sy, width, height, right, up, fwd, jit) * ts;
-                    const float plane = fabs(dot(nrm, ps - p));
-                    const float ndot = fmax(dot(nrm, oct_decode(normal[so])), 0.0f);
-                    const float g = plane * inv_ds;
-                    /* exp(-g^2) in shape, without the call: 1 / (1 + g^2 + g^4 / 2). */
-                    float nw = 1.0f;
-                    for (int e = 0; e < npow; ++e) nw *= ndot;
-                    w *= nw / (1.0f + g * g * (1.0f + 0.5f * g * g));
-                    if (plane < best) {
-                        best = plane;
-                        best_i = jj * lw + ii;
-                    }
-                }
                 idx[n] = jj * lw + ii;
-                wt[n] = w;
-                wsum += w;
+                wt[n] = wx[a] * wy[b];
                 ++n;
             }
-        if (method == 3 && !(wsum > 1e-12f)) {
-            n = 0;
-            if (best_i >= 0) {
-                idx[0] = best_i;
-                wt[0] = 1.0f;
-                n = 1;
-            }
-        }
     }
     float wsum = 0.0f;
     for (int k = 0; k < n; ++k) wsum += wt[k];

@@ -52,7 +52,9 @@ class Upsample(KernelStage):
         # only one with real arithmetic, has its packet form (upsample_bilateral.cl): PoCL does not vectorize
         # the scalar kernel across work-items (its per-pixel loops); the packet form took family(20) at 640x360
         # from 12.8 to 8.5 ms of upsampling (shadow and AO; the per-lane gathers of the taps are what is left).
-        # the kernel is upsample_factors: upsample() is an OpenCL built-in
+        # The per-pixel kernels, one per method (kernels/upsample.cl): in one kernel with the others, bilinear
+        # took Intel's CPU compiler 6.6 times as long (13.2 against 2.0 ms, the room's shadow and AO at
+        # 640x360). The nearest and Gaussian one is upsample_factors: upsample() is an OpenCL built-in.
         # The samples' layout (kernels/include/up_samples.h): one plane per component where the packet kernel
         # reads 4x4 windows of them and picks taps from them with AVX2 permutes (the device profile's
         # ``permute``: PoCL and Intel with AVX2 at PW 8; the room's upsampling 0.69x and 0.78x,
@@ -66,8 +68,16 @@ class Upsample(KernelStage):
         self.soa = int(bool(soa))
         layout = samples_options(self.soa)
         super().__init__(
-            context, features, kernels=("upsample_factors", "upsample_samples"), pw=1, options=layout
+            context,
+            features,
+            kernels=("upsample_factors", "upsample_bilinear", "upsample_bilateral_px", "upsample_samples"),
+            pw=1,
+            options=layout,
         )
+        self.pixel_kernels = {
+            "bilinear": self.kernels["upsample_bilinear"],
+            "bilateral": self.kernels["upsample_bilateral_px"],
+        }
         self.samples_kernel = self.kernels["upsample_samples"]
         self.packet_kernel = None
         if features.pw > 1:
@@ -210,4 +220,7 @@ class Upsample(KernelStage):
                 )
             ]
         args = (*shape, np.int32(METHODS.index(p.method)), up_p, *view, *data)
-        return [self.launch(prof, queue, args, cam.width, cam.height, name=name, wait_for=wait_for)]
+        kernel = self.pixel_kernels.get(p.method, self.kernel)
+        return [
+            self.launch(prof, queue, args, cam.width, cam.height, kernel=kernel, name=name, wait_for=wait_for)
+        ]

@@ -154,10 +154,10 @@ def test_packet_bilateral_equals_scalar(device):
             assert np.all(got[1][:, f.aovs["depth"] < 0] == 255)
 
 
-def _ball_gbuffer(device):
-    """The ball on its plane at 37x23: the renderer, its camera, the frame's size, the context and queue, and
-    the G-buffer's depth and normal as device buffers (the joint-launch tests' input)."""
-    sc = _ball_on_plane([0.3, 1.7, 3.0], [37, 23])
+def _ball_gbuffer(device, size=(37, 23)):
+    """The ball on its plane at ``size``: the renderer, its camera, the frame's size, the context and queue,
+    and the G-buffer's depth and normal as device buffers (the joint-launch tests' input)."""
+    sc = _ball_on_plane([0.3, 1.7, 3.0], list(size))
     r = Renderer(sc, device=device)
     f = r.render(("depth", "normal"))
     h, w = f.aovs["depth"].shape
@@ -208,6 +208,48 @@ def test_sample_windows_clean_under_oclgrind(capfd, device):
     one = run(ctx, q, bufs, Upsample(ctx, r.features.with_(pw=1)))
     for d in lows:
         assert np.array_equal(got[d], lanes[d]) and np.array_equal(got[d], one[d]), d
+
+
+@pytest.mark.oclgrind
+def test_pixel_kernels_clean_under_oclgrind(capfd, device):
+    """The one-pixel kernels, one per method (upsample_factors for nearest and Gaussian, upsample_bilinear,
+    upsample_bilateral_px), under Oclgrind's invalid-access checks, at divisors 2 and 4 with two planes and a
+    second set: the bytes equal PoCL's. 40x24, so that the last pixels of each row and column lie past the
+    last sample at both divisors (the taps' clamps and border tests are taken) on the plane (hits)."""
+    from tests.conftest import assert_oclgrind_clean, oclgrind_device
+
+    og = oclgrind_device(1)
+    r, cam, h, w, ctx, q, mf, bufs = _ball_gbuffer(device, (40, 24))
+    f = r.render(("depth", "normal"))
+    octx, oq = og.context, og.queue
+    obufs = {
+        k: cl.Buffer(octx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")
+    }
+    rng = np.random.default_rng(9)
+    feats = r.features.with_(pw=1)  # PoCL's, with its x86 builtins; Oclgrind runs the portable built-ins
+    ups = {id(octx): Upsample(octx, feats.with_(clsdf_builtins=0)), id(ctx): Upsample(ctx, feats)}
+    for method in METHODS:
+        p = UpsampleParams(method=method)
+        for div in (2, 4):
+            lw, lh = (w + div - 1) // div, (h + div - 1) // div
+            lo = rng.integers(0, 256, (2, lh, lw), dtype=np.uint8)
+            lo2 = rng.integers(0, 256, (1, lh, lw), dtype=np.uint8)
+
+            def run(c, qq, gb, lo=lo, lo2=lo2, p=p, div=div):
+                a = cl.Buffer(c, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lo)
+                b = cl.Buffer(c, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lo2)
+                oa, ob = cl.Buffer(c, mf.WRITE_ONLY, 2 * h * w), cl.Buffer(c, mf.WRITE_ONLY, h * w)
+                ups[id(c)].enqueue(Profiler(enabled=False), qq, cam, p, div, 2, gb, a, oa, second=(b, 1, ob))
+                ga, gb_ = np.empty((2, h, w), np.uint8), np.empty((1, h, w), np.uint8)
+                cl.enqueue_copy(qq, ga, oa)
+                cl.enqueue_copy(qq, gb_, ob)
+                qq.finish()
+                return ga, gb_
+
+            got = run(octx, oq, obufs)
+            assert_oclgrind_clean(capfd.readouterr().err)
+            want = run(ctx, q, bufs)
+            assert all(np.array_equal(x, y) for x, y in zip(got, want, strict=True)), (method, div)
 
 
 @pytest.mark.parametrize("method", METHODS)
