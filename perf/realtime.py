@@ -2,7 +2,8 @@
 
     python -m perf.realtime [--size 640x360] [--levels culled,undersampled,world,tight,perbox,hybrid]
                             [--device pocl --device intel] [--packets native,1,16] [--rounds 9]
-                            [--error-size 320x180] [--json PATH] [--quick]
+                            [--error-size 320x180] [--preset P ...] [--set KEY=VALUE ...] [--json PATH]
+                            [--quick]
 
 Issue 14's target: ``scenes/room.toml`` at 640x360 with every effect at its default in at most 33 ms per frame
 (30 fps) at the fastest level whose errors stay within ``balanced``'s bounds (``clsdf.settings.PRESET_BOUNDS``).
@@ -15,6 +16,8 @@ the tie-aware count the bounds were measured with (``perf.tradeoff.id_wrong``; t
 faces fail at every level, is kept as ``id_mismatch_ties``).
 
 ``--packets`` lists the kernel forms per implementation: ``native`` (the device profile's width), or a width.
+``--preset`` (repeatable) adds rows per preset, each measured against ``balanced``'s bounds too (the target
+is met only by the defaults; the others show what a user could choose), and ``--set`` applies to every row.
 Times are comparable within one run only; the JSON records the device, the CPU and the commit.
 """
 
@@ -71,6 +74,13 @@ def _id_wrong(scene, st, w: int, h: int, refs, dev) -> float:
     return id_wrong(f.aovs["id"], f.aovs["depth"], refs, scene, r)
 
 
+def _settings(scene, level: str, preset: str | None, sets: list[str]) -> Settings:
+    """The settings of one row: the scene's, the preset's (None: the defaults), ``--set``, then the level."""
+    return Settings.build(
+        preset=preset, scene_settings=scene.settings, overrides=[*sets, f"accel.level={level}"]
+    )
+
+
 def run(args) -> dict:
     from clsdf.measure import measure, references, within
     from clsdf.render import Renderer
@@ -88,20 +98,22 @@ def run(args) -> dict:
                 rows.append({"device": spec, "packet": form, "skipped": str(exc)})
                 continue
             for level in args.levels.split(","):
-                st = Settings.build(scene_settings=scene.settings, overrides={"accel.level": level})
-                r = Renderer(scene, device=dev, settings=st, width=w, height=h)
-                r.render(("color",))  # warm-up: first-use costs are not the level's
-                rows.append(
-                    {
-                        "device": spec,
-                        "impl": dev.profile.impl,
-                        "packet": dev.profile.packet,
-                        "level": level,
-                        "renderer": r,
-                        "ms": [],
-                        "stages": {},
-                    }
-                )
+                for preset in args.preset:
+                    st = _settings(scene, level, preset, args.set)
+                    r = Renderer(scene, device=dev, settings=st, width=w, height=h)
+                    r.render(("color",))  # warm-up: first-use costs are not the level's
+                    rows.append(
+                        {
+                            "device": spec,
+                            "impl": dev.profile.impl,
+                            "packet": dev.profile.packet,
+                            "level": level,
+                            "preset": preset or "defaults",
+                            "renderer": r,
+                            "ms": [],
+                            "stages": {},
+                        }
+                    )
     live = [r for r in rows if "renderer" in r]
     for k in range(args.rounds):
         for row in round_order(live, k):
@@ -114,11 +126,11 @@ def run(args) -> dict:
     if not args.no_errors:
         refs = references(scene, Settings.build(scene_settings=scene.settings), ew, eh)
         for row in live:
-            key = (row["device"], row["level"])
+            key = (row["device"], row["level"], row["preset"])
             if key in errors:
                 continue
             dev = row["renderer"].device
-            st = Settings.build(scene_settings=scene.settings, overrides={"accel.level": row["level"]})
+            st = row["renderer"].settings
             m = measure(scene, st, ew, eh, refs, device=dev, frames=1)
             # PRESET_BOUNDS' id_mismatch is the tie-aware count (perf.tradeoff.id_wrong), which a scene whose
             # objects tie (a floor on another's face: the room's until 2026-12-22) needs: the plain count fails
@@ -132,7 +144,7 @@ def run(args) -> dict:
         if "renderer" not in row:
             out.append(row)
             continue
-        e = errors.get((row["device"], row["level"]), {})
+        e = errors.get((row["device"], row["level"], row["preset"]), {})
         out.append(
             {
                 "device": row["device"],
@@ -140,6 +152,7 @@ def run(args) -> dict:
                 "impl": row["impl"],
                 "packet": row["packet"],
                 "level": row["level"],
+                "preset": row["preset"],
                 "ms": statistics.median(row["ms"]),
                 "ms_all": row["ms"],
                 "stages": {k: statistics.median(v) for k, v in row["stages"].items()},
@@ -155,6 +168,7 @@ def run(args) -> dict:
         "date": time.strftime("%Y-%m-%d %H:%M"),
         "commit": _git_state(),
         "bounds": bounds,
+        "set": list(args.set),
         "rows": out,
     }
 
@@ -167,14 +181,14 @@ def _git_state() -> str:
 
 def table(res: dict) -> str:
     stages = sorted({k for r in res["rows"] if "stages" in r for k in r["stages"] if k != "readback"})
-    head = ["impl", "packet", "level", "ms"] + stages + ["within balanced"]
+    head = ["impl", "packet", "level", "preset", "ms"] + stages + ["within balanced"]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in res["rows"]:
         if "skipped" in r:
             lines.append(f"| {r['device']} | {r['packet']} | skipped: {r['skipped']} |")
             continue
         wb = r["errors"].get("within_balanced")
-        cells = [r["impl"], str(r["packet"]), r["level"], f"{r['ms']:.1f}"]
+        cells = [r["impl"], str(r["packet"]), r["level"], r.get("preset", "defaults"), f"{r['ms']:.1f}"]
         cells += [f"{r['stages'].get(s, 0.0):.1f}" for s in stages]
         cells.append("-" if wb is None else ("yes" if wb else "no"))
         lines.append("| " + " | ".join(cells) + " |")
@@ -189,6 +203,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", action="append", help="repeatable; default: pocl, and intel where installed")
     ap.add_argument("--packets", default="native", help="comma-separated: native or widths (1, 4, 8, 16)")
     ap.add_argument("--rounds", type=int, default=9)
+    ap.add_argument(
+        "--preset",
+        action="append",
+        help="repeatable: rows per preset (fast, balanced, reference); default: the defaults",
+    )
+    ap.add_argument("--set", action="append", default=[], help="KEY=VALUE for every row (repeatable)")
     ap.add_argument("--no-errors", action="store_true", help="timings only")
     ap.add_argument("--quick", action="store_true", help="160x90, 3 rounds, culled and tight, no errors")
     ap.add_argument("--json", default=str(REPO / "perf" / "results" / "realtime.json"))
@@ -197,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         args.size, args.rounds, args.levels, args.no_errors = "160x90", 3, "culled,tight", True
     if not args.device:
         args.device = ["pocl", "intel"]
+    args.preset = args.preset or [None]
     bad = [lv for lv in args.levels.split(",") if lv not in LEVELS + ("naive", "deferred")]
     if bad:
         print(
@@ -211,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(
         f"{res['scene']} at {res['size'][0]}x{res['size'][1]}, {res['rounds']} rounds, {res['cpu']}, {res['commit']}"
+        + (f"; every row with --set {' '.join(res['set'])}" if res["set"] else "")
     )
     print(table(res))
     path = Path(args.json)
