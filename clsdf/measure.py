@@ -53,14 +53,14 @@ def mesh_cell(renderer) -> float | None:
 def _field_cells(renderer) -> np.ndarray:
     """Each object's field cell in world units (the cell times the object's scale); inf for analytic ones."""
     cell_of = np.full(max(1, len(renderer.scene.objects)), np.inf)
-    for i, f in renderer.fields.items():
+    for i, f in getattr(renderer, "fields", {}).items():
         cell_of[i] = f.cell * renderer.scene.objects[i].scale
     return cell_of
 
 
 def _mesh_hits(renderer, depth: np.ndarray, ref) -> np.ndarray:
     """The pixels whose exact hit is a mesh object and that ``depth`` hits too."""
-    return np.isin(ref.id, list(renderer.fields)) & (ref.depth >= 0) & (depth >= 0)
+    return np.isin(ref.id, list(getattr(renderer, "fields", {}))) & (ref.depth >= 0) & (depth >= 0)
 
 
 def mesh_hit_cells(renderer, depth: np.ndarray, ref) -> np.ndarray:

@@ -113,8 +113,9 @@ inline void four_taps(__global const uchar *lo, int planes, __global uchar *out,
         __global uchar *out2
 
 /* The launch's pixel (x, y): its index o and depth t, and where it lies among the low-resolution samples
- * (sample i sits at full-resolution x = i * div + div / 2): the cell (i0, j0) below and left of it and the
- * fractions (fu, fv). 0 for a padding work-item, and for a missed pixel, whose planes it writes 255. */
+ * (sample i sits at full-resolution x = i * div + div / 2): the sample (i0, j0) at or before it in x and in
+ * y, and the fractions (fu, fv) toward the next. 0 for a padding work-item, and for a missed pixel, whose
+ * planes it writes 255. */
 inline int up_pixel(int x, int y, int width, int height, int div, __global const float *depth, int planes,
                     __global uchar *out, int planes2, __global uchar *out2, int *o, float *t, int *i0, int *j0,
                     float *fu, float *fv) {

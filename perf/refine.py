@@ -10,7 +10,8 @@ default, the defaults) and ``trace.refine`` value, one renderer; frames are rend
 frame are printed with their ratio to the first refine value's, with the depth
 error against the exact G-buffer (clsdf/reference.py) in pixel footprints (p50, p99, over pixels where both
 hit), the share of pixels whose hit/miss differs, and the mesh hits within a field cell of the exact depth,
-over all and split at the exact G-buffer's outlines (clsdf.measure.outline_pixels). The JSON goes to ``perf/results/refine.json``.
+over all and split at the exact G-buffer's outlines (clsdf.measure.outline_pixels). The JSON goes to
+``perf/results/refine.json``.
 
 The same script measures the shared march step against an older tree: run it with ``PYTHONPATH`` set to the
 other tree's root and ``--refine 0`` (a tree without the setting takes ``--refine none``).
