@@ -10,7 +10,7 @@
  *         out-of-image lanes are masked.
  * Needs:  PW, CLSDF_BUILTINS, ID_BITS, SAMPLES_SOA (up_samples.h)
  *
- * The same weights, taps, fallback and sums, in the same order, as upsample_factors' bilateral branch (its
+ * The same weights, taps, fallback and sums, in the same order, as upsample.cl's upsample_bilateral_px (its
  * comment has the method): there one pixel is one work-item, and the per-pixel loops over the normal power
  * and the planes keep PoCL from vectorizing across work-items, so the CPU ran it one pixel at a time. Here the
  * lanes are the pixels: the arithmetic is vector code, the taps' reads are per-lane loads, or with SAMPLES_SOA
@@ -121,7 +121,7 @@ inline void packet_tap(Tap s, VI in, VI q, VF ws, V3 p, V3 nrm, float inv_ds, in
 /* One factor set at divisor div over the packet's pixels (lanes clamped to the image as (xc, yc); hit: the
  * lanes whose pixel is inside and was hit; p, nrm: each pixel's point and normal): its 2x2 taps from the set's
  * low-resolution samples (spos, snrm; lw x lh of them), their weights, and every plane of (lo, planes, out)
- * and of (lo2, planes2, out2) (the same weights), as upsample_factors' bilateral branch.
+ * and of (lo2, planes2, out2) (the same weights), as upsample.cl's upsample_bilateral_px.
  *
  * A packet's taps lie in a 4x4 window of samples (its 4 columns of pixels span at most 3 samples at divisors
  * >= 2, and so do its rows): where that window is inside the image, each component and plane is read once per

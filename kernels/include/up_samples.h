@@ -1,5 +1,5 @@
 /* up_samples.h: the bilateral upsampling's low-resolution samples (upsample.cl upsample_samples writes them,
- * upsample_factors and upsample_bilateral.cl read them): each sample's camera-relative point and depth (< 0:
+ * upsample_bilateral_px and upsample_bilateral.cl read them): each sample's camera-relative point and depth (< 0:
  * missed) in spos, its decoded normal in snrm, lw x lh samples, low = lw * lh.
  *
  * Two layouts, by SAMPLES_SOA (hostsched/stages/upsample.py): 0, a float4 per sample (xyz, t; normal xyz,
