@@ -113,6 +113,7 @@ def scene_features(scene: Scene, settings: Settings, dev: Device) -> FeatureSet:
         field_half=int(all(o.mesh.precision == "half" for o in scene.objects if o.mesh is not None)),
         id_bits=8 if n <= 255 else 16,
         normal_tetra=int(settings["trace.normal"] == "tetra"),
+        normal_forward=int(settings["trace.normal"] == "forward"),
         relax=int(float(settings["trace.relax"]) > 1.0),
         has_sss=int(_uses_sss(scene)),
         has_shadow=int(len(scene.lights) > 0 and int(settings["shadow.enabled"]) == 1),

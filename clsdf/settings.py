@@ -72,7 +72,10 @@ SPEC: dict[str, Knob] = {
         lossy=False,
     ),
     "trace.normal": Knob(
-        ("central", "tetra"), "central", doc="normal estimator: central (6 samples) or tetra (4)"
+        ("central", "forward", "tetra"),
+        "central",
+        doc="normal estimator: central differences (6 samples), forward differences (4: the point and +x, +y, "
+        "+z) or a tetrahedron (4)",
     ),
     "trace.normal_epsilon": Knob(
         float, 0.5, 1e-3, 16.0, "normal difference step in pixel footprints at the hit"
@@ -209,7 +212,7 @@ PRESETS: dict[str, dict[str, object]] = {
     # costs little error: 0.6-0.7x balanced's frame time. balanced is the defaults (see PRESET_BOUNDS).
     "fast": {
         "trace.max_steps": 96,
-        "trace.normal": "tetra",
+        "trace.normal": "forward",  # the tetrahedron's cost; room normal p99 33.5 -> 18.8 deg (perf/README.md)
         "trace.relax": 1.2,
         "shadow.divisor": 4,
         "shadow.max_steps": 32,

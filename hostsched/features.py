@@ -25,6 +25,7 @@ class FeatureSet:
     field_half : fields stored as half (else float)
     id_bits : object ID width in the G-buffer and tile lists, 8 or 16
     normal_tetra : normals by tetrahedral differences (4 samples) instead of central (6)
+    normal_forward : normals by forward differences (4 samples: the point, then +x, +y and +z from it)
     relax : over-relaxed sphere tracing with its fallback (lossy setting ``trace.relax`` > 1)
     has_sss : some material needs the SSS thickness
     has_shadow : some light casts shadows
@@ -48,6 +49,7 @@ class FeatureSet:
     field_half: int = 1
     id_bits: int = 8
     normal_tetra: int = 0
+    normal_forward: int = 0
     relax: int = 0
     has_sss: int = 0
     has_shadow: int = 0

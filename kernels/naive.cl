@@ -6,8 +6,8 @@
  * Writes: depth, normal, id, steps (as trace.cl) and colour (float4, linear, exposure applied; as shade.cl)
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (platform.h), padded to the work-group size;
  *         out-of-image lanes are masked.
- * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, HAS_SHADOW,
- *         HAS_AO, HAS_SSS
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, NORMAL_FORWARD, RELAX,
+ *         HAS_SHADOW, HAS_AO, HAS_SSS
  *
  * Every effect runs at full resolution with no undersampling and float factors (no 8-bit packing). The math is
  * that of the deferred stages, written again here because they keep it inside their kernels (no shared
@@ -213,7 +213,7 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
 
         if (phase == PH_TRACE) {
             ++trace_i;
-            g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);
+            g = v3_select(g, v3_add(g, v3_scale(normal_weight(phase_n - 1), d)), sampling);
             phase_n = select(phase_n, phase_n + 1, sampling);
             sampling &= phase_n <= N_NORMAL;
             const VI newhit = march_step(&m, d, did, an, lb & m.marching, march_band(wh, eps_hit, eps_mesh), eps_fb,

@@ -6,8 +6,8 @@
  *         miss), steps (ushort)
  * Grid:   2-D, one work-item per TILE_W x TILE_H pixel tile (1x1 on GPUs, 4x4 on PoCL: platform.h), padded to
  *         the work-group size; out-of-image lanes are masked.
- * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, TILE_CULL
- *         (with TILE_CULL, the distance is the union over the tile's object list: scene_listed.h), N_OBJECTS,
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, NORMAL_FORWARD, RELAX,
+ *         TILE_CULL (with TILE_CULL, the distance is the union over the tile's object list: scene_listed.h), N_OBJECTS,
  *         WORLD_FIELD (when every marching lane's world-field sample is at least w_switch, the packet steps by
  *         those samples, lower bounds, and cannot hit; otherwise the scene is evaluated, at its one call site,
  *         and every lane steps by it: world_field.h)
@@ -107,7 +107,7 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 #endif
 
         /* Normal samples. */
-        g = v3_select(g, v3_add(g, v3_scale(nd, d)), sampling);
+        g = v3_select(g, v3_add(g, v3_scale(normal_weight(phase - 1), d)), sampling);
         phase = select(phase, phase + 1, sampling);
         sampling &= phase <= N_NORMAL;
 

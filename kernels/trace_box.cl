@@ -19,8 +19,8 @@
  *         size and masked at the image border. trace_box: 1-D, (8 / TILE_W) * (8 / TILE_H) work-items per
  *         work-list item from item0 (a dispatch per object passes its own range; one launch passes all),
  *         padded; work-items past n_items, and lanes outside the image, do nothing.
- * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, RELAX, N_OBJECTS,
- *         WORLD_FIELD, BOX_KEY64 (set by hostsched/stages/trace_box.py for this program only: the device's
+ * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, NORMAL_FORWARD, RELAX,
+ *         N_OBJECTS, WORLD_FIELD, BOX_KEY64 (set by hostsched/stages/trace_box.py for this program only: the device's
  *         atomics).
  *
  * Hybrid (WORLD_FIELD builds, accel.level = hybrid): a packet whose marching lanes all sample the world field
@@ -190,7 +190,14 @@ __kernel void trace_box(int width, int height, float4 right, float4 up, float4 f
     }
 }
 
-#if NORMAL_TETRA
+#if NORMAL_FORWARD
+#define N_NORMAL 4
+inline V3 normal_dir(int k) { return v3s(k == 1 ? 1.0f : 0.0f, k == 2 ? 1.0f : 0.0f, k == 3 ? 1.0f : 0.0f); }
+inline V3 normal_weight(int k) {
+    const float c = k == 0 ? -1.0f : 0.0f;
+    return v3s(k == 1 ? 1.0f : c, k == 2 ? 1.0f : c, k == 3 ? 1.0f : c);
+}
+#elif NORMAL_TETRA
 #define N_NORMAL 4
 inline V3 normal_dir(int k) {
     return v3s((k == 0 || k == 3) ? 1.0f : -1.0f, k >= 2 ? 1.0f : -1.0f, (k == 1 || k == 3) ? 1.0f : -1.0f);
@@ -202,6 +209,9 @@ inline V3 normal_dir(int k) {
     const int axis = k >> 1;
     return v3s(axis == 0 ? s : 0.0f, axis == 1 ? s : 0.0f, axis == 2 ? s : 0.0f);
 }
+#endif
+#if !NORMAL_FORWARD
+#define normal_weight(k) normal_dir(k)
 #endif
 
 /* np_: x normal step per unit t, y minimal normal step (scene units), as trace.cl. */
@@ -244,7 +254,7 @@ __kernel void box_resolve(int width, int height, float4 right, float4 up, float4
             const V3 p = v3_add(v3_scale(dir, t), v3_scale(nd, h));
             VI lb_unused;
             const VF d = box_obj_dist(p, oid, &lb_unused, obj_inst, SCENE_ARGS);
-            g = v3_select(g, v3_add(g, v3_scale(nd, d)), mine);
+            g = v3_select(g, v3_add(g, v3_scale(normal_weight(k), d)), mine);
         }
         pending &= !mine;
     }

@@ -53,7 +53,7 @@ SWEEPS: dict[str, list] = {
     "ao.divisor": [1, 2, 4],
     "ao.taps": [2, 4, 8],
     "ao.dirs": [3, 5, 9],
-    "trace.normal": ["central", "tetra"],
+    "trace.normal": ["central", "forward", "tetra"],
     "trace.fallback_epsilon": [0.0, 2.0, 8.0],
     "sss.max_steps": [8, 16, 32, 64],
     "upsample.method": ["nearest", "bilinear", "bilateral"],
@@ -81,6 +81,8 @@ CANDIDATES: dict[str, dict[str, object]] = {
     "fast+refine0": {**PRESETS["fast"], "trace.refine": 0},
     "fast+refine2": {**PRESETS["fast"], "trace.refine": 2},
     "balanced+refine0": {"trace.refine": 0},
+    # fast with the tetrahedron's normals (its estimator until forward differences replaced it, 2026-12-22).
+    "fast+tetra": {**PRESETS["fast"], "trace.normal": "tetra"},
 }
 QUICK: dict[str, list] = {k: [v[0], v[-1]] for k, v in SWEEPS.items()}
 FIELD_SCALES = (0.5, 1.0, 1.5)

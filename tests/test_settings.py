@@ -49,7 +49,7 @@ def test_priority_defaults_preset_scene_overrides():
     s = Settings.build(preset="fast", scene_settings=[(key, 120)], overrides=[f"{key}=77"])
     assert s[key] == 77
     # Keys the higher levels do not mention keep the lower level's value.
-    assert s["trace.normal"] == "tetra" and s["trace.relax"] == 1.2
+    assert s["trace.normal"] == "forward" and s["trace.relax"] == 1.2
     # A mapping of overrides works like --set strings.
     assert Settings.build(scene_settings=[(key, 120)], overrides={key: 64})[key] == 64
 
@@ -100,7 +100,7 @@ def test_coercion(key, text, want):
         ("trace.hit_epsilon=-1", ["out of range"]),
         ("trace.hit_epsilon=nan", ["expected a finite number"]),
         ("trace.far=inf", ["expected a finite number"]),
-        ("trace.normal=sobel", ["trace.normal", "'sobel'", "expected one of: central, tetra"]),
+        ("trace.normal=sobel", ["trace.normal", "'sobel'", "expected one of: central, forward, tetra"]),
         ("trace.max_steps", ["expected key=value"]),
     ],
 )
@@ -129,7 +129,7 @@ def test_scene_errors_name_the_scene():
         Settings.build(scene_settings=[("trace.max_steps", True)])
     with pytest.raises(UserError, match="expected a number"):
         Settings.build(scene_settings=[("shade.ambient", (1, 2))])
-    with pytest.raises(UserError, match="expected one of: central, tetra"):
+    with pytest.raises(UserError, match="expected one of: central, forward, tetra"):
         Settings.build(scene_settings=[("trace.normal", 3)])
 
 

@@ -23,6 +23,9 @@
 #ifndef NORMAL_TETRA
 #error "build key NORMAL_TETRA missing"
 #endif
+#ifndef NORMAL_FORWARD
+#error "build key NORMAL_FORWARD missing"
+#endif
 #ifndef RELAX
 #error "build key RELAX missing"
 #endif

@@ -146,10 +146,21 @@ def test_step_exhaustion_keeps_best_candidate(device):
     assert ((few.aovs["depth"] >= 0) & hit_full).sum() >= 0.98 * hit_full.sum()
 
 
-@pytest.mark.parametrize("normal", ["central", "tetra"])
-def test_normal_estimators(device, normal):
+@pytest.mark.parametrize(
+    "normal, level",
+    [
+        ("central", "culled"),
+        ("tetra", "culled"),
+        ("forward", "culled"),
+        ("forward", "naive"),
+        ("forward", "perbox"),
+    ],
+)
+def test_normal_estimators(device, normal, level):
+    """Each estimator, and forward differences in each kernel that takes normals (trace.cl, naive.cl, and
+    trace_box.cl's scalar twin), against the sphere's exact normal."""
     sc = scene([{"shape": {"sphere": {"radius": 1.0}}}], camera={"resolution": [24, 24]})
-    r, f = _render(sc, device, **{"trace.normal": normal})
+    r, f = _render(sc, device, **{"trace.normal": normal, "accel.level": level})
     cam = r.camera()
     ok = f.aovs["depth"] >= 0
     # Against the exact gradient at the point the tracer stopped (p / |p| for a sphere at the origin): this
@@ -158,9 +169,10 @@ def test_normal_estimators(device, normal):
     n = p / np.linalg.norm(p, axis=-1, keepdims=True)
     dots = np.sum(f.aovs["normal"][ok] * n[ok], -1)
     assert ok.sum() > 100
-    # Central differences are second order; the tetrahedron's samples do not cancel the curvature term, so
-    # its error grows with h x curvature (here h = 0.06 on a unit sphere: measured 1.8 degrees).
-    limit = {"central": 0.5, "tetra": 2.5}[normal]
+    # Central differences are second order; the tetrahedron's and the forward differences' samples do not
+    # cancel the curvature term, so their error grows with h x curvature (here h = 0.06 on a unit sphere:
+    # measured 1.86 degrees for the tetrahedron, 2.66 for forward differences, 0.04 central).
+    limit = {"central": 0.5, "forward": 3.5, "tetra": 2.5}[normal]
     assert np.degrees(np.arccos(np.clip(dots, -1, 1))).max() < limit
 
 
