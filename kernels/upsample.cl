@@ -24,7 +24,10 @@
  * Bilateral cost: each sample's ray and normal decode are shared by the div^2 pixels around it, so
  * upsample_samples computes them once per sample (room, 640x360, divisor 2 and 4: perf/README.md), and the
  * 2x2 is straight-line code over scalars (private arrays indexed at run time live in memory on PoCL), without
- * built-in calls, its spatial weights from a table by pixel residue (the host's float64 exp).
+ * built-in calls, its spatial weights from a table by pixel residue (the host's float64 exp). A pixel (or, in
+ * upsample_bilateral.cl, a packet) whose taps are all 255 writes 255 without the weights (up_samples.h
+ * up_all_lit: the same bytes): most of the room's shadow and AO, which took its upsampling to 0.45x on Intel
+ * and 0.53x on PoCL (640x360).
  */
 #include "features.h"
 #include "gbuffer.h"
@@ -104,7 +107,7 @@ inline void four_taps(__global const uchar *lo, int planes, __global uchar *out,
 
 /* The per-pixel kernels' parameters, the same for all three (the host picks one by method; a kernel ignores
  * what its method does not read). up_p: x depth_sigma (scene units), y normal power (integer), z spatial sigma
- * (low-resolution pixels). */
+ * (low-resolution pixels), w (bilateral) 1 to skip the weights of a pixel whose taps are all lit, 0 not to. */
 #define UP_PARAMS                                                                                             \
     int width, int height, int lw, int lh, int div, int method, float4 up_p, float4 right, float4 up,          \
         float4 fwd, float4 jit, __global const float *depth, __global const uint *normal,                      \
@@ -154,6 +157,11 @@ inline int up_pixel(int x, int y, int width, int height, int div, __global const
  * exp(-(1 - f)^2 / 2 sigma^2) for residue m. */
 __kernel void upsample_bilateral_px(UP_PARAMS) {
     UP_PIXEL()
+    /* Taps all lit (up_samples.h): 255 without the weights, unless up_p.w is 0. */
+    if (up_p.w != 0.0f && up_all_lit(x, x, y, y, lw, lh, div, lo, planes, lo2, planes2)) {
+        for (int c = 0; c < planes + planes2; ++c) PLANE_OUT(c)[o] = 255;
+        return;
+    }
     const int mx = x % div, my = y % div;
     const float wx0 = wtab[mx], wx1 = wtab[div + mx];
     const float wy0 = wtab[my], wy1 = wtab[div + my];

@@ -239,7 +239,22 @@ inline void bilateral_set(int bx, int by, int width, int height, VI xc, VI yc, V
     }
 }
 
-/* up_p: x depth_sigma (scene units), y normal power (integer), z unused here (the spatial weights are wtab).
+/* 255 in every plane of (out, planes) and (out2, planes2) at the packet's pixels inside the image. */
+inline void set_fill_lit(int bx, int by, int width, int height, __global uchar *out, int planes,
+                         __global uchar *out2, int planes2) {
+    const size_t full = (size_t)width * height;
+    for (int c = 0; c < planes + planes2; ++c) {
+        __global uchar *dst = c < planes ? out + (size_t)c * full : out2 + (size_t)(c - planes) * full;
+        for (int l = 0; l < PW; ++l) {
+            const int x = bx + l % TILE_W, y = by + l / TILE_W;
+            if (x < width && y < height) dst[(size_t)y * width + x] = 255;
+        }
+    }
+}
+
+/* up_p: x depth_sigma (scene units), y normal power (integer), z unused here (the spatial weights are wtab),
+ * w 1 to skip the weights of a set whose taps are all lit (up_samples.h up_all_lit; the same bytes), 0 to weigh every
+ * packet (the tests' and benchmarks' other side).
  * Set A: divisor div (lw x lh samples spos, snrm; weights wtab), its planes lo -> out and lo2 -> out2. Set B
  * (planes_b > 0; none when 0): another divisor's (the shadow planes at 2 and AO at 4, the defaults), with its
  * own samples and weights: the pixel's depth, normal and point are read and computed once for both, where two
@@ -255,6 +270,16 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
                                  __global uchar *out_b) {
     const int bx = (int)get_global_id(0) * TILE_W;
     const int by = (int)get_global_id(1) * TILE_H;
+    if (bx >= width || by >= height) return; /* padding: no pixel to write */
+    /* Where a set's taps are all lit (most of the room's shadow and AO packets), its bytes are 255 without the
+     * weights; where both sets' are, the pixels' depth and normal are not even read. */
+    const int skip = up_p.w != 0.0f;
+    const int x0 = bx, x1 = min(bx + TILE_W - 1, width - 1), y0 = by, y1 = min(by + TILE_H - 1, height - 1);
+    const int lit_a = skip && up_all_lit(x0, x1, y0, y1, lw, lh, div, lo, planes, lo2, planes2);
+    const int lit_b = planes_b > 0 && skip && up_all_lit(x0, x1, y0, y1, lw_b, lh_b, div_b, lo_b, planes_b, lo_b, 0);
+    if (lit_a) set_fill_lit(bx, by, width, height, out, planes, out2, planes2);
+    if (lit_b) set_fill_lit(bx, by, width, height, out_b, planes_b, out_b, 0);
+    if (lit_a && (lit_b || planes_b <= 0)) return;
     const VI lx = VI_(bx) + (LANE_IDS % TILE_W);
     const VI ly = VI_(by) + (LANE_IDS / TILE_W);
     const VI inside = (lx < width) & (ly < height);
@@ -289,9 +314,10 @@ __kernel void upsample_bilateral(int width, int height, int lw, int lh, int div,
 
     const float inv_ds = 1.0f / up_p.x;
     const int npow = (int)up_p.y;
-    bilateral_set(bx, by, width, height, xc, yc, hit, p, nrm, inv_ds, npow, lw, lh, div, spos, snrm, wtab, lo, planes,
-                  out, lo2, planes2, out2);
-    if (planes_b > 0)
+    if (!lit_a)
+        bilateral_set(bx, by, width, height, xc, yc, hit, p, nrm, inv_ds, npow, lw, lh, div, spos, snrm, wtab, lo,
+                      planes, out, lo2, planes2, out2);
+    if (planes_b > 0 && !lit_b)
         bilateral_set(bx, by, width, height, xc, yc, hit, p, nrm, inv_ds, npow, lw_b, lh_b, div_b, spos_b, snrm_b,
                       wtab_b, lo_b, planes_b, out_b, lo_b, 0, out_b);
 }

@@ -33,12 +33,15 @@ def samples_options(soa: int) -> list[str]:
 @dataclass(frozen=True)
 class UpsampleParams:
     """method: one of METHODS; depth_sigma: tangent-plane distance scale (scene units); normal_power: exponent
-    of the normal agreement; sigma: spatial Gaussian in low-resolution pixels."""
+    of the normal agreement; sigma: spatial Gaussian in low-resolution pixels; skip_lit (bilateral): write 255
+    without the weights where every tap a packet or pixel can read is 255 (kernels/include/up_samples.h
+    up_all_lit: the same bytes; False weighs every pixel, the other side of the tests and benchmarks)."""
 
     method: str = "bilateral"
     depth_sigma: float = 0.1
     normal_power: int = 8
     sigma: float = 0.75
+    skip_lit: bool = True
 
 
 class Upsample(KernelStage):
@@ -171,7 +174,7 @@ class Upsample(KernelStage):
         if p.method == "bilateral":
             wtab, spos, snrm, ev = self._sample_points(prof, queue, cam, p, divisor, gb, name, given)
             wait_for = [ev]
-        up_p = f4([p.depth_sigma, p.normal_power, p.sigma, 0.0])
+        up_p = f4([p.depth_sigma, p.normal_power, p.sigma, 1.0 if p.skip_lit else 0.0])
         lo2, planes2, out2 = second if second is not None else (self._dummy, 0, self._dummy)
         data = (
             gb["depth"],

@@ -167,12 +167,72 @@ def _ball_gbuffer(device, size=(37, 23)):
     return r, r.camera(), h, w, ctx, q, mf, bufs
 
 
+def _lit_patches(rng, shape, lit_share=0.7):
+    """Random factors with rectangles of 255 over about ``lit_share`` of them, at every offset and size from 1
+    sample up (so that a lit region's edge falls at each place in a packet's taps), as a room's shadow and AO
+    planes are: most packets see lit taps only, the rest a mix."""
+    a = rng.integers(0, 255, shape, dtype=np.uint8)  # 0..254: only the patches are lit
+    *_, lh, lw = shape
+    while (a == 255).mean() < lit_share:
+        j, i = int(rng.integers(0, lh)), int(rng.integers(0, lw))
+        a[..., j : j + int(rng.integers(1, 6)), i : i + int(rng.integers(1, 6))] = 255
+    return a
+
+
+def test_lit_taps_skip_the_weights_with_the_same_bytes(device):
+    """``UpsampleParams.skip_lit`` (the default): a packet or pixel whose taps all read 255 writes 255 without
+    the weights (up_samples.h up_all_lit). Every byte equals the weighed path's, in both kernel forms, at
+    divisors 2 and 4, with two planes and a second set, with another divisor's set in the same launch (one set
+    lit where the other is not), at sizes that are no multiple of the packet; and the packets the check
+    passes are most of them (so the test exercises it)."""
+    r, cam, h, w, ctx, q, mf, bufs = _ball_gbuffer(device, (61, 37))
+    rng = np.random.default_rng(13)
+    prof = Profiler(enabled=False)
+
+    def read(buf, planes):
+        got = np.empty((planes, h, w), np.uint8)
+        cl.enqueue_copy(q, got, buf)
+        return got
+
+    def buf(a):
+        return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a)
+
+    for pw in sorted({r.features.pw, 1}):
+        up = Upsample(ctx, r.features.with_(pw=pw))
+        for da, db in ((2, 4), (4, 2), (2, 2)):
+            low = {d: ((h + d - 1) // d, (w + d - 1) // d) for d in (da, db)}
+            a = _lit_patches(rng, (2, *low[da]))
+            a2 = _lit_patches(rng, (1, *low[da]))
+            b = _lit_patches(rng, (1, *low[db]))
+            if da == db:
+                b[:] = 255  # a set lit everywhere beside one that is not
+            got = {}
+            for skip in (True, False):
+                p = UpsampleParams(skip_lit=skip)
+                oa, oa2, ob = (cl.Buffer(ctx, mf.WRITE_ONLY, n * h * w) for n in (2, 1, 1))
+                up.enqueue(prof, q, cam, p, da, 2, bufs, buf(a), oa, second=(buf(a2), 1, oa2))
+                up.enqueue(prof, q, cam, p, db, 1, bufs, buf(b), ob, other=(da, buf(a2), 1, oa2))
+                q.finish()
+                got[skip] = (read(oa, 2), read(oa2, 1), read(ob, 1))
+            for x, y in zip(got[True], got[False], strict=True):
+                assert np.array_equal(x, y), (pw, da, db)
+        # How many 4x2 packets of set a at divisor 2 have lit taps only (up_lit_span's window).
+        lit = []
+        for by in range(0, h, 2):
+            for bx in range(0, w, 4):
+                i_a, j_a = max((bx - 1 + 2) // 2 - 1, 0), max((by - 1 + 2) // 2 - 1, 0)
+                i_b, j_b = (min(bx + 3, w - 1) - 1 + 2) // 2, (min(by + 1, h - 1) - 1 + 2) // 2
+                lit.append(bool((a[:, j_a : j_b + 1, i_a : i_b + 1] == 255).all()))
+    assert np.mean(lit) > 0.1, np.mean(lit)
+
+
 @pytest.mark.oclgrind
 def test_sample_windows_clean_under_oclgrind(capfd, device):
     """The packets' 4x4 windows of the samples (up_samples.h, SAMPLES_SOA; the profile chooses them only on x86
     with AVX2, so Oclgrind never would): shadow planes at 1/2 and AO at 1/4 in one launch, on a 37x23 frame
     (interior packets take the windows, border ones the per-lane loads), under Oclgrind's invalid-access
-    checks. The bytes equal those of the per-lane loads (soa 0) on Oclgrind and of PoCL's one-pixel kernel."""
+    checks, with lit patches (packets that skip the weights beside packets that weigh them). The bytes equal
+    those of the per-lane loads (soa 0) on Oclgrind and of PoCL's one-pixel kernel."""
     from tests.conftest import assert_oclgrind_clean, oclgrind_device
 
     og = oclgrind_device(8)
@@ -183,8 +243,9 @@ def test_sample_windows_clean_under_oclgrind(capfd, device):
         k: cl.Buffer(octx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=f.raw[k]) for k in ("depth", "normal")
     }
     rng = np.random.default_rng(5)
+    # Lit patches: packets whose taps are all lit skip the weights (up_all_lit), the others weigh them.
     lows = {
-        div: rng.integers(0, 256, (n, (h + div - 1) // div, (w + div - 1) // div), dtype=np.uint8)
+        div: _lit_patches(rng, (n, (h + div - 1) // div, (w + div - 1) // div), 0.5)
         for div, n in ((2, 2), (4, 1))
     }
     p = UpsampleParams()
@@ -232,8 +293,7 @@ def test_pixel_kernels_clean_under_oclgrind(capfd, device):
         p = UpsampleParams(method=method)
         for div in (2, 4):
             lw, lh = (w + div - 1) // div, (h + div - 1) // div
-            lo = rng.integers(0, 256, (2, lh, lw), dtype=np.uint8)
-            lo2 = rng.integers(0, 256, (1, lh, lw), dtype=np.uint8)
+            lo, lo2 = _lit_patches(rng, (2, lh, lw), 0.5), _lit_patches(rng, (1, lh, lw), 0.5)
 
             def run(c, qq, gb, lo=lo, lo2=lo2, p=p, div=div):
                 a = cl.Buffer(c, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=lo)
