@@ -44,8 +44,12 @@ PERBOX = ("perbox", "hybrid")  # levels that trace per box
 BASELINE = ("naive", "deferred")
 
 
-def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Oriented bounding boxes of every object, camera-relative.
+def object_boxes(
+    scene, fields: dict | None, cam: np.ndarray, entries: tuple[tuple[int, int], ...] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Oriented bounding boxes of every object, camera-relative; with ``entries`` (codegen.GeneratedScene's:
+    (object, part), part -1 for a whole object), of every entry: a part's box is its child's bounds under the
+    object's transform.
 
     Analytic objects: their shape's local bounds (codegen.shape_bounds) under the object transform; mesh
     objects: their field's grid under the instance transform (``world = R (scale * local) + position``).
@@ -55,11 +59,14 @@ def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarra
     -------
     centers : (n, 3) float64; axes : (n, 3, 3) float64 (``axes[i, k]`` a unit axis); halves : (n, 3) float64
     """
-    n = len(scene.objects)
+    if entries is None:
+        entries = tuple((i, -1) for i in range(len(scene.objects)))
+    n = len(entries)
     centers, axes, halves = np.zeros((n, 3)), np.zeros((n, 3, 3)), np.full((n, 3), np.inf)
-    for i, o in enumerate(scene.objects):
+    for k, (i, part) in enumerate(entries):
+        o = scene.objects[i]
         if o.shape is not None:
-            lo, hi = codegen.shape_bounds(o.shape)
+            lo, hi = codegen.shape_bounds(o.shape if part < 0 else codegen.union_parts(o)[part])
         elif fields is not None and i in fields:
             lo, hi = (np.asarray(v, np.float64) for v in fields[i].bounds)
         else:
@@ -68,9 +75,9 @@ def object_boxes(scene, fields: dict | None, cam: np.ndarray) -> tuple[np.ndarra
             continue
         r = transform.rotation_matrix(o.rotation)
         s = float(o.scale)
-        centers[i] = r @ (s * 0.5 * (lo + hi)) + np.asarray(o.position, np.float64) - cam
-        axes[i] = r.T  # rows: the world directions of the local axes
-        halves[i] = s * 0.5 * np.maximum(hi - lo, 0.0)
+        centers[k] = r @ (s * 0.5 * (lo + hi)) + np.asarray(o.position, np.float64) - cam
+        axes[k] = r.T  # rows: the world directions of the local axes
+        halves[k] = s * 0.5 * np.maximum(hi - lo, 0.0)
     return centers, axes, halves
 
 
@@ -107,13 +114,15 @@ class Culling:
         ctx = renderer.device.context
         sc = renderer.scene
         fields = getattr(renderer, "fields", None)
-        self.bounds_host = bounds_table(*object_boxes(sc, fields, renderer.cam_origin))
+        # The lists' entries: objects, and the parts of the objects split by part (tile_cull.split).
+        self.entries = renderer.gen.entries
+        self.bounds_host = bounds_table(*object_boxes(sc, fields, renderer.cam_origin, self.entries))
         inst = object_instances(sc)
         mf = cl.mem_flags
         self.bounds = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=self.bounds_host)
         self.obj_inst = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=inst)
-        # A list never holds more than every object: no larger stride is ever needed (and 8-bit IDs fit).
-        n = len(sc.objects)
+        # A list never holds more than every entry: no larger stride is ever needed (and 8-bit IDs fit).
+        n = len(self.entries)
         if int(tile_max) == 0:
             tile_max = auto_tile_max(n, renderer.width, renderer.height, renderer.features.id_bits)
         self.stage = TileCull(ctx, renderer.features, max(1, min(int(tile_max), n)))
@@ -135,7 +144,7 @@ class Culling:
             r._cam,
             margin,
             self.bounds,
-            len(r.scene.objects),
+            len(self.entries),
             {k: ctx.buffer(k) for k in ("tile_count", "tile_ids")},
             wait_for=ctx.wait_for,
         )
@@ -147,6 +156,7 @@ class Culling:
             ctx.buffer("tile_ids"),
             np.int32(self.stage.tile_max),
             self.obj_inst,
+            np.int32(len(self.entries)),
         ]
 
 

@@ -23,6 +23,9 @@ The generated header defines, over the packet types of ``platform.h``:
 - ``VF scene_analytic_obj(V3 p, int oid, xf)``: one object by its ID (instanced ones through the table's object
   map, the others through a ``switch``; MAXFLOAT for a non-analytic ID), for walking a tile's object list
   (kernels/include/scene_listed.h). A kernel calls one of the two;
+- ``VF scene_analytic_part(V3 p, int e, int oid, xf)`` and ``int entry_object(int e)``: a tile list's entry
+  (``GeneratedScene.entries``): one part ``obj_<i>_<c>`` of an object listed by part (``tile_cull.split``,
+  :func:`union_parts`), else the object through ``scene_analytic_obj``; and the entry's object ID;
 - ``VF scene_analytic_masked(V3 p, m, d, xf)``: the instanced objects whose bit is set in a light-cull mask
   (hostsched/stages/light_cull.py emits the unique ones).
 """
@@ -163,8 +166,11 @@ class _Emitter:
         return q
 
 
-def object_function(index: int, obj: Object, cam: np.ndarray, slot: int | None = None) -> str:
-    """``VF obj_<index>(V3 p, __global const float4 *xf)`` for one analytic object, in anchor-relative space.
+def object_function(
+    index: int, obj: Object, cam: np.ndarray, slot: int | None = None, name: str | None = None
+) -> str:
+    """``VF obj_<index>(V3 p, __global const float4 *xf)`` for one analytic object, in anchor-relative space
+    (``name`` in place of ``obj_<index>``: a part's function, :func:`union_parts`).
 
     ``slot`` None: the pose is compiled in as literals. Otherwise the object moves (animated, or moved through
     ``Renderer.set_transform``): its pose is row ``slot`` of the transform table ``xf`` (:func:`dynamic_table`),
@@ -191,7 +197,8 @@ def object_function(index: int, obj: Object, cam: np.ndarray, slot: int | None =
         e.lines.append(f"VF {nd} = {d} * xf[{k + 3}].x;")
         d = nd
     body = "\n    ".join(e.lines)
-    return f"inline VF obj_{index}(V3 p, __global const float4 *xf) {{\n    {body}\n    return {d};\n}}\n"
+    fn = name or f"obj_{index}"
+    return f"inline VF {fn}(V3 p, __global const float4 *xf) {{\n    {body}\n    return {d};\n}}\n"
 
 
 def dynamic_table(scene: Scene, cam: np.ndarray, dynamic: tuple[int, ...]) -> np.ndarray:
@@ -228,6 +235,18 @@ def dynamic_table(scene: Scene, cam: np.ndarray, dynamic: tuple[int, ...]) -> np
 _F_T, _F_R, _F_S = 1, 2, 4
 
 
+def union_parts(obj: Object) -> tuple[Shape, ...]:
+    """The children of an analytic object whose shape is a plain union of two or more, else ().
+
+    The tile lists can bound them apart (``tile_cull.split``): ``min`` is exact, so the object's distance is
+    the least of its parts' in any order, and the object transform and scale, applied to each part as to the
+    whole (``min(a, b) * s == min(a * s, b * s)`` for s > 0), give each part's value bit for bit."""
+    sh = obj.shape
+    if isinstance(sh, Op) and sh.op == "union" and len(sh.children) >= 2:
+        return tuple(sh.children)
+    return ()
+
+
 @dataclass(frozen=True)
 class GeneratedScene:
     header: str  # the text of scene.h
@@ -235,6 +254,17 @@ class GeneratedScene:
     dynamic: tuple[int, ...] = ()  # unique analytic objects whose pose is read from the table, by slot
     groups: tuple[tuple[int, ...], ...] = ()  # instanced objects, per shape group, ascending IDs
     n_objects: int = 0  # objects in the scene (the object map's length)
+    split: tuple[tuple[int, int], ...] = ()  # (object, part count) of the objects listed by part, ascending
+
+    @functools.cached_property
+    def entries(self) -> tuple[tuple[int, int], ...]:
+        """The tile lists' entries, ascending: (object, part) for each part of a split object, (object, -1)
+        for every other object. An entry's index is what a list holds (kernels/include/scene_listed.h)."""
+        parts = dict(self.split)
+        out: list[tuple[int, int]] = []
+        for i in range(self.n_objects):
+            out += [(i, c) for c in range(parts[i])] if i in parts else [(i, -1)]
+        return tuple(out)
 
     @functools.cached_property
     def unique(self) -> tuple[int, ...]:
@@ -294,13 +324,21 @@ def _group_function(g: int, obj: Object) -> str:
 
 
 def generate(
-    scene: Scene, cam: np.ndarray | None = None, dynamic: tuple[int, ...] = (), instancing: bool = True
+    scene: Scene,
+    cam: np.ndarray | None = None,
+    dynamic: tuple[int, ...] = (),
+    instancing: bool = True,
+    split_limit: int = 0,
 ) -> GeneratedScene:
     """Generate ``scene.h`` for the analytic objects of ``scene``; ``cam`` is the origin of the literals (the anchor).
 
     With ``instancing``, analytic objects whose shape code is equal (two or more) are one function evaluated
     over their records in the transform table (they move by a table write; ``dynamic`` need not name them);
     the others, and all of them without it, are emitted as ``obj_<i>``. Both give bit-identical distances.
+
+    ``split_limit`` > 0: the unique objects whose shape is a plain union (:func:`union_parts`) are listed by
+    part in the tile lists, each part a function ``obj_<i>_<c>`` of its own, in ascending order while the
+    entries stay within ``split_limit`` (the lists' ID range); 0 splits none.
     """
     cam = np.asarray(scene.camera.position, np.float64) if cam is None else np.asarray(cam, np.float64)
     analytic = [i for i, o in enumerate(scene.objects) if o.shape is not None]
@@ -314,13 +352,26 @@ def generate(
     dynamic = tuple(int(i) for i in dynamic if scene.objects[int(i)].shape is not None and int(i) not in inst)
     slots = {i: k for k, i in enumerate(dynamic)}
     gen = GeneratedScene("", tuple(analytic), dynamic, tuple(groups), len(scene.objects))
+    split: list[tuple[int, int]] = []
+    n_entries = len(scene.objects)
+    for i in gen.unique if split_limit > 0 else ():
+        k = len(union_parts(scene.objects[i]))
+        if k and n_entries + k - 1 <= split_limit:
+            split.append((i, k))
+            n_entries += k - 1
+    gen = replace(gen, split=tuple(split))
     parts = ["/* scene.h: generated by clsdf.codegen for one scene; do not edit. */"]
     for i in gen.unique:
         parts.append(object_function(i, scene.objects[i], cam, slots.get(i)))
+    for i, _k in split:
+        o = scene.objects[i]
+        for c, child in enumerate(union_parts(o)):
+            parts.append(object_function(i, replace(o, shape=child), cam, slots.get(i), name=f"obj_{i}_{c}"))
     for g, members in enumerate(groups):
         parts.append(_group_function(g, scene.objects[members[0]]))
     parts.append(_union_function(gen))
     parts.append(_listed_function(gen))
+    parts.append(_part_function(gen))
     parts.append(_masked_function(gen))
     return replace(gen, header="\n".join(parts) + "\n")
 
@@ -401,6 +452,32 @@ def _listed_function(gen: GeneratedScene) -> str:
     lines.append("    switch (oid) {")
     lines += [f"    case {i}: return obj_{i}(p, xf);" for i in gen.unique]
     lines += ["    default: return VF_(MAXFLOAT);", "    }", "}"]
+    return "\n".join(lines)
+
+
+def _part_function(gen: GeneratedScene) -> str:
+    """``entry_object``: the object of tile-list entry ``e`` (GeneratedScene.entries), in code (a table read
+    in its place made Intel's trace 1.56x as slow); ``scene_analytic_part``: entry ``e`` of object ``oid``, a
+    split object's part through a switch with each ``obj_<i>_<c>`` called once, any other entry as its
+    object."""
+    lines = ["inline int entry_object(int e) {"]
+    extra = 0  # entries before this split object beyond one per object
+    for i, k in gen.split:
+        first = i + extra
+        lines.append(
+            f"    if (e < {first}) return e - {extra};" if extra else f"    if (e < {first}) return e;"
+        )
+        lines.append(f"    if (e < {first + k}) return {i};")
+        extra += k - 1
+    lines += [f"    return e - {extra};" if extra else "    return e;", "}"]
+    lines.append("inline VF scene_analytic_part(V3 p, int e, int oid, __global const float4 *xf) {")
+    cases = [(e, i, c) for e, (i, c) in enumerate(gen.entries) if c >= 0]
+    if cases:
+        lines.append("    switch (e) {")
+        lines += [f"    case {e}: return obj_{i}_{c}(p, xf);" for e, i, c in cases]
+        lines.append("    default: break;")
+        lines.append("    }")
+    lines += ["    return scene_analytic_obj(p, oid, xf);", "}"]
     return "\n".join(lines)
 
 

@@ -238,7 +238,13 @@ class Renderer:
         # run time (codegen.dynamic_table); the others have it compiled in.
         self.dynamic = tuple(i for i, o in enumerate(scene.objects) if o.shape is not None and o.animation)
         self.instancing = bool(int(self.settings["accel.instancing"]))
-        self.gen = codegen.generate(scene, self.anchor, self.dynamic, self.instancing)
+        # Plain unions listed part by part (tile_cull.split) where tile lists are walked, within the lists' IDs.
+        self.split_limit = (
+            (255 if self.features.id_bits == 8 else 65535)
+            if self.accel_level in accel.CULLED and int(self.settings["tile_cull.split"])
+            else 0
+        )
+        self.gen = codegen.generate(scene, self.anchor, self.dynamic, self.instancing, self.split_limit)
         self.dynamic = self.gen.dynamic  # instanced objects always read their pose from the table
         self.generated = _generated_headers(self.gen)
         _warn_long_build(self.gen, self.generated)
@@ -487,7 +493,7 @@ class Renderer:
         self.cam_origin = np.asarray(self.scene.camera.position, np.float64)
         if float(np.linalg.norm(self.cam_origin - self.anchor)) > self.reanchor_limit():
             self.anchor = self.cam_origin.copy()
-        self.gen = codegen.generate(self.scene, self.anchor, self.dynamic, self.instancing)
+        self.gen = codegen.generate(self.scene, self.anchor, self.dynamic, self.instancing, self.split_limit)
         generated = _generated_headers(self.gen)
         if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
             self.generated = generated

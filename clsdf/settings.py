@@ -138,6 +138,15 @@ SPEC: dict[str, Knob] = {
         lossy=False,
         doc="perbox: one launch over all (object, tile) pairs, or one per object",
     ),
+    "tile_cull.split": Knob(
+        int,
+        1,
+        0,
+        1,
+        "1: an object whose shape is a plain union is listed part by part, each part by its own bounds (the "
+        "room's two rows of pillars), while the entries fit the lists' IDs; 0: whole objects",
+        lossy=False,
+    ),
     "tile_cull.max": Knob(
         int,
         0,

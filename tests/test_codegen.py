@@ -405,6 +405,9 @@ _ALLOWED = {
     "closer",
     "scene_analytic_id",
     "scene_analytic_obj",
+    "scene_analytic_part",
+    "entry_object",
+    "e",
     "xf",
     "xa",
     "xb",
@@ -417,6 +420,7 @@ _ALLOWED = {
     "int",
     "switch",
     "case",
+    "break",
     "default",
     # the instance groups (codegen._group_function, _group_loop, _listed_function, _masked_function)
     "scene_analytic_masked",
@@ -440,7 +444,7 @@ _ALLOWED = {
     "if",
     "continue",
 }
-_ALLOWED_RE = re.compile(r"(obj_\d+|grp_\d+|[dq]\d+|sd_\w+|op_\w+|dom_\w+|v3_\w+)\Z")
+_ALLOWED_RE = re.compile(r"(obj_\d+(_\d+)?|grp_\d+|[dq]\d+|sd_\w+|op_\w+|dom_\w+|v3_\w+)\Z")
 
 
 def test_scene_strings_never_reach_the_header():
@@ -471,16 +475,26 @@ def test_scene_strings_never_reach_the_header():
             },
         }
     )
+    # A plain union named by a scene string too: its parts are functions of their own where lists split it.
+    objs.append(
+        {
+            "name": EVIL[1] + EVIL[2],
+            "material": EVIL[1],
+            "shape": {"op": "union", "children": [{"sphere": {"radius": 0.5}}, {"box": {"size": [1, 1, 1]}}]},
+        }
+    )
     sc = scene(objs, materials=mats)
-    h = codegen.generate(sc).header
-    for e in EVIL:
-        for piece in (e, "evil", "passwd", "#define", "kernel"):
-            assert piece not in h
-    body = re.sub(r"/\*.*?\*/", "", h, flags=re.S)
-    assert "#" not in body and '"' not in body
-    idents = set(re.findall(r"(?<![\w.])[A-Za-z_]\w*", body))
-    unexpected = {i for i in idents if i not in _ALLOWED and not _ALLOWED_RE.match(i)}
-    assert not unexpected, unexpected
+    split = codegen.generate(sc, split_limit=255)
+    assert split.split == ((len(objs) - 1, 2),)
+    for h in (codegen.generate(sc).header, split.header):
+        for e in EVIL:
+            for piece in (e, "evil", "passwd", "#define", "kernel"):
+                assert piece not in h
+        body = re.sub(r"/\*.*?\*/", "", h, flags=re.S)
+        assert "#" not in body and '"' not in body
+        idents = set(re.findall(r"(?<![\w.])[A-Za-z_]\w*", body))
+        unexpected = {i for i in idents if i not in _ALLOWED and not _ALLOWED_RE.match(i)}
+        assert not unexpected, unexpected
 
 
 def test_generated_header_compiles_with_evil_names(device):

@@ -4,7 +4,9 @@ Outputs, for ``tiles = ceil(H / 8) x ceil(W / 8)`` tiles in row-major order:
 
 - ``tile_count`` : (tiles,) uint16, the number of listed objects, or :data:`TILE_OVERFLOW` when more than
   ``tile_max`` meet the tile (the tracer then walks all objects: culling never changes the image);
-- ``tile_ids`` : (tiles, tile_max) uint8 or uint16 (``features.id_bits``), ascending object IDs.
+- ``tile_ids`` : (tiles, tile_max) uint8 or uint16 (``features.id_bits``), ascending entries: object IDs, or
+  with ``tile_cull.split`` the entries of clsdf/codegen.py ``GeneratedScene.entries`` (an object, or one part of
+  a plain union), whose bounds the caller passes in their order.
 
 Bounds are camera-relative oriented boxes with their bounding spheres (:func:`bounds_table`); an unbounded
 object (a plane) is in every list.

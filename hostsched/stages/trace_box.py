@@ -273,7 +273,8 @@ class TraceBox(KernelStage):
             cam,
             p,
             out,
-            [*scene_args, self.env_count, self.env_ids, np.int32(self.env_max), obj_inst],
+            # TILE_PARAMS: every tile lists the environment; entries are the objects (no split at perbox).
+            [*scene_args, self.env_count, self.env_ids, np.int32(self.env_max), obj_inst, np.int32(len(env))],
             wait_for=wait_for,
             start_scene_args=scene_args,
         )

@@ -1,15 +1,20 @@
 /* scene_listed.h: the scene's distance over one tile's object list (tile_cull.cl), for tracing with TILE_CULL.
  *
  * TILE_PARAMS are the extra kernel parameters of a culled build (nothing without TILE_CULL, so the kernel is
- * unchanged): the tile counts and IDs, the list stride tile_max, and obj_inst (the instance record of each
- * mesh object, -1 for analytic objects). TILE_LIST_BEGIN declares the list of the 8x8 tile holding pixel
- * (bx, by): every packet (at most 4x4, aligned) lies inside one tile, so the list is uniform across lanes.
- * An overflowed tile (count TILE_OVERFLOW) walks all N_OBJECTS objects instead.
+ * unchanged): the tile counts and entries, the list stride tile_max, obj_inst (the instance record of each
+ * mesh object, -1 for analytic objects), and the entry count n_entries. An entry is an
+ * object, or one part of an object whose shape is a plain union and which the lists bound part by part
+ * (tile_cull.split; clsdf/codegen.py GeneratedScene.entries: an object's parts are consecutive entries).
+ * TILE_LIST_BEGIN declares the list of the 8x8 tile holding pixel (bx, by): every packet (at most 4x4,
+ * aligned) lies inside one tile, so the list is uniform across lanes. An overflowed tile (count TILE_OVERFLOW)
+ * walks all n_entries entries instead.
  *
- * The list is walked in ascending object order with a strict "closer" test, so the distance equals the
- * unculled union's over the same objects, and ties pick the lowest index as scene_analytic_id does. Each object
- * is evaluated at one place (the generated switch in scene_analytic_obj), keeping one call site per object;
- * an instanced object goes through obj_xf's object map to its group's function, one call site per group.
+ * The list is walked in ascending entry order, which is ascending object order, with a strict "closer" test,
+ * so the distance equals the unculled union's over the same objects and parts (min is exact, in any order),
+ * and ties pick the lowest object index as scene_analytic_id does. Each entry is evaluated at one place (the
+ * generated switch in scene_analytic_part, whose default is scene_analytic_obj's switch), keeping one call
+ * site per object and part; an instanced object goes through obj_xf's object map to its group's function,
+ * one call site per group.
  *
  * Needs: TILE_CULL, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, N_OBJECTS.
  */
@@ -25,7 +30,7 @@
 #if TILE_CULL
 #define TILE_OVERFLOW 0xFFFF
 #define TILE_PARAMS , __global const ushort *tile_count, __global const obj_id_t *tile_ids, int tile_max, \
-                      __global const int *obj_inst
+                      __global const int *obj_inst, int n_entries
 
 /* Declares tl_ids, tl_n, tl_all for the tile holding pixel (bx, by); padding work-items get an empty list. */
 #define TILE_LIST_BEGIN(bx, by, width, height)                                                              \
@@ -33,7 +38,7 @@
     const int tl_tile = tl_ok ? ((by) / 8) * (((width) + 7) / 8) + (bx) / 8 : 0;                          \
     const int tl_count = tl_ok ? (int)tile_count[tl_tile] : 0;                                              \
     const int tl_all = tl_count == TILE_OVERFLOW;                                                           \
-    const int tl_n = tl_all ? N_OBJECTS : tl_count;                                                         \
+    const int tl_n = tl_all ? n_entries : tl_count;                                                         \
     __global const obj_id_t *tl_ids = tile_ids + (size_t)tl_tile * (size_t)tile_max;
 
 /* *lb, *an, *wh: as scene_dist_id's. */
@@ -44,10 +49,11 @@ inline VF scene_dist_id_listed(V3 p, VI *id, VI *lb, VI *an, VI *wh, __global co
     VI best = VI_(ID_NONE);
     VI only = VI_(0);
     for (int k = 0; k < n; ++k) {
-        const int oid = all ? k : (int)list[k];
+        const int e = all ? k : (int)list[k];
+        const int oid = entry_object(e); /* generated (clsdf/codegen.py): no table read */
         VF di = VF_(MAXFLOAT);
 #if HAS_ANALYTIC
-        di = scene_analytic_obj(p, oid, obj_xf);
+        di = scene_analytic_part(p, e, oid, obj_xf);
 #endif
         VI bi = VI_(0);
         int tag = oid; /* the ID and its kind (mesh_objects.h TAGS) */

@@ -314,6 +314,133 @@ def test_overflowing_tiles_render_right(dev):
     assert_lossless(out)
 
 
+def union_scene(seed: int, w: int, h: int):
+    """Objects whose shapes are plain unions of 2 or 3 parts spread across the view, between objects that are
+    not (so that entries and objects interleave: entry_object's every branch), over a floor; one union has a
+    scale and one a rotation (each part is posed as the whole)."""
+    rng = np.random.default_rng(seed)
+    prims = [
+        {"sphere": {"radius": 0.5}},
+        {"box": {"size": [0.8, 0.5, 0.6]}},
+        {"torus": {"major": 0.45, "minor": 0.15}},
+    ]
+    objs = [{"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": -2.0}}}]
+    for i in range(9):
+        pos = rng.uniform([-4, -1.0, -6], [4, 1.5, 0]).tolist()
+        if i % 3 == 0:
+            n = 2 + i % 2  # parts 2.5 apart or more, from left to right
+            parts = [
+                {
+                    "translate": (
+                        rng.uniform([-0.3, -0.8, -1], [0.3, 0.8, 1]) + [5 * k / (n - 1) - 2.5, 0, 0]
+                    ).tolist(),
+                    "shape": prims[k % 3],
+                }
+                for k in range(n)
+            ]
+            o = {"shape": {"op": "union", "children": parts}, "position": [0.0, pos[1], pos[2]]}
+            if i == 3:
+                o["scale"] = 0.8
+            if i == 6:
+                o["rotation"] = [0.0, 35.0, 10.0]
+        else:
+            o = {"shape": prims[i % 3], "position": pos, "rotation": rng.uniform(0, 90, 3).tolist()}
+        objs.append(o)
+    return scene(
+        objs,
+        camera={"position": [0.0, 1.0, 7.0], "target": [0.0, 0.0, -2.0], "resolution": [w, h], "fov": 60.0},
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_split_unions_are_listed_apart_and_lossless(dev, seed):
+    """``tile_cull.split`` (the default): an object whose shape is a plain union is listed part by part. Its
+    parts are entries of their own (consecutive, in object order), tiles list the parts their frustums meet
+    (some list one part of an object without the other), and the frame is lossless against the unculled one
+    (the module's tolerances) and has every ID of the culled frame without the split."""
+    from clsdf.accel import object_boxes
+    from hostsched.stages.tile_cull import cull_margin
+
+    sc = union_scene(seed, 45, 29)
+    out = render_levels(sc, dev)
+    assert_lossless(out)
+    r, f = out["culled"]
+    assert r.gen.split == ((1, 2), (4, 3), (7, 2))
+    assert [o for o, _ in r.gen.entries] == [0, 1, 1, 2, 3, 4, 4, 4, 5, 6, 7, 7, 8, 9]
+    assert r.culling.entries == r.gen.entries and r.features.n_objects == 10
+    whole = Renderer(
+        sc,
+        device=dev,
+        settings=Settings.build(
+            overrides={"trace.start_tile": 0, **MARCH_ONLY, "accel.level": "culled", "tile_cull.split": 0}
+        ),
+    )
+    assert whole.gen.split == () and len(whole.culling.entries) == 10
+    assert np.array_equal(whole.render(GBUF).aovs["id"], f.aovs["id"])
+    cam = r.camera()
+    tp = r.trace_params()
+    margin = cull_margin(cam, tp.hit_epsilon, tp.normal_epsilon)
+    n = len(r.gen.entries)
+    count, ids = run_tile_cull(dev, cam, margin, *object_boxes(r.scene, None, r.cam_origin, r.gen.entries), n)
+    listed = np.zeros(count.shape + (n,), bool)
+    for ty, tx in np.ndindex(count.shape):
+        listed[ty, tx, ids[ty, tx, : count[ty, tx]]] = True
+    for a, b in ((1, 2), (5, 6), (10, 11)):  # the first two parts of each split object
+        assert np.any(listed[..., a] & ~listed[..., b]) or np.any(listed[..., b] & ~listed[..., a]), (a, b)
+
+
+def test_split_unions_overflowing_tiles_bitwise(dev):
+    """A tile that overflows walks every entry: a split object's parts one by one give the union's distance
+    bit for bit (min is exact), so the G-buffer there is the unculled frame's."""
+    from clsdf.accel import object_boxes
+    from hostsched.stages.tile_cull import cull_margin
+
+    out = render_levels(union_scene(2, 37, 21), dev, **{"tile_cull.max": 2})
+    (r, a), (rc, b) = out["deferred"], out["culled"]
+    assert rc.gen.split
+    cam = r.camera()
+    tp = r.trace_params()
+    margin = cull_margin(cam, tp.hit_epsilon, tp.normal_epsilon)
+    boxes = object_boxes(rc.scene, None, rc.cam_origin, rc.gen.entries)
+    count, _ = run_tile_cull(dev, cam, margin, *boxes, tile_max=2)
+    over = np.repeat(np.repeat(count == TILE_OVERFLOW, 8, 0), 8, 1)[: cam.height, : cam.width]
+    assert 0.3 < over.mean() < 1.0, over.mean()
+    for k in GBUF:
+        assert np.array_equal(a.raw[k][over], b.raw[k][over]), k
+
+
+def test_split_unions_follow_a_move(device):
+    """A split object that moves (set_transform: its pose then comes from the transform table, one rebuild)
+    keeps its parts, each posed as the whole: the frame is lossless against the unculled renderer moved the
+    same way."""
+    sc = union_scene(3, 40, 24)
+    out = {}
+    for lvl in ("deferred", "culled"):
+        r = Renderer(
+            sc,
+            device=device,
+            settings=Settings.build(overrides={"trace.start_tile": 0, **MARCH_ONLY, "accel.level": lvl}),
+        )
+        r.render(GBUF)
+        r.set_transform(4, position=[0.4, 0.2, -2.5], rotation=[0.0, 60.0, 0.0])
+        out[lvl] = (r, r.render(GBUF))
+    assert 4 in out["culled"][0].dynamic and (4, 3) in out["culled"][0].gen.split
+    assert_lossless(out)
+
+
+def test_split_stays_within_the_list_ids():
+    """Parts are split while the entries fit the lists' IDs (255 with 8-bit IDs): a union of 3 beside 252
+    spheres makes 255 entries and is split; beside 253, it would make 256 and is not."""
+    from clsdf import codegen
+
+    union = {"op": "union", "children": [{"sphere": {"radius": 0.2}}] * 3}
+    for others, want in ((252, ((0, 3),)), (253, ())):
+        sc = scene([{"shape": union}] + [{"shape": {"sphere": {"radius": 0.1}}}] * others)
+        gen = codegen.generate(sc, instancing=False, split_limit=255)
+        assert gen.split == want, others
+        assert len(gen.entries) == others + (3 if want else 1)
+
+
 @pytest.mark.oclgrind
 @pytest.mark.parametrize("packet", [1, 16])
 @pytest.mark.parametrize("tile_max", [3, 64])
