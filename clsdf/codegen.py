@@ -470,6 +470,10 @@ def _part_function(gen: GeneratedScene) -> str:
         lines.append(f"    if (e < {first + k}) return {i};")
         extra += k - 1
     lines += [f"    return e - {extra};" if extra else "    return e;", "}"]
+    # The inverse for whole objects (their first entry): light-list bits of mesh and instanced objects.
+    lines.append("inline int object_entry(int oid) {")
+    terms = "".join(f" + (oid > {i} ? {k - 1} : 0)" for i, k in gen.split)
+    lines += [f"    return oid{terms};", "}"]
     lines.append("inline VF scene_analytic_part(V3 p, int e, int oid, __global const float4 *xf) {")
     cases = [(e, i, c) for e, (i, c) in enumerate(gen.entries) if c >= 0]
     if cases:
@@ -490,7 +494,8 @@ def _masked_function(gen: GeneratedScene) -> str:
             g,
             gen.table_dir,
             [
-                "            if (!((m[oid >> 5] >> (oid & 31)) & 1u)) continue;",
+                "            const int oe = object_entry(oid); /* its light-list bit */",
+                "            if (!((m[oe >> 5] >> (oe & 31)) & 1u)) continue;",
                 f"            VF di = grp_{g}(p, r);",
                 "            d = select(d, di, di < d);",
             ],

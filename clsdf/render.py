@@ -146,7 +146,7 @@ def _uses_sss(scene: Scene) -> bool:
 def _generated_headers(gen: codegen.GeneratedScene) -> dict[str, str]:
     """The generated headers of a scene: scene.h and the light-cull masks' scene_cull.h (its unique objects;
     the instanced ones are the generated scene_analytic_masked)."""
-    return {"scene.h": gen.header, "scene_cull.h": cull_header(gen.unique, gen.n_objects)}
+    return {"scene.h": gen.header, "scene_cull.h": cull_header(gen.unique, gen.n_objects, gen.split)}
 
 
 # Distance functions (unique objects plus instance groups) above which a build is slow enough to announce, and
@@ -398,9 +398,22 @@ class Renderer:
         lights = np.array(
             [np.asarray(li.position, np.float64) - self.cam_origin for li in sc.lights]
         ).reshape(-1, 3)
+        # The light lists' entries: with objects split by part (tile_cull.split), each part's own bounds.
+        entry_bounds = None
+        if self.gen.split:
+            eb = []
+            for i, part in self.gen.entries:
+                o = sc.objects[i]
+                eb.append(
+                    bounds[i]
+                    if part < 0
+                    else codegen.object_bounds(replace(o, shape=codegen.union_parts(o)[part]))
+                )
+            entry_bounds = bounds_table(eb, self.cam_origin)
         tables = EffectTables(
             lights=lights,
             light_radius=np.array([li.radius for li in sc.lights], np.float64),
+            entry_bounds=entry_bounds,
             bounds=bounds_table(bounds, self.cam_origin),
             obj_bias=bias[: max(1, n)],
             obj_sss=sss,

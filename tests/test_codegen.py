@@ -407,6 +407,8 @@ _ALLOWED = {
     "scene_analytic_obj",
     "scene_analytic_part",
     "entry_object",
+    "object_entry",
+    "oe",
     "e",
     "xf",
     "xa",

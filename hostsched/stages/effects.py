@@ -53,6 +53,8 @@ class EffectTables:
     obj_bias : (n_objects,) float32 start bias per object, scene units (the hook for mesh field cell sizes)
     obj_sss : (n_objects,) uint8, 1 where the object's material has sss
     obj_inst : (n_objects,) int32 mesh instance record of each object, -1 for analytic ones
+    entry_bounds : (n_entries, 2, 4) float32 bounds of the light lists' entries (clsdf/codegen.py
+        GeneratedScene.entries: objects, and the parts of the objects split by part); None: the objects'
     """
 
     lights: np.ndarray
@@ -61,6 +63,7 @@ class EffectTables:
     obj_sss: np.ndarray
     obj_inst: np.ndarray
     light_radius: np.ndarray | None = None
+    entry_bounds: np.ndarray | None = None
 
 
 def effect_config(settings: Mapping[str, object], n_lights: int, has_sss: bool) -> EffectConfig:
@@ -152,6 +155,10 @@ class Effects:
         self.bias_max = float(np.max(tables.obj_bias)) if n_obj else 0.0
         self.obj_sss = upload(np.asarray(tables.obj_sss, np.uint8) if n_obj else np.zeros(1, np.uint8))
         self.bounds = upload(np.asarray(tables.bounds, np.float32))
+        # The light lists hold entries: the objects, or with parts split out (tile_cull.split) their parts.
+        eb = tables.bounds if tables.entry_bounds is None else tables.entry_bounds
+        self.entry_bounds = upload(np.asarray(eb, np.float32))
+        self.n_entries = len(eb) if tables.entry_bounds is not None else n_obj
         self.obj_inst = upload(np.asarray(tables.obj_inst, np.int32).reshape(-1))
         self.n_obj = n_obj
         self.light_pos = np.asarray(tables.lights, np.float64).reshape(-1, 3)
@@ -270,8 +277,8 @@ class Effects:
             cam,
             self.cull_params(cam.footprint),
             ctx.buffer("depth"),
-            self.bounds,
-            self.n_obj,
+            self.entry_bounds,
+            self.n_entries,
             self.lights,
             self.n_lights if c.shadow else 0,
             ctx.buffer("shadow_lists") if c.shadow else self.dummy,

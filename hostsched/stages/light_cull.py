@@ -54,18 +54,21 @@ def can_cull(n_objects: int) -> bool:
     return n_objects <= 255
 
 
-def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
-    """Text of the generated ``scene_cull.h``: the object mask helpers and ``scene_dist_culled``.
+def cull_header(analytic: tuple[int, ...], n_objects: int, split: tuple[tuple[int, int], ...] = ()) -> str:
+    """Text of the generated ``scene_cull.h``: the entry mask helpers and ``scene_dist_culled``.
 
     Parameters
     ----------
-    analytic : indices of the analytic objects (``obj_<i>`` in the generated ``scene.h``)
+    analytic : indices of the unique analytic objects (``obj_<i>`` in the generated ``scene.h``)
     n_objects : number of objects in the scene (mesh instances carry their own IDs)
+    split : (object, part count) of the objects listed by part (clsdf/codegen.py ``GeneratedScene.split``):
+        the lists hold entries (``GeneratedScene.entries``), each part of these one entry with its own bit
+        and function ``obj_<i>_<c>``; the generated ``object_entry`` gives any other object's entry
 
-    ``scene_dist_culled(p, mask, SCENE_ARGS)`` is the scene's distance over the objects whose bit is set; each
-    ``obj_<i>`` appears in it once, so a kernel that calls it once inlines the scene once. Its minimum is
-    taken
-    like ``scene_dist``'s, so with every bit set it gives the same distance.
+    ``scene_dist_culled(p, mask, SCENE_ARGS)`` is the scene's distance over the entries whose bit is set; each
+    ``obj_<i>`` (or part) appears in it once, so a kernel that calls it once inlines the scene once. Its
+    minimum is taken like ``scene_dist``'s (min is exact, so an object's parts give its union's value), so with
+    every bit set it gives the same distance.
     """
     for i in analytic:
         if not (isinstance(i, int | np.integer) and 0 <= int(i) < max(n_objects, 1)):
@@ -82,7 +85,9 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
             "}",
         ]
         return "\n".join(lines) + "\n"
-    words = max(1, (n_objects + 31) // 32)
+    parts = dict(split)
+    n_entries = n_objects + sum(k - 1 for k in parts.values())
+    words = max(1, (n_entries + 31) // 32)
     lines += [
         "#define CULL_PACKET 0",
         f"#define CULL_WORDS {words}",
@@ -106,20 +111,30 @@ def cull_header(analytic: tuple[int, ...], n_objects: int) -> str:
         "    VF d = VF_(MAXFLOAT);",
         "#if HAS_ANALYTIC",
     ]
+    first, extra = {}, 0  # each object's first entry
+    for i in range(n_objects):
+        first[i] = i + extra
+        extra += parts.get(i, 1) - 1
     for i in analytic:
         i = int(i)
-        lines += [
-            f"    if (m[{i >> 5}] & {1 << (i & 31)}u) {{",
-            f"        VF di = obj_{i}(p, obj_xf);",
-            "        d = select(d, di, di < d);",
-            "    }",
-        ]
+        calls = (
+            [(first[i] + c, f"obj_{i}_{c}") for c in range(parts[i])]
+            if i in parts
+            else [(first[i], f"obj_{i}")]
+        )
+        for e, fn in calls:
+            lines += [
+                f"    if (m[{e >> 5}] & {1 << (e & 31)}u) {{",
+                f"        VF di = {fn}(p, obj_xf);",
+                "        d = select(d, di, di < d);",
+                "    }",
+            ]
     lines += [
         "    d = scene_analytic_masked(p, m, d, obj_xf); /* the instanced objects (clsdf/codegen.py) */",
         "#endif",
         "#if HAS_MESH",
         "    for (int i = 0; i < n_inst; ++i) {",
-        "        const int id = inst[i].id;",
+        "        const int id = object_entry(inst[i].id); /* its bit (clsdf/codegen.py) */",
         "        if ((m[id >> 5] >> (id & 31)) & 1u) {",
         "            VF di = instance_dist_below(p, inst + i, atlas, fdesc, d);",
         "            d = select(d, di, di < d);",
