@@ -228,6 +228,7 @@ class Renderer:
         )
         start = int(self.settings["trace.start_tile"])
         self.start_tile = (0 if baseline else 8) if start < 0 else start
+        self.start_fine = bool(int(self.settings["trace.start_fine"]))
         # Two origins (kernels/include/scene_eval.h): the camera's position, which every camera-relative host
         # table is relative to, and the anchor, the origin of the generated literals and the mesh instances
         # (scene space). The anchor moves only when the camera has gone too far from it (reanchor_limit), so a
@@ -252,7 +253,11 @@ class Renderer:
         # Only the levels that run trace.cl build it (naive and perbox have their own kernels): each scene
         # compiles what it uses.
         self._uses_trace = self.accel_level not in ("naive", *accel.PERBOX)
-        self.trace = Trace(ctx, self.features, self.generated, self.start_tile) if self._uses_trace else None
+        self.trace = (
+            Trace(ctx, self.features, self.generated, self.start_tile, self.start_fine)
+            if self._uses_trace
+            else None
+        )
         self.shade = Shade(ctx, self.features)
         self.profiler = Profiler(enabled=profile)
         self.pool = BufferPool(ctx)
@@ -511,7 +516,9 @@ class Renderer:
         if generated != self.generated:  # programs are cached by source: an unchanged header rebuilds nothing
             self.generated = generated
             self.trace = (
-                Trace(ctx, self.features, self.generated, self.start_tile) if self._uses_trace else None
+                Trace(ctx, self.features, self.generated, self.start_tile, self.start_fine)
+                if self._uses_trace
+                else None
             )
         self._upload_tables()
         self._init_levels()

@@ -89,6 +89,16 @@ SPEC: dict[str, Knob] = {
         "(0: rays start at the camera; -1: by level, 0 at naive and deferred, the talk's trace, 8 above); "
         "hits stay within the hit band",
     ),
+    "trace.start_fine": Knob(
+        int,
+        1,
+        0,
+        1,
+        "after the start pass, a second one per 4x4 pixels goes on with each tile's cone from its tile's "
+        "depth, narrower, and the rays start there (0: they start at the start pass's depth); hits stay "
+        "within the hit band",
+        lossy=False,
+    ),
     "trace.packet": Knob(
         int, 0, 0, 16, "rays per work-item: 0 = from the device profile, else 1, 4, 8 or 16", lossy=False
     ),

@@ -1,6 +1,7 @@
 /* trace_start.cl: a conservative start depth per screen tile, by cone marching (trace.cl starts there).
  *
- * Reads:  the scene (generated analytic code, mesh atlas and instances)
+ * Reads:  the scene (generated analytic code, mesh atlas and instances); the fine pass also the coarser
+ *         pass's depths
  * Writes: t_start, one float per tile of tile x tile pixels (row-major over ceil(width / tile) x
  *         ceil(height / tile)): every primary ray of the tile meets no surface before that radial t
  * Grid:   1-D, one work-item per TILE_W x TILE_H block of tiles (one lane each), padded to the work-group
@@ -14,16 +15,27 @@
  * s = (d - t tan a) / (1 + tan a) keeps every cone point of axial t .. t + s inside it. A ray at angle
  * b <= a to the axis reaches axial t at radial t / cos b >= t, so each ray of the tile is free up to radial
  * t_start = the cone's last t. The march stops where d < 2 t tan a: from there the steps would be shorter
- * than the cone is wide, and the packets' own rays are the better tracers. A tile whose cone passes the far
+ * than the cone is wide, and the packets' own rays are the better tracers (or within twice the hit band). A tile whose cone passes the far
  * plane starts there: its rays miss at once (trace.cl). The scene has one call site here.
  */
 #include "platform.h"
 #include "features.h"
 #include "scene_eval.h"
 
-/* cam: right, up (pre-scaled), forward as trace.cl; jit: x, y sub-pixel jitter; tp: x t_far. */
+/* cam: right, up (pre-scaled), forward as trace.cl; jit: x, y sub-pixel jitter; tp: x t_far, y the trace's
+ * hit band per unit t (hit_epsilon footprints): the march also stops where d < 2 band t, so that no ray
+ * point before the start lies within the band of a surface (on the ray from a sample of distance d to the
+ * next of distance d' >= 2 band t, every point is at least d' / 2 from the scene), where the trace from the
+ * camera could have stopped: a tile of one pixel (at the image's border) has a cone of angle 0.
+ * t_parent, parent_tile (> 0: the fine pass, trace.start_fine): the start depths of a coarser pass whose tiles
+ * of parent_tile pixels each hold whole tiles of this pass. Each ray of a tile is then free up to its parent's
+ * radial t_p, and the cone starts at axial t_p cos a (shortened by 1e-4 for the float cosine), where every ray
+ * of the cone is at radial t_p cos a / cos b <= t_p: the march goes on where the parent's stopped, with the
+ * narrower cone of the smaller tile, and keeps t_p where it could not go on. A parent past the far plane is
+ * passed on as it is (its rays miss). */
 __kernel void trace_start(int width, int height, int tile, float4 right, float4 up, float4 fwd, float4 jit,
-                          float4 tp, int max_steps, __global float *t_start, SCENE_PARAMS) {
+                          float4 tp, int max_steps, __global float *t_start, __global const float *t_parent,
+                          int parent_tile, SCENE_PARAMS) {
     const int tw = (width + tile - 1) / tile, th = (height + tile - 1) / tile;
     /* A work-item's lanes are a TILE_W x TILE_H block of tiles (platform.h's packet shape), so that they
      * see the same objects and the unions' bound skip (field.h) can pass over the rest. */
@@ -54,19 +66,33 @@ __kernel void trace_start(int width, int height, int tile, float4 right, float4 
     cosa = vmin(vmax(cosa, VF_(0.05f)), VF_(1.0f));
     const VF tana = vsqrt(vmax(1.0f - cosa * cosa, VF_(0.0f))) / cosa * 1.001f + 1e-6f;
 
-    const float t_far = tp.x;
+    const float t_far = tp.x, band = tp.y;
     VF t = VF_(0.0f);
     VI run = active;
+    VF t_keep = VF_(-1.0f); /* lanes whose parent passed the far plane: that depth */
+    VF t_p = VF_(0.0f);     /* the parent's depth (0 without one) */
+    if (parent_tile > 0) {
+        const int pw = (width + parent_tile - 1) / parent_tile;
+        for (int l = 0; l < PW; ++l) {
+            const int ptx = LANEI(tx, l) * tile / parent_tile, pty = LANEI(ty, l) * tile / parent_tile;
+            LANE(t_p, l) = LANEI(active, l) ? t_parent[pty * pw + ptx] : 0.0f;
+        }
+        t_keep = select(VF_(-1.0f), t_p, t_p >= t_far);
+        t = t_p * cosa * (1.0f - 1e-4f);
+        run &= t_p < t_far;
+    }
     for (int i = 0; i < max_steps; ++i) {
         if (!VANY(run)) break;
         const VF d = scene_dist(v3_scale(c, t), SCENE_ARGS);
         const VF r = t * tana;
-        const VI go = run & (d > 2.0f * r) & (d > 0.0f);
+        const VI go = run & (d > 2.0f * r) & (d > 2.0f * band * t) & (d > 0.0f);
         t = select(t, t + (d - r) / (1.0f + tana), go);
         run = go & (t < t_far);
     }
     /* A float step of t may round up: a relative 1e-5 back. */
     t = vmax(t * (1.0f - 1e-5f), VF_(0.0f));
+    /* Never short of the parent's depth (a cone that could not go on started below it). */
+    t = select(vmax(t, t_p), t_keep, t_keep >= 0.0f);
     for (int l = 0; l < PW; ++l)
         if (LANEI(active, l)) t_start[LANEI(k, l)] = LANE(t, l);
 }

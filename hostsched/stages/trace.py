@@ -64,33 +64,71 @@ def gbuffer_dtypes(features: FeatureSet) -> dict[str, np.dtype]:
 
 
 START_TILES = (0, 8, 16, 32)  # trace.start_tile: 0 = no start pass
+FINE_TILE = 4  # trace.start_fine: the fine pass's tiles (a packet, at most 4x4, lies in one)
 
 
 class Trace(KernelStage):
     """Primary tracing, optionally after the start pass (trace_start.cl): ``start_tile`` pixels a side of
-    the tiles whose cones it marches (0: every ray starts at the camera)."""
+    the tiles whose cones it marches (0: every ray starts at the camera); with ``fine``, a second pass over
+    tiles of FINE_TILE pixels continues each one's cone from its tile's depth, and the rays start there."""
 
     name = "trace"
 
     def __init__(
-        self, context: cl.Context, features: FeatureSet, generated: dict[str, str], start_tile: int = 0
+        self,
+        context: cl.Context,
+        features: FeatureSet,
+        generated: dict[str, str],
+        start_tile: int = 0,
+        fine: bool = False,
     ):
         if start_tile not in START_TILES:
             raise ValueError(f"start_tile {start_tile}; expected one of {START_TILES}")
         super().__init__(context, features, generated=generated)
         self.start_tile = int(start_tile)
-        self._start: tuple[tuple[int, int], cl.Buffer] | None = None
+        self.fine = bool(fine) and self.start_tile > 0
+        self._start: dict[int, tuple[tuple[int, int], cl.Buffer]] = {}
         self._dummy = cl.Buffer(context, cl.mem_flags.READ_ONLY, 4)
         if self.start_tile:
             prog = build(context, "trace_start", features.options(), generated)
             self.start_kernel = CACHE.kernel(prog, "trace_start")
 
-    def _start_buffer(self, w: int, h: int) -> cl.Buffer:
-        if self._start is None or self._start[0] != (w, h):
-            s = self.start_tile
+    @property
+    def read_tile(self) -> int:
+        """The tile size of the start depths the trace reads (0: none)."""
+        return FINE_TILE if self.fine else self.start_tile
+
+    def start_buffer(self, w: int, h: int, s: int) -> cl.Buffer:
+        """The start depths of the pass over tiles of ``s`` pixels, one float per tile, row-major."""
+        if s not in self._start or self._start[s][0] != (w, h):
             n = ((w + s - 1) // s) * ((h + s - 1) // s)
-            self._start = ((w, h), cl.Buffer(self.context, cl.mem_flags.READ_WRITE, 4 * n))
-        return self._start[1]
+            self._start[s] = ((w, h), cl.Buffer(self.context, cl.mem_flags.READ_WRITE, 4 * n))
+        return self._start[s][1]
+
+    def _start_pass(self, prof, queue, cam, p, tile, out, parent, parent_tile, scene_args, wait_for):
+        bw, bh = self.tile  # lanes: a block of bw x bh tiles (trace_start.cl)
+        n = -(-((cam.width + tile - 1) // tile) // bw) * -(-((cam.height + tile - 1) // tile) // bh)
+        local = 8 if self.features.pw > 1 else 64
+        self.start_kernel.set_args(
+            *size_args(cam.width, cam.height),
+            np.int32(tile),
+            *view_args(cam),
+            f4([p.far, p.hit_epsilon * cam.footprint, 0.0, 0.0]),
+            np.int32(p.max_steps),
+            out,
+            parent,
+            np.int32(parent_tile),
+            *scene_args,
+        )
+        return prof.kernel(
+            queue,
+            self.start_kernel,
+            (pad(n, local),),
+            (local,),
+            name="trace_start" if parent_tile == 0 else "trace_start fine",
+            stage="trace",
+            wait_for=wait_for,
+        )
 
     def enqueue(
         self,
@@ -110,28 +148,16 @@ class Trace(KernelStage):
         start, tile = self._dummy, 0
         if self.start_tile and start_scene_args is not None:
             tile = self.start_tile
-            start = self._start_buffer(cam.width, cam.height)
-            bw, bh = self.tile  # lanes: a block of bw x bh tiles (trace_start.cl)
-            n = -(-((cam.width + tile - 1) // tile) // bw) * -(-((cam.height + tile - 1) // tile) // bh)
-            local = 8 if self.features.pw > 1 else 64
-            self.start_kernel.set_args(
-                *size_args(cam.width, cam.height),
-                np.int32(tile),
-                *view,
-                f4([p.far, 0.0, 0.0, 0.0]),
-                np.int32(p.max_steps),
-                start,
-                *start_scene_args,
+            start = self.start_buffer(cam.width, cam.height, tile)
+            ev = self._start_pass(
+                prof, queue, cam, p, tile, start, self._dummy, 0, start_scene_args, wait_for
             )
-            ev = prof.kernel(
-                queue,
-                self.start_kernel,
-                (pad(n, local),),
-                (local,),
-                name="trace_start",
-                stage="trace",
-                wait_for=wait_for,
-            )
+            if self.fine:
+                fine = self.start_buffer(cam.width, cam.height, FINE_TILE)
+                ev = self._start_pass(
+                    prof, queue, cam, p, FINE_TILE, fine, start, tile, start_scene_args, [ev]
+                )
+                start, tile = fine, FINE_TILE
             wait_for = [ev]
         args = (
             *size_args(cam.width, cam.height),

@@ -267,6 +267,7 @@ class TraceBox(KernelStage):
         fp = cam.footprint
         env_ids = np.flatnonzero(env)
         self._buffers(w, hgt, env_ids)
+        env_lists = [self.env_count, self.env_ids, np.int32(self.env_max), obj_inst, np.int32(len(env))]
         ev = self.env_trace.enqueue(
             prof,
             queue,
@@ -274,7 +275,7 @@ class TraceBox(KernelStage):
             p,
             out,
             # TILE_PARAMS: every tile lists the environment; entries are the objects (no split at perbox).
-            [*scene_args, self.env_count, self.env_ids, np.int32(self.env_max), obj_inst, np.int32(len(env))],
+            [*scene_args, *env_lists],
             wait_for=wait_for,
             start_scene_args=scene_args,
         )

@@ -225,10 +225,10 @@ def _start_depths(r) -> np.ndarray:
     """(H, W) the start pass's t of each pixel's tile, read back from the renderer's last frame."""
     import pyopencl as cl
 
-    s = r.trace.start_tile
+    s = r.trace.read_tile
     tw, th = (r.width + s - 1) // s, (r.height + s - 1) // s
     ts = np.empty(tw * th, np.float32)
-    cl.enqueue_copy(r.device.queue, ts, r.trace._start[1])
+    cl.enqueue_copy(r.device.queue, ts, r.trace.start_buffer(r.width, r.height, s))
     r.device.queue.finish()
     return np.repeat(np.repeat(ts.reshape(th, tw), s, 0), s, 1)[: r.height, : r.width]
 
@@ -257,20 +257,35 @@ def test_start_pass_is_conservative_and_keeps_the_hits(dev, name):
     """trace.start_tile: no ray of a tile hits before the tile's cone-marched start (checked against the
     trace from the camera), and the G-buffer keeps tile culling's agreement (tests/stages/test_tile_cull.py):
     the same IDs but at 0.3 % of pixels (mesh fields: a different step sequence may tunnel through a thin
-    part), depths within the hit band; rays start later, so they take fewer steps."""
+    part), depths within the hit band; rays start later, so they take fewer steps. The same with the fine
+    pass (trace.start_fine, the default: 4x4 tiles going on from their tile's depth), whose starts are at
+    least the coarse pass's and whose rays take fewer steps still (on the room and the random scene)."""
     sc, (w, h) = _start_scenes()[name]
     out = {}
-    for s in (0, 8, 16, 32):
+    for s, fine in ((0, 0), (8, 0), (16, 0), (32, 0), (8, 1), (16, 1), (32, 1)):
         # Refinement off: the start pass's claim is the march's hit band (refined hits agree far closer, but
         # a grazing ray's refinement depends on where in the band it stopped: tests/test_refine.py).
-        st = Settings.build(scene_settings=sc.settings, overrides={"trace.start_tile": s, "trace.refine": 0})
-        r = Renderer(sc, device=dev, settings=st, width=w, height=h)
-        out[s] = (r, r.render(("depth", "normal", "id", "steps")))
-    a = out[0][1].aovs
+        over = {"trace.start_tile": s, "trace.start_fine": fine, "trace.refine": 0}
+        r = Renderer(
+            sc,
+            device=dev,
+            settings=Settings.build(scene_settings=sc.settings, overrides=over),
+            width=w,
+            height=h,
+        )
+        out[s, fine] = (r, r.render(("depth", "normal", "id", "steps")))
+        assert r.trace.read_tile == (4 if fine and s else s)
+    a = out[0, 0][1].aovs
     hit = a["depth"] >= 0
-    fp = out[0][0].camera().footprint
+    fp = out[0, 0][0].camera().footprint
     for s in (8, 16, 32):
-        r, f = out[s]
+        if name != "inside":
+            fine, coarse = _start_depths(out[s, 1][0]), _start_depths(out[s, 0][0])
+            assert np.all(fine >= coarse), s
+            assert np.mean(fine[hit] > coarse[hit]) > 0.3, s
+            assert out[s, 1][1].aovs["steps"].mean() < out[s, 0][1].aovs["steps"].mean(), s
+    for s, fine in ((8, 0), (16, 0), (32, 0), (8, 1), (16, 1), (32, 1)):
+        r, f = out[s, fine]
         b = f.aovs
         start = _start_depths(r)
         assert np.all(start >= 0.0) and np.all(a["depth"][hit] >= start[hit]), s
