@@ -21,6 +21,9 @@
  * tests/stages/test_tile_cull.py holds the float64 numpy twin.
  */
 #include "features.h"
+/* scalar_math.h's inline forms of dot, fabs and normalize: out-of-line calls on the PoCL 3.0 wheel (the
+ * room's tile_cull 1.6 -> 0.9 ms on PoCL, 1.07 -> 0.76 on Intel, the same lists). */
+#include "scalar_math.h"
 
 #define TILE 8
 #define TILE_OVERFLOW 0xFFFF
@@ -60,8 +63,8 @@ __kernel void tile_cull(int width, int height, float4 right4, float4 up4, float4
     const float3 mid = c[0] + c[1] + c[2] + c[3];
     float3 pn[4];
     for (int i = 0; i < 4; ++i) {
-        float3 nrm = normalize(cross(c[i], c[(i + 1) & 3]));
-        pn[i] = dot(nrm, mid) < 0.0f ? -nrm : nrm; /* inward */
+        float3 nrm = s_norm(cross(c[i], c[(i + 1) & 3]));
+        pn[i] = s_dot(nrm, mid) < 0.0f ? -nrm : nrm; /* inward */
     }
     const int tile = ty * tiles_w + tx;
     __global obj_id_t *out = ids + (size_t)tile * (size_t)tile_max;
@@ -71,22 +74,22 @@ __kernel void tile_cull(int width, int height, float4 right4, float4 up4, float4
         const float4 s = b->sphere;
         bool in = true;
         if (s.w >= 0.0f) {
-            for (int i = 0; i < 4; ++i) in = in && dot(pn[i], s.xyz) >= -s.w;
+            for (int i = 0; i < 4; ++i) in = in && s_dot(pn[i], s.xyz) >= -s.w;
             const float3 bc = b->center.xyz;
             for (int i = 0; i < 4 && in; ++i) {
                 float ext = 0.0f;
-                for (int k = 0; k < 3; ++k) ext += b->axis[k].w * fabs(dot(pn[i], b->axis[k].xyz));
-                in = dot(pn[i], bc) + ext >= 0.0f;
+                for (int k = 0; k < 3; ++k) ext += b->axis[k].w * s_abs(s_dot(pn[i], b->axis[k].xyz));
+                in = s_dot(pn[i], bc) + ext >= 0.0f;
             }
             for (int k = 0; k < 3 && in; ++k) {
                 const float3 a = b->axis[k].xyz;
                 bool any_pos = false, any_neg = false;
                 for (int i = 0; i < 4; ++i) {
-                    float pr = dot(a, c[i]);
+                    float pr = s_dot(a, c[i]);
                     any_pos = any_pos || pr > 0.0f;
                     any_neg = any_neg || pr < 0.0f;
                 }
-                const float pc = dot(a, bc), h = b->axis[k].w;
+                const float pc = s_dot(a, bc), h = b->axis[k].w;
                 /* The frustum's extent along a: [any_neg ? -inf : 0, any_pos ? inf : 0]. */
                 if (!any_neg && pc + h < 0.0f) in = false;
                 if (!any_pos && pc - h > 0.0f) in = false;
