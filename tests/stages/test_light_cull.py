@@ -67,6 +67,44 @@ def test_lossless(objs, form, device, scalar_device):
     assert on.aovs["shadow"].min() < 0.5 and on.aovs["ao"].min() < 0.9  # there is something to lose
 
 
+def _spread_unions():
+    """_spread's objects grouped three by three into plain unions (their offsets as translates): objects whose
+    parts lie apart, between the floor and a lone sphere (so the entries and objects interleave)."""
+    rng = np.random.default_rng(11)
+    objs = [PLANE]
+    for g in range(4):
+        parts = []
+        for k in range(3):
+            x, z = rng.uniform(-5, 5), rng.uniform(-4, 3)
+            prim = {"sphere": {"radius": 0.4}} if k % 2 else {"box": {"size": [0.6, 1.2, 0.6]}}
+            parts.append({"translate": [x, 0.4 if k % 2 else 0.6, z], "shape": prim})
+        objs.append({"shape": {"op": "union", "children": parts}})
+        if g == 1:
+            objs.append({"shape": {"sphere": {"radius": 0.5}}, "position": [0.5, 0.5, 1.0]})
+    return objs
+
+
+@pytest.mark.parametrize("form", ["packet", "scalar"])
+def test_lists_of_parts_are_lossless(form, device, scalar_device):
+    """With tile_cull.split (the default) the light lists hold the tile lists' entries: each part of a plain
+    union its own bounds and bit. The shadow and AO factors equal those without light lists and those with
+    whole objects, byte for byte; and the parts are listed apart (a cell lists one part of a union without
+    another)."""
+    dev = device if form == "packet" else scalar_device
+    objs = _spread_unions()
+    r, parts = _factors(objs, dev, True)
+    assert r.gen.split == ((1, 3), (2, 3), (4, 3), (5, 3)) and r.effects.n_entries == 14
+    _, whole = _factors(objs, dev, True, **{"tile_cull.split": 0})
+    _, off = _factors(objs, dev, False)
+    for k in ("shadow", "ao"):
+        assert np.array_equal(parts.aovs[k], off.aovs[k]), k
+        assert np.array_equal(parts.aovs[k], whole.aovs[k]), k
+    assert parts.aovs["shadow"].min() < 0.5 and parts.aovs["ao"].min() < 0.9
+    hs, ha = _run_lists(r, parts.aovs["depth"])
+    sets = [x for x in (_as_set(v) for v in ha.reshape(-1, LIST_STRIDE)) if x is not None]
+    assert any(1 in x and 2 not in x for x in sets) or any(2 in x and 1 not in x for x in sets)
+
+
 def _segment_meets_box(a, b, lo, hi):
     d = b - a
     t0, t1 = 0.0, 1.0
@@ -96,8 +134,8 @@ def _run_lists(r, depth):
         cam,
         e.cull_params(cam.footprint),
         dbuf,
-        e.bounds,
-        e.n_obj,
+        e.entry_bounds,
+        e.n_entries,
         e.lights,
         e.n_lights,
         sl,
