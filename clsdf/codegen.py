@@ -267,6 +267,14 @@ class GeneratedScene:
         return tuple(out)
 
     @functools.cached_property
+    def first_entry(self) -> tuple[int, ...]:
+        """Each object's first entry (its only one unless it is split)."""
+        first: dict[int, int] = {}
+        for e, (i, _) in enumerate(self.entries):
+            first.setdefault(i, e)
+        return tuple(first[i] for i in range(self.n_objects))
+
+    @functools.cached_property
     def unique(self) -> tuple[int, ...]:
         """Analytic objects with code of their own (``obj_<i>``)."""
         return tuple(i for i in self.analytic if i not in self.instanced_set)
@@ -461,14 +469,14 @@ def _part_function(gen: GeneratedScene) -> str:
     split object's part through a switch with each ``obj_<i>_<c>`` called once, any other entry as its
     object."""
     lines = ["inline int entry_object(int e) {"]
-    extra = 0  # entries before this split object beyond one per object
     for i, k in gen.split:
-        first = i + extra
+        first = gen.first_entry[i]
+        extra = first - i  # entries before this object beyond one per object
         lines.append(
             f"    if (e < {first}) return e - {extra};" if extra else f"    if (e < {first}) return e;"
         )
         lines.append(f"    if (e < {first + k}) return {i};")
-        extra += k - 1
+    extra = len(gen.entries) - gen.n_objects
     lines += [f"    return e - {extra};" if extra else "    return e;", "}"]
     # The inverse for whole objects (their first entry): light-list bits of mesh and instanced objects.
     lines.append("inline int object_entry(int oid) {")

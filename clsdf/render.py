@@ -146,7 +146,7 @@ def _uses_sss(scene: Scene) -> bool:
 def _generated_headers(gen: codegen.GeneratedScene) -> dict[str, str]:
     """The generated headers of a scene: scene.h and the light-cull masks' scene_cull.h (its unique objects;
     the instanced ones are the generated scene_analytic_masked)."""
-    return {"scene.h": gen.header, "scene_cull.h": cull_header(gen.unique, gen.n_objects, gen.split)}
+    return {"scene.h": gen.header, "scene_cull.h": cull_header(gen.unique, gen.n_objects, gen.entries)}
 
 
 # Distance functions (unique objects plus instance groups) above which a build is slow enough to announce, and

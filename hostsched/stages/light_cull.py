@@ -54,16 +54,18 @@ def can_cull(n_objects: int) -> bool:
     return n_objects <= 255
 
 
-def cull_header(analytic: tuple[int, ...], n_objects: int, split: tuple[tuple[int, int], ...] = ()) -> str:
+def cull_header(
+    analytic: tuple[int, ...], n_objects: int, entries: tuple[tuple[int, int], ...] | None = None
+) -> str:
     """Text of the generated ``scene_cull.h``: the entry mask helpers and ``scene_dist_culled``.
 
     Parameters
     ----------
     analytic : indices of the unique analytic objects (``obj_<i>`` in the generated ``scene.h``)
     n_objects : number of objects in the scene (mesh instances carry their own IDs)
-    split : (object, part count) of the objects listed by part (clsdf/codegen.py ``GeneratedScene.split``):
-        the lists hold entries (``GeneratedScene.entries``), each part of these one entry with its own bit
-        and function ``obj_<i>_<c>``; the generated ``object_entry`` gives any other object's entry
+    entries : the lists' entries, (object, part), part -1 for a whole object (clsdf/codegen.py
+        ``GeneratedScene.entries``; None: one per object): each its own bit, a part its function
+        ``obj_<i>_<c>``; the generated ``object_entry`` gives a mesh or instanced object's bit
 
     ``scene_dist_culled(p, mask, SCENE_ARGS)`` is the scene's distance over the entries whose bit is set; each
     ``obj_<i>`` (or part) appears in it once, so a kernel that calls it once inlines the scene once. Its
@@ -85,9 +87,9 @@ def cull_header(analytic: tuple[int, ...], n_objects: int, split: tuple[tuple[in
             "}",
         ]
         return "\n".join(lines) + "\n"
-    parts = dict(split)
-    n_entries = n_objects + sum(k - 1 for k in parts.values())
-    words = max(1, (n_entries + 31) // 32)
+    if entries is None:
+        entries = tuple((i, -1) for i in range(n_objects))
+    words = max(1, (len(entries) + 31) // 32)
     lines += [
         "#define CULL_PACKET 0",
         f"#define CULL_WORDS {words}",
@@ -111,18 +113,10 @@ def cull_header(analytic: tuple[int, ...], n_objects: int, split: tuple[tuple[in
         "    VF d = VF_(MAXFLOAT);",
         "#if HAS_ANALYTIC",
     ]
-    first, extra = {}, 0  # each object's first entry
-    for i in range(n_objects):
-        first[i] = i + extra
-        extra += parts.get(i, 1) - 1
-    for i in analytic:
-        i = int(i)
-        calls = (
-            [(first[i] + c, f"obj_{i}_{c}") for c in range(parts[i])]
-            if i in parts
-            else [(first[i], f"obj_{i}")]
-        )
-        for e, fn in calls:
+    unique = {int(i) for i in analytic}
+    for e, (i, part) in enumerate(entries):
+        if i in unique:
+            fn = f"obj_{i}" if part < 0 else f"obj_{i}_{part}"
             lines += [
                 f"    if (m[{e >> 5}] & {1 << (e & 31)}u) {{",
                 f"        VF di = {fn}(p, obj_xf);",
