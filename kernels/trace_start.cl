@@ -15,8 +15,9 @@
  * s = (d - t tan a) / (1 + tan a) keeps every cone point of axial t .. t + s inside it. A ray at angle
  * b <= a to the axis reaches axial t at radial t / cos b >= t, so each ray of the tile is free up to radial
  * t_start = the cone's last t. The march stops where d < 2 t tan a: from there the steps would be shorter
- * than the cone is wide, and the packets' own rays are the better tracers (or within twice the hit band). A tile whose cone passes the far
- * plane starts there: its rays miss at once (trace.cl). The scene has one call site here.
+ * than the cone is wide, and the packets' own rays are the better tracers (or within twice the hit band). A
+ * tile whose cone passes the far plane starts there: its rays miss at once (trace.cl). The scene has one call
+ * site here.
  */
 #include "platform.h"
 #include "features.h"
