@@ -54,6 +54,7 @@ class DeviceProfile:
     impl: str = "other"
     builtins: int = 0
     permute: int = 0
+    cull_lanes: int = 1
     vector_width: int = 1
     local_packet: tuple[int, int] = (4, 4)
     local_scalar: tuple[int, int] = (8, 8)
@@ -196,6 +197,11 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       a 4x4 window of samples (hostsched/stages/upsample.py): on PoCL with the builtins' AVX2 permute (its
       shuffle() is an out-of-line call, slower than per-lane loads), on Intel with shuffle() of float8,
       which its compiler makes a permute. The room's upsampling here: PoCL 0.69x, Intel 0.78x.
+    - Light lists (``cull_lanes``): light_cull.cl tests the objects against a cell's segment eight at a time
+      in float8 lanes on PoCL's CPU devices, which leave a one-cell work-item's loop scalar; one at a time
+      elsewhere: Intel's runtime vectorizes that loop across work-items itself, and on GPUs work-items are the
+      lanes. The room at 640x360, same run: light_cull 0.75x on PoCL (2.41 -> 1.82 ms), 1.21x on Intel
+      (1.53 -> 1.87 ms); the lists are the same bytes either way.
     - Local sizes: packets in 4x4 work-groups (16 packets, the tile list's 8x8 pixels at p4 and more),
       one ray per work-item in 8x8; both clamped to the device's ``max_work_group_size``. Measured per
       implementation (``python -m perf.local_sizes``, the room at 640x360, p8, same run): no other shape of
@@ -244,6 +250,9 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             if permute
             else f"no AVX2 permutes: native_vector_width_int {info.native_vector_width_int or 'not reported'}"
         )
+    cull_lanes = 8 if impl == "pocl" and is_cpu else 1
+    if cull_lanes > 1:
+        why.append("light lists 8 objects at a time")
     wg = max(1, info.max_work_group_size)
 
     def fit(shape: tuple[int, int]) -> tuple[int, int]:
@@ -263,6 +272,7 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
         impl=impl,
         builtins=builtins,
         permute=permute,
+        cull_lanes=cull_lanes,
         vector_width=width,
         local_packet=fit((4, 4)),
         local_scalar=fit((8, 8)),

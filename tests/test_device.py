@@ -203,6 +203,20 @@ def test_decide_from_recorded_descriptions(clean_env, stem, plat, packet, builti
     assert hd.decide(info, 1).builtins == 0
 
 
+def test_light_list_lanes_by_implementation(clean_env):
+    """light_cull's eight-object loops (DeviceProfile.cull_lanes) on PoCL's CPU devices only: Intel's runtime
+    vectorizes the one-object loop across work-items, GPUs run work-items as lanes, Oclgrind checks the
+    one-object form."""
+    for stem in ("avx2-epyc", "avx512-xeon-derived"):
+        assert hd.decide(_recorded(stem, "Portable")).cull_lanes == 8
+        assert hd.decide(_recorded(stem, "Portable"), 1).cull_lanes == 8  # the object loop, not the packet
+        assert hd.decide(_recorded(stem, "Intel")).cull_lanes == 1
+    assert hd.decide(_recorded("avx2-epyc", "Oclgrind")).cull_lanes == 1
+    gpu = replace(_recorded("avx2-epyc", "Portable"), kind="gpu")
+    assert hd.decide(gpu).cull_lanes == 1
+    assert "light lists 8 objects at a time" in hd.decide(_recorded("avx2-epyc", "Portable")).why
+
+
 def test_permutes_follow_the_integer_width(clean_env):
     """The upsampling's AVX2 permutes (DeviceProfile.permute): PoCL (with its builtins) and Intel on the
     recorded AVX2 EPYC at p8; never at p16 or p1, on PoCL without the builtins (its shuffle() is a call), on

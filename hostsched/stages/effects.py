@@ -23,7 +23,7 @@ import pyopencl as cl
 from hostsched.features import FeatureSet
 from hostsched.graph import FrameGraph
 from hostsched.stages.ao import AO, AOParams
-from hostsched.stages.light_cull import LIST_STRIDE, CullParams, LightCull, can_cull, cells
+from hostsched.stages.light_cull import LIST_STRIDE, CullParams, LightCull, bounds_soa, can_cull, cells
 from hostsched.stages.shadow import Shadow, ShadowParams, low_size
 from hostsched.stages.thickness import Thickness, ThicknessParams
 from hostsched.stages.upsample import Upsample, UpsampleParams
@@ -158,6 +158,7 @@ class Effects:
         # The light lists hold entries: the objects, or with parts split out (tile_cull.split) their parts.
         eb = tables.bounds if tables.entry_bounds is None else tables.entry_bounds
         self.entry_bounds = upload(np.asarray(eb, np.float32))
+        self.entry_bounds_soa = upload(bounds_soa(eb))
         self.n_entries = len(eb) if tables.entry_bounds is not None else n_obj
         self.obj_inst = upload(np.asarray(tables.obj_inst, np.int32).reshape(-1))
         self.n_obj = n_obj
@@ -278,6 +279,7 @@ class Effects:
             self.cull_params(cam.footprint),
             ctx.buffer("depth"),
             self.entry_bounds,
+            self.entry_bounds_soa,
             self.n_entries,
             self.lights,
             self.n_lights if c.shadow else 0,

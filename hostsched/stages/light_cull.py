@@ -168,6 +168,22 @@ def bounds_table(bounds: list[tuple[np.ndarray, np.ndarray] | None], origin: np.
     return out
 
 
+def soa_stride(n: int) -> int:
+    """The row length of :func:`bounds_soa`: ``n`` rounded up to a multiple of 8 (at least 8)."""
+    return max(8, (n + 7) // 8 * 8)
+
+
+def bounds_soa(table: np.ndarray) -> np.ndarray:
+    """The struct-of-arrays copy of a :func:`bounds_table` that light_cull.cl's eight-object loops read:
+    (6, soa_stride(n)) float32, the rows lo.x, lo.y, lo.z, hi.x, hi.y, hi.z; the padding is never tested (the
+    kernel masks lanes at and past n)."""
+    t = np.asarray(table, np.float32).reshape(-1, 2, 4)
+    out = np.zeros((6, soa_stride(len(t))), np.float32)
+    out[:3, : len(t)] = t[:, 0, :3].T
+    out[3:, : len(t)] = t[:, 1, :3].T
+    return out
+
+
 @dataclass(frozen=True)
 class CullParams:
     """What the lists must cover, matching the effect stages' parameters (see their ``cull_terms``).
@@ -188,11 +204,22 @@ class CullParams:
 class LightCull(KernelStage):
     name = "light_cull"
 
-    def __init__(self, context: cl.Context, features: FeatureSet):
+    def __init__(self, context: cl.Context, features: FeatureSet, lanes: int | None = None):
+        """``lanes``: objects per test in the object loops, 1 or 8 (light_cull.cl LC_VEC; None: the device
+        profile's ``cull_lanes``, hostsched.device.decide)."""
+        from hostsched.device import profile_of
+
         if features.id_bits != 8:
             raise ValueError("light_cull needs 8-bit object IDs (at most 255 objects)")
-        # One cell per work-item, a short fixed loop: the scalar form everywhere.
-        super().__init__(context, features, options=cull_options(), local=(8, 8), pw=1)
+        if lanes is None:
+            lanes = profile_of(context.devices[0]).cull_lanes
+        if lanes not in (1, 8):
+            raise ValueError(f"light_cull lanes {lanes}; expected 1 or 8")
+        # One cell per work-item everywhere (pw 1).
+        self.vec = lanes == 8
+        super().__init__(
+            context, features, options=[*cull_options(), f"-DLC_VEC={int(self.vec)}"], local=(8, 8), pw=1
+        )
 
     def enqueue(
         self,
@@ -202,6 +229,7 @@ class LightCull(KernelStage):
         p: CullParams,
         depth: cl.Buffer,
         bounds: cl.Buffer,
+        bounds_soa: cl.Buffer,
         n_obj: int,
         lights: cl.Buffer,
         n_lights: int,
@@ -222,6 +250,8 @@ class LightCull(KernelStage):
             f4([p.ao_offset, p.bias_max, p.ao_radius, 0.0]),
             depth,
             bounds,
+            bounds_soa,
+            np.int32(soa_stride(n_obj)),
             np.int32(n_obj),
             lights,
             np.int32(n_lights),

@@ -21,23 +21,47 @@ inline float box_point_dist(float3 p, float3 lo, float3 hi) {
     return s_sqrt(s_dot(q, q));
 }
 
-/* Whether the segment a -> b meets the box [lo - r, hi + r] (slab test). */
-inline int segment_meets_box(float3 a, float3 b, float3 lo, float3 hi, float r) {
-    float3 d = b - a;
+/* A segment a -> b made ready for slab tests against many boxes (light_cull.cl tests every object against
+ * one segment): each axis's reciprocal extent is taken once, not once per box, the same float. An axis whose
+ * extent is below 1e-20 has none (t*): the segment lies in that axis's slab or misses the box. */
+typedef struct {
+    float3 a, inv;
+    int tx, ty, tz;
+} Segment;
+
+inline Segment segment_of(float3 a, float3 b) {
+    const float3 d = b - a;
+    Segment s;
+    s.a = a;
+    s.tx = s_abs(d.x) < 1e-20f;
+    s.ty = s_abs(d.y) < 1e-20f;
+    s.tz = s_abs(d.z) < 1e-20f;
+    s.inv = (float3)(s.tx ? 0.0f : 1.0f / d.x, s.ty ? 0.0f : 1.0f / d.y, s.tz ? 0.0f : 1.0f / d.z);
+    return s;
+}
+
+/* Whether the segment s meets the box [lo - r, hi + r] (slab test). */
+inline int segment_meets(const Segment *s, float3 lo, float3 hi, float r) {
     float t0 = 0.0f, t1 = 1.0f;
-    float av[3] = {a.x, a.y, a.z}, dv[3] = {d.x, d.y, d.z};
-    float lv[3] = {lo.x - r, lo.y - r, lo.z - r}, hv[3] = {hi.x + r, hi.y + r, hi.z + r};
+    const float av[3] = {s->a.x, s->a.y, s->a.z}, iv[3] = {s->inv.x, s->inv.y, s->inv.z};
+    const int tv[3] = {s->tx, s->ty, s->tz};
+    const float lv[3] = {lo.x - r, lo.y - r, lo.z - r}, hv[3] = {hi.x + r, hi.y + r, hi.z + r};
     for (int k = 0; k < 3; ++k) {
-        if (s_abs(dv[k]) < 1e-20f) {
+        if (tv[k]) {
             if (av[k] < lv[k] || av[k] > hv[k]) return 0;
         } else {
-            float inv = 1.0f / dv[k];
-            float u0 = (lv[k] - av[k]) * inv, u1 = (hv[k] - av[k]) * inv;
+            const float u0 = (lv[k] - av[k]) * iv[k], u1 = (hv[k] - av[k]) * iv[k];
             t0 = s_max(t0, s_min(u0, u1));
             t1 = s_min(t1, s_max(u0, u1));
         }
     }
     return t0 <= t1;
+}
+
+/* Whether the segment a -> b meets the box [lo - r, hi + r]. */
+inline int segment_meets_box(float3 a, float3 b, float3 lo, float3 hi, float r) {
+    const Segment s = segment_of(a, b);
+    return segment_meets(&s, lo, hi, r);
 }
 
 #if defined(N_OBJECTS) && defined(CLSDF_PLATFORM_H) /* the lists are for packet kernels (platform.h) */

@@ -11,6 +11,7 @@ from clsdf.render import Renderer
 from clsdf.settings import Settings
 from hostsched.profile import Profiler
 from hostsched.stages.light_cull import LIST_ALL, LIST_MAX, LIST_STRIDE, bounds_table, cells
+from tests.conftest import REPO
 from tests.stages import effects_ref as ref
 from tests.util import scene
 
@@ -135,6 +136,7 @@ def _run_lists(r, depth):
         e.cull_params(cam.footprint),
         dbuf,
         e.entry_bounds,
+        e.entry_bounds_soa,
         e.n_entries,
         e.lights,
         e.n_lights,
@@ -209,6 +211,74 @@ def test_lists_against_twin(device):
         np.mean(ao_counts),
         np.mean(counts),
     )
+
+
+def _lists_by_lanes(r, depth, lanes):
+    """The lists of a LightCull built with ``lanes`` objects per test, on ``r``'s tables and ``depth``."""
+    from hostsched.stages.light_cull import LightCull
+
+    e = r.effects
+    kept = e.light_cull
+    try:
+        e.light_cull = LightCull(r.device.context, kept.features, lanes=lanes)
+        assert e.light_cull.vec == (lanes == 8)
+        return _run_lists(r, depth)
+    finally:
+        e.light_cull = kept
+
+
+def _used(lists):
+    """Each list's count and IDs, the bytes past them zeroed (the kernel leaves them as they were)."""
+    a = lists.reshape(-1, LIST_STRIDE).copy()
+    n = np.where(a[:, 0] == LIST_ALL, 0, a[:, 0]).astype(np.int64)
+    a[np.arange(LIST_STRIDE)[None, :] > n[:, None]] = 0
+    return a
+
+
+@pytest.mark.parametrize("what", ["spread", "clump", "room"])
+def test_eight_object_lanes_give_the_same_lists(device, what):
+    """The object loops eight objects at a time (light_cull.cl LC_VEC, PoCL's CPU devices: DeviceProfile
+    cull_lanes) against one at a time: the same bytes, shadow lists (two lights) and AO lists alike; with
+    lists that overflow (clump), split parts and mesh fields (the room, 16 objects: a partial second lane
+    group), and cells without a surface (the spread scene's sky)."""
+    from clsdf.scene import Scene
+
+    if what == "room":
+        sc = Scene.load(REPO / "scenes" / "room.toml")
+        r = Renderer(sc, device=device, width=64, height=36)
+    else:
+        objs = _spread() if what == "spread" else _clump()
+        r = Renderer(
+            scene(objs, camera={**CAM, "resolution": [44, 26]}, lights=LIGHTS),
+            device=device,
+            settings=Settings.build(overrides={"ao.radius": 0.8}),
+        )
+    depth = r.render(("depth",)).aovs["depth"]
+    one = _lists_by_lanes(r, depth, 1)
+    eight = _lists_by_lanes(r, depth, 8)
+    for a, b in zip(one, eight, strict=True):
+        assert np.array_equal(_used(a), _used(b))
+    counts = _used(one[0])[:, 0]
+    assert counts.max() > 0 and (what != "clump" or np.any(counts == LIST_ALL))
+    if what == "spread":
+        assert np.any(depth < 0)  # some cells see no surface
+
+
+@pytest.mark.oclgrind
+def test_eight_object_lanes_oclgrind_clean(capfd):
+    """The eight-object loops under Oclgrind (which runs the one-object form by its profile): the rows of the
+    bounds' struct-of-arrays copy are read in whole float8s, the last one partly padding."""
+    from clsdf.scene import Scene
+    from tests.conftest import assert_oclgrind_clean, oclgrind_device
+
+    dev = oclgrind_device(1)
+    r = Renderer(Scene.load(REPO / "scenes" / "room.toml"), device=dev, width=9, height=5)
+    depth = r.render(("depth",)).aovs["depth"]
+    capfd.readouterr()
+    hs, ha = _lists_by_lanes(r, depth, 8)
+    dev.queue.finish()
+    assert_oclgrind_clean(capfd.readouterr().err)
+    assert np.all(hs[..., 0] > 0) and np.all(ha[..., 0] > 0)  # a closed hall: every cell sees its walls
 
 
 def test_overflow_flags_all(device):
