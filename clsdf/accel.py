@@ -160,6 +160,10 @@ class Culling:
         ]
 
 
+#: What the naive level's one kernel writes: it shades with its shadow, AO and thickness inline and keeps none.
+NAIVE_AOVS = ("color", "depth", "normal", "id", "steps")
+
+
 class NaiveLevel:
     """The naive level of one renderer: a frame graph of one pass (kernels/naive.cl) over every object."""
 
@@ -209,7 +213,7 @@ class NaiveLevel:
         g.add_pass(
             "naive", reads=("scene",), writes=("depth", "normal", "id", "steps", "color"), run=self._run
         )
-        return g.compile(tuple(o for o in outputs if o in ("color", "depth", "normal", "id", "steps")))
+        return g.compile(tuple(o for o in outputs if o in NAIVE_AOVS))
 
     def _run(self, ctx) -> cl.Event:
         r = self.r

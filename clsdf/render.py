@@ -647,10 +647,21 @@ class Renderer:
         )
 
     def render(self, aovs: tuple[str, ...] = AOVS, jitter: tuple[float, float] | None = None) -> Frame:
-        """Render one frame and read back the requested AOVs (``color`` and any of depth, normal, id, steps)."""
+        """Render one frame and read back the requested AOVs (``color`` and any of AOVS; the whole of AOVS, the
+        default, is every AOV this level keeps: at accel.level naive, NAIVE_AOVS, whose kernel keeps no
+        factors, and naming one it does not keep is a UserError)."""
         bad = [a for a in aovs if a not in AOVS]
         if bad:
             raise UserError(f"unknown AOV '{bad[0]}'; expected one of: {', '.join(AOVS)}")
+        if self.naive is not None:
+            # AOVS (the default) asks for every AOV the level keeps; one named that the level does not keep is
+            # the caller's mistake (clsdf render --aov shadow at naive), not a KeyError later.
+            kept = [] if tuple(aovs) == AOVS else [a for a in aovs if a not in accel.NAIVE_AOVS]
+            if kept:
+                raise UserError(
+                    f"AOV '{kept[0]}' is not kept at accel.level naive (its one kernel shades with shadow, AO and "
+                    f"thickness inline); expected one of: {', '.join(accel.NAIVE_AOVS)}"
+                )
         if getattr(self, "_moved", False):  # set_transform / set_camera since the last frame
             self._scene_changed()
         missing = [a for a in aovs if a in FACTORS and a not in self.effects.available]

@@ -216,11 +216,14 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
             g = v3_select(g, v3_add(g, v3_scale(normal_weight(phase_n - 1), d)), sampling);
             phase_n = select(phase_n, phase_n + 1, sampling);
             sampling &= phase_n <= N_NORMAL;
-            const VI newhit = march_step(&m, d, did, an, lb & m.marching, march_band(wh, eps_hit, eps_mesh), eps_fb,
-                                         VF_(t_far), max_steps, refine);
-            h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
-            phase_n = select(phase_n, VI_(1), newhit);
-            sampling |= newhit;
+            /* As in trace.cl: once no lane marches or refines, the step is a no-op. */
+            if (VANY(m.marching | m.refining)) {
+                const VI newhit = march_step(&m, d, did, an, lb & m.marching, march_band(wh, eps_hit, eps_mesh),
+                                             eps_fb, VF_(t_far), max_steps, refine);
+                h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
+                phase_n = select(phase_n, VI_(1), newhit);
+                sampling |= newhit;
+            }
         } else if (phase == PH_SSS) {
             VI exited = d > -eps_in;
             run &= !exited;

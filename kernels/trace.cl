@@ -113,11 +113,16 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 
         /* The march; final hits start their normal samples on the next iteration. */
         /* A lower bound steps as a world-field step does: never a hit (field.h field_dist_lb). */
-        const VI newhit = march_step(&m, d, did, an, wl | (lb & m.marching), march_band(wh, eps_hit, eps_mesh),
-                                     eps_fb, VF_(t_far), max_steps, refine);
-        h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
-        phase = select(phase, VI_(1), newhit);
-        sampling |= newhit;
+        /* Once no lane marches or refines (a packet's last normal samples), march_step is a no-op (every
+         * assignment in it is masked by those lanes): skipped, the trace took 0.91x on Intel and 0.93x on
+         * PoCL (perf/README.md, "Session 13"). */
+        if (VANY(tracing)) {
+            const VI newhit = march_step(&m, d, did, an, wl | (lb & m.marching),
+                                         march_band(wh, eps_hit, eps_mesh), eps_fb, VF_(t_far), max_steps, refine);
+            h = select(h, vmax(m.t * np_.x, VF_(np_.y)), newhit);
+            phase = select(phase, VI_(1), newhit);
+            sampling |= newhit;
+        }
     }
 
     /* A zero gradient (a degenerate spot, or the camera inside a solid) falls back to facing the camera. */

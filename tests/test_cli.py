@@ -385,6 +385,11 @@ CASES: dict[str, tuple[list[str], dict[str, str], list[str]]] = {
         ["PYOPENCL_CTX", "does not exist", "available:"],
     ),
     "info_device_nothing": (["info", "{scene}", "--device", "nosuchdevice"], {}, ["--device", "available:"]),
+    "naive_factor_aov": (
+        ["render", "{scene}", "--set", "accel.level=naive", "--aov", "shadow", "-o", "{out}/x.exr"],
+        {},
+        ["AOV 'shadow'", "accel.level naive", "color, depth, normal, id, steps"],
+    ),
     "no_command": ([], {}, ["clsdf", "required"]),
     "unknown_option": (["render", "{scene}", "--colour", "red"], {}, ["unrecognized arguments: --colour"]),
     "bad_width_type": (
