@@ -44,11 +44,12 @@ inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float
                            fwd.z + sx * right.z + sy * up.z));
 }
 
-/* The object loops: with LC_VEC (CPU devices: hostsched/stages/light_cull.py), eight objects at a time in
+/* The object loops: with LC_VEC (PoCL's CPU devices: hostsched.device.decide cull_lanes), eight objects at a time in
  * float8 lanes from the bounds' struct-of-arrays copy ``soa`` (lo.x, lo.y, lo.z, hi.x, hi.y, hi.z rows of
  * soa_stride floats, a multiple of 8), with the same operations in the same order as the one-object tests,
- * so the lists are the same bytes (tests/stages/test_light_cull.py); else one object at a time (GPUs, where
- * work-items are the lanes). The IDs are appended in ascending order either way. */
+ * so the lists are the same bytes (tests/stages/test_light_cull.py); else one object at a time (Intel's
+ * runtime vectorizes that loop across work-items; on GPUs work-items are the lanes). The IDs are appended in
+ * ascending order either way. */
 #ifndef LC_VEC
 #error "LC_VEC missing (hostsched/stages/light_cull.py)"
 #endif
