@@ -89,9 +89,11 @@ def test_every_if_in_kernels_tests_a_key_or_a_local_macro():
     gen = [cull_header((0,), 10), cull_header((0,), 300)]
     defined = {m for t in texts + gen for m in re.findall(r"^\s*#\s*define\s+(\w+)", t, re.M)}
     # ... and stages' own build options (-DNAME=...).
+    from hostsched.stages.light_cull import lanes_options
     from hostsched.stages.upsample import samples_options
 
-    defined |= {m for o in samples_options(0) + samples_options(1) for m in re.findall(r"^-D(\w+)=", o)}
+    stage_options = samples_options(0) + samples_options(1) + lanes_options(1) + lanes_options(8)
+    defined |= {m for o in stage_options for m in re.findall(r"^-D(\w+)=", o)}
     used = set()
     for t in texts:
         for expr in re.findall(r"^\s*#\s*(?:if|elif)\b(.*)$", t, re.M):

@@ -44,6 +44,12 @@ def cull_options() -> list[str]:
     ]
 
 
+def lanes_options(lanes: int) -> list[str]:
+    """light_cull.cl's build key of its object loops' form: ``LC_VEC`` 1 for eight objects per test (float8
+    lanes), 0 for one (LightCull ``lanes``)."""
+    return [f"-DLC_VEC={int(lanes == 8)}"]
+
+
 def cells(width: int, height: int) -> tuple[int, int]:
     """(cells_w, cells_h) for a full-resolution image."""
     return (width + CULL_CELL - 1) // CULL_CELL, (height + CULL_CELL - 1) // CULL_CELL
@@ -218,7 +224,7 @@ class LightCull(KernelStage):
         # One cell per work-item everywhere (pw 1).
         self.vec = lanes == 8
         super().__init__(
-            context, features, options=[*cull_options(), f"-DLC_VEC={int(self.vec)}"], local=(8, 8), pw=1
+            context, features, options=[*cull_options(), *lanes_options(lanes)], local=(8, 8), pw=1
         )
 
     def enqueue(
