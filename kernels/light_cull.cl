@@ -54,14 +54,6 @@ inline float3 pixel_ray(int x, int y, int width, int height, float4 right, float
 #error "LC_VEC missing (hostsched/stages/light_cull.py)"
 #endif
 
-/* The squared distance from p to the box [lo, hi] (0 inside): compared with the squared reach, so both
- * forms round alike (no square root). */
-inline float box_point_dist2(float3 p, float3 lo, float3 hi) {
-    const float3 a = lo - p, b = p - hi;
-    const float3 q = (float3)(s_max(s_max(a.x, b.x), 0.0f), s_max(s_max(a.y, b.y), 0.0f), s_max(s_max(a.z, b.z), 0.0f));
-    return s_dot(q, q);
-}
-
 #if LC_VEC
 #define LC_LANE ((int8)(0, 1, 2, 3, 4, 5, 6, 7))
 inline float8 lc_min(float8 a, float8 b) { return a < b ? a : b; }

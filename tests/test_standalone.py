@@ -21,7 +21,8 @@ import pytest
 from tests.skipguard import REPO, outside_paths
 
 # The development folder's name, spelled in pieces so that this file does not match its own search.
-SHARED = re.compile(r"\.\./" + "shared" + r"\b|\bshared/(?:DESIGN|STYLE|notes|peers|meshes|devices)\b")
+_DEV = "sha" + "red"
+SHARED = re.compile(r"\.\./" + _DEV + r"\b|\b" + _DEV + r"/(?:DESIGN|STYLE|notes|peers|meshes|devices)\b")
 # A path climbing out of the folder of the file that names it.
 CLIMB = re.compile(r"(?<![\w./-])(?:\.\./)+[\w./-]*")
 

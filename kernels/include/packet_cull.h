@@ -14,12 +14,16 @@
 
 #include "scalar_math.h"
 
-/* Distance from point p to the box [lo, hi] (0 inside). */
-inline float box_point_dist(float3 p, float3 lo, float3 hi) {
+/* Squared distance from point p to the box [lo, hi] (0 inside): light_cull.cl compares it with a squared
+ * reach, so its one- and eight-object forms round alike. */
+inline float box_point_dist2(float3 p, float3 lo, float3 hi) {
     const float3 a = lo - p, b = p - hi;
     const float3 q = (float3)(s_max(s_max(a.x, b.x), 0.0f), s_max(s_max(a.y, b.y), 0.0f), s_max(s_max(a.z, b.z), 0.0f));
-    return s_sqrt(s_dot(q, q));
+    return s_dot(q, q);
 }
+
+/* Distance from point p to the box [lo, hi] (0 inside). */
+inline float box_point_dist(float3 p, float3 lo, float3 hi) { return s_sqrt(box_point_dist2(p, lo, hi)); }
 
 /* A segment a -> b made ready for slab tests against many boxes (light_cull.cl tests every object against
  * one segment): each axis's reciprocal extent is taken once, not once per box, the same float. An axis whose
