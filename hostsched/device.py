@@ -89,6 +89,9 @@ class DeviceInfo:
     extensions: tuple[str, ...] = ()
     global_mem_size: int = 0
     max_mem_alloc_size: int = 0
+    # The x86 vector ISA its compiler targets (:func:`target_isa`: "sse2", "avx", "avx2", "avx512f"), where
+    # that was read; () where it was not (other implementations, older recordings).
+    target_isa: tuple[str, ...] = ()
 
     @classmethod
     def from_cl(cls, dev: cl.Device) -> DeviceInfo:
@@ -109,6 +112,7 @@ class DeviceInfo:
             extensions=tuple(dev.extensions.split()),
             global_mem_size=int(dev.global_mem_size),
             max_mem_alloc_size=int(dev.max_mem_alloc_size),
+            target_isa=target_isa(dev),
         )
 
     @classmethod
@@ -137,11 +141,13 @@ class DeviceInfo:
             extensions=tuple(d.get("extensions", ())),
             global_mem_size=int(d.get("global_mem_size", 0)),
             max_mem_alloc_size=int(d.get("max_mem_alloc_size", 0)),
+            target_isa=tuple(d.get("target_isa", ())),
         )
 
     def as_dict(self) -> dict:
         d = asdict(self)
         d["extensions"] = list(self.extensions)
+        d["target_isa"] = list(self.target_isa)
         return d
 
 
@@ -164,6 +170,66 @@ def implementation(info: DeviceInfo) -> str:
 def _x86(info: DeviceInfo) -> bool:
     # PoCL's device version carries its target triple (HSTR: pthread-x86_64-unknown-linux-gnu-znver3).
     return "x86_64" in info.version or "i686" in info.version
+
+
+def _llvm_cpu(info: DeviceInfo) -> str:
+    """The LLVM CPU name that PoCL compiles for, from its HSTR (``...-linux-gnu-znver3``), or ''."""
+    hstr = info.version.partition("HSTR:")[2].strip()
+    return hstr.rsplit("-", 1)[-1] if hstr.count("-") >= 3 else ""
+
+
+# The x86 ISA macros clang predefines for the CPU it targets, in the order the probe's bits give them.
+_ISA_MACROS = (("sse2", "__SSE2__"), ("avx", "__AVX__"), ("avx2", "__AVX2__"), ("avx512f", "__AVX512F__"))
+_ISA_PROBE = (
+    "__kernel void clsdf_isa(__global int *out) {\n    int v = 0;\n"
+    + "".join(f"#ifdef {m}\n    v |= {1 << i};\n#endif\n" for i, (_n, m) in enumerate(_ISA_MACROS))
+    + "    out[0] = v;\n}\n"
+)
+_isa_cache: dict[tuple[str, ...], tuple[str, ...]] = {}
+
+
+def target_isa(dev: cl.Device) -> tuple[str, ...]:
+    """The x86 vector ISA that PoCL's compiler targets on ``dev``, read from the compiler itself; () elsewhere.
+
+    PoCL reports ``native_vector_width_float`` from the CPU's own cpuid, but compiles for the LLVM CPU name
+    in its HSTR, and an LLVM older than the CPU knows less of it: the wheel's PoCL 3.0 (LLVM 14) on an AMD
+    EPYC of the Zen 4 generation reports 16 floats (AVX-512) and compiles for ``znver3`` (AVX2), where a
+    float16 packet is two registers and AVX-512's sqrt builtin does not build. So the probe builds one
+    work-item that reports the ISA macros clang defines, and runs it: once per device and process (its
+    build is PoCL-cached, and silent). Intel's runtime and the GPUs define none of these macros and pick
+    their own code paths; they are not probed.
+    """
+    plat = dev.platform
+    if "portable computing language" not in plat.name.lower() or not dev.type & cl.device_type.CPU:
+        return ()
+    if "x86_64" not in dev.version and "i686" not in dev.version:
+        return ()
+    key = (plat.name, dev.name, dev.version, dev.driver_version)
+    if key in _isa_cache:
+        return _isa_cache[key]
+    import numpy as np
+
+    from hostsched.program import build_quietly
+
+    ctx = cl.Context([dev])
+    prg = cl.Program(ctx, _ISA_PROBE)
+    _printed, err = build_quietly(prg, [])
+    isa: tuple[str, ...] = ()
+    if err is None:
+        q = cl.CommandQueue(ctx)
+        out = np.zeros(1, np.int32)
+        buf = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, out.nbytes)
+        prg.clsdf_isa(q, (1,), None, buf)
+        cl.enqueue_copy(q, out, buf)
+        q.finish()
+        isa = tuple(n for i, (n, _m) in enumerate(_ISA_MACROS) if int(out[0]) >> i & 1)
+    _isa_cache[key] = isa
+    return isa
+
+
+def isa_float_width(isa: tuple[str, ...]) -> int:
+    """Floats in one vector register of the ISA: 16 (AVX-512), 8 (AVX), 4 (SSE2); 0 when not known."""
+    return 16 if "avx512f" in isa else 8 if "avx" in isa else 4 if "sse2" in isa else 0
 
 
 def fit_work_group(shape: tuple[int, int], max_size: int) -> tuple[int, int]:
@@ -191,7 +257,9 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       -Wpsabi note).
     - Built-ins (``CLSDF_BUILTINS``): only on PoCL for x86, whose wheel calls sqrt, floor and conversions out
       of line; the sqrt builtins need a register that holds the packet: AVX (8 floats) for p8, AVX-512
-      (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width.
+      (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width, capped by the
+      ISA its compiler targets where that was read (:func:`target_isa`: PoCL 3.0's LLVM 14 compiles for
+      ``znver3``, AVX2, on a Zen 4 EPYC that reports 16 floats).
     - Permutes (``permute``): at p8 with 256-bit integer vectors (AVX2, which PoCL and Intel report as
       ``native_vector_width_int`` 8; AVX alone reports 4), the bilateral upsampling picks a packet's taps from
       a 4x4 window of samples (hostsched/stages/upsample.py): on PoCL with the builtins' AVX2 permute (its
@@ -225,16 +293,37 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             why.append(f"packet {packet} from CLSDF_PACKET")
     else:
         why.append(f"packet {packet} asked for")
-    width = max(1, info.native_vector_width_float)
+    native = max(1, info.native_vector_width_float)
+    width = native
+    isa_width = isa_float_width(info.target_isa)
+    if isa_width and isa_width < native:
+        cpu = _llvm_cpu(info)
+        why.append(
+            f"native_vector_width_float {native}, but the compiler targets {cpu + ' ' if cpu else ''}"
+            f"({info.target_isa[-1].upper()}): {isa_width} floats a register"
+        )
+        width = isa_width
     if packet is None:
         if is_cpu and impl != "oclgrind":
             packet = 16 if width >= 16 else 8 if width >= 8 else 4
-            why.append(f"packet {packet}: CPU with native_vector_width_float {width}")
+            why.append(f"packet {packet}: CPU with {width} floats a register")
         else:
             packet = 1
             why.append("packet 1: " + ("a simulator" if impl == "oclgrind" else f"{info.kind} device"))
     if packet not in (1, 4, 8, 16):
         raise DeviceError(f"CLSDF_PACKET: {packet} is not a packet width; expected one of 1, 4, 8, 16")
+    if impl == "pocl" and isa_width and isa_width < native and packet > isa_width:
+        # PoCL picks its built-in library by the CPU's cpuid (AVX-512 here) and compiles for its LLVM's CPU
+        # name (AVX2): the library's float16 sqrt then aborts the process in LLVM's instruction selection
+        # ("Cannot select: fsqrt", PoCL 3.0 / LLVM 14 on a Zen 4 EPYC). Refused here, in one line.
+        cpu = _llvm_cpu(info) or "a CPU it knows"
+        fits = ", ".join(str(w) for w in (1, 4, 8, 16) if w <= isa_width)
+        source = "CLSDF_PACKET" if any("CLSDF_PACKET" in w for w in why) else "trace.packet"
+        raise DeviceError(
+            f"{source} {packet}: {info.device} reports {native} floats a register, but PoCL compiles for {cpu}"
+            f" ({info.target_isa[-1].upper()}, {isa_width} floats), where packets wider than that abort in its"
+            f" LLVM; expected one of {fits} or none (the profile's choice)"
+        )
     builtins = int(impl == "pocl" and is_cpu and _x86(info) and packet in (8, 16) and width >= packet)
     if impl == "pocl" and is_cpu and packet in (8, 16):
         why.append(
@@ -243,11 +332,16 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             else f"portable built-ins: {'not x86' if not _x86(info) else f'{packet} lanes exceed the native {width}'}"
         )
     can_permute = packet == 8 and (bool(builtins) or impl == "intel")  # an AVX2 builtin, or Intel's shuffle()
-    permute = int(can_permute and info.native_vector_width_int >= 8)
+    isa_known = bool(info.target_isa)
+    permute = int(
+        can_permute and info.native_vector_width_int >= 8 and (not isa_known or "avx2" in info.target_isa)
+    )
     if can_permute:
         why.append(
             "AVX2 permutes on"
             if permute
+            else "no AVX2 permutes: the compiler targets no AVX2"
+            if info.native_vector_width_int >= 8
             else f"no AVX2 permutes: native_vector_width_int {info.native_vector_width_int or 'not reported'}"
         )
     cull_lanes = 8 if impl == "pocl" and is_cpu else 1

@@ -115,7 +115,7 @@ def explain(text: str) -> tuple[str, ...]:
 _stderr_lock = threading.Lock()
 
 
-def _build_quietly(prg: cl.Program, options: list[str]) -> tuple[str, Exception | None]:
+def build_quietly(prg: cl.Program, options: list[str]) -> tuple[str, Exception | None]:
     """Build ``prg``, keeping what the implementation prints to fd 2 and PyOpenCL's warning out of sight.
 
     Returns (what was printed, the build error or None). Builds hold a lock, so two threads never swap fd 2
@@ -184,7 +184,7 @@ class ProgramCache:
         if prg is None:
             options = [*options, *simulator_options(ctx)]
             prg = cl.Program(ctx, src)
-            printed, err = _build_quietly(prg, options)
+            printed, err = build_quietly(prg, options)
             log = _logs(prg, ctx)
             if err is not None:
                 text = "\n".join(x for x in (log, printed.strip()) if x) or str(err)

@@ -445,6 +445,7 @@ def run_n(
         },
         "rows": {},
     }
+    from hostsched.device import DeviceError
     from hostsched.program import BuildError
     from perf.trace_bench import _first_line
 
@@ -455,7 +456,7 @@ def run_n(
         try:
             r = make_renderer(common, inst, grids, name, width, height, ctx["stub"], spec)
             f = r.render(("depth", "normal", "steps"))
-        except BuildError as e:
+        except (BuildError, DeviceError) as e:
             out["rows"][key] = {"tool": "clsdf", "skipped": _first_line(e)}
             print(f"  {key:14s} skipped: {_first_line(e)}", file=sys.stderr)
             continue

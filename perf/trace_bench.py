@@ -332,6 +332,7 @@ def run(
     variants: tuple[str, ...] = tuple(VARIANTS),
 ) -> dict:
     """Check and time every variant on every device (and Dr.Jit where the peers' folder is given)."""
+    from hostsched.device import DeviceError
     from hostsched.program import BuildError
     from perf import peerscene, round_order
 
@@ -376,9 +377,9 @@ def run(
             try:
                 r = make_renderer(common, packet, builtins, level, spec, refined)
                 f = r.render(("depth", "normal", "steps"))
-            except BuildError as e:
-                # A form this device cannot compile (x86 builtins wider than its registers): a row with the
-                # reason, not an abort.
+            except (BuildError, DeviceError) as e:
+                # A form this device cannot compile (x86 builtins wider than its registers) or refuses (a
+                # packet wider than its compiler's registers, hostsched.device.decide): a row with the reason.
                 res["variants"][key] = {"packet": packet, "accel_level": level, "skipped": _first_line(e)}
                 print(f"{key}: skipped, {_first_line(e)}", file=sys.stderr)
                 continue

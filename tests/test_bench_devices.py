@@ -51,6 +51,11 @@ def test_a_form_the_device_cannot_build_is_a_reason():
     dev = shared_device("pocl")
     try:
         r = make_renderer(peerscene, 16, "1", "deferred", "pocl")
+    except DeviceError as e:  # its compiler's registers are narrower than the CPU's: refused before building
+        why = _first_line(e)
+        assert "\n" not in why and why.startswith("DeviceError: trace.packet 16: ") and "compiles for" in why
+        assert dev.profile.vector_width < 16
+        return
     except BuildError as e:
         why = _first_line(e)
         assert "\n" not in why and why.startswith("build error: ") and "sqrtps512" in why

@@ -116,8 +116,9 @@ INTEL = [("room", lvl, 0) for lvl in LEVELS] + [
     "scene, level, packet", INTEL, ids=[f"{s}-{lv}-p{p or 'native'}" for s, lv, p in INTEL]
 )
 def test_intel_matches_pocl(scene, level, packet):
-    intel = _device_or_skip("intel", packet or None)
-    pocl = hd.shared_device("pocl", packet=intel.profile.packet)  # the same kernel form on both
+    # The same kernel form on both: PoCL's (a packet its compiler's registers hold), forced on Intel.
+    pocl = hd.shared_device("pocl", packet=packet or None)
+    intel = _device_or_skip("intel", pocl.profile.packet)
     a = _render(pocl, scene, level, 64, 36)
     b = _render(intel, scene, level, 64, 36)
     _compare(a, b, level)
@@ -125,8 +126,8 @@ def test_intel_matches_pocl(scene, level, packet):
 
 @pytest.mark.parametrize("packet", [0, 1])
 def test_intel_motion_taa_and_blur_match_pocl(packet):
-    intel = _device_or_skip("intel", packet or None)
-    pocl = hd.shared_device("pocl", packet=intel.profile.packet)
+    pocl = hd.shared_device("pocl", packet=packet or None)
+    intel = _device_or_skip("intel", pocl.profile.packet)
     extra = {"taa.enabled": 1, "motion_blur.enabled": 1}
     # TAA blends three frames' reassociation differences: 1.7e-6 measured, held to 1e-5.
     frames = (_render(d, "room", "tight", 64, 36, extra, motion=True) for d in (pocl, intel))
@@ -138,8 +139,8 @@ def test_intel_bake_matches_pocl():
     from clsdf.bake import bake
     from clsdf.mesh import load_mesh
 
-    intel = _device_or_skip("intel", None)
-    pocl = hd.shared_device("pocl", packet=intel.profile.packet)
+    pocl = hd.shared_device("pocl")
+    intel = _device_or_skip("intel", pocl.profile.packet)
     mesh = load_mesh(REPO / "scenes" / "assets" / "teapot.ply")
     fa = bake(mesh, resolution=40, precision="float", device=pocl)
     fb = bake(mesh, resolution=40, precision="float", device=intel)

@@ -153,7 +153,10 @@ def test_profile_packets(clean_env):
     p = profile_of(POCL[2])
     native = POCL[2].native_vector_width_float
     assert p.is_pocl and p.is_cpu and not p.is_oclgrind and p.impl == "pocl"
-    assert p.packet == (16 if native >= 16 else 8 if native >= 8 else 4)  # the device's vector width
+    # The device's vector width, capped by what its compiler targets (test_compiler_isa_caps_the_width).
+    width = p.vector_width
+    assert width <= native and width == min(native, hd.isa_float_width(hd.target_isa(POCL[2])) or native)
+    assert p.packet == (16 if width >= 16 else 8 if width >= 8 else 4)
     assert p == hd.decide(DeviceInfo.from_cl(POCL[2]))  # the live profile is the pure decision
     assert profile_of(POCL[2], 1).packet == 1
     clean_env.setenv("CLSDF_PACKET", "8")
@@ -186,6 +189,9 @@ RECORDED = [
     ("avx2-epyc", "Oclgrind", 1, 0, "oclgrind"),
     ("avx512-xeon-derived", "Portable", 16, 1, "pocl"),
     ("avx512-xeon-derived", "Intel", 16, 0, "intel"),
+    # Zen 4: 16 floats reported, but PoCL's LLVM 14 compiles for znver3 (AVX2); Intel's runtime uses AVX-512.
+    ("avx512-zen4-pocl-llvm14", "Portable", 8, 1, "pocl"),
+    ("avx512-zen4-pocl-llvm14", "Intel", 16, 0, "intel"),
 ]
 
 
@@ -197,10 +203,66 @@ def test_decide_from_recorded_descriptions(clean_env, stem, plat, packet, builti
     assert p.local(p.packet) == ((4, 4) if packet > 1 else (8, 8))
     assert p.why  # says what decided it
     # An explicit width beats the device; the builtins follow the width, never the host running the test.
-    p16 = hd.decide(info, 16)
-    assert p16.packet == 16
-    assert p16.builtins == int(impl == "pocl" and info.native_vector_width_float >= 16)
+    width = min(info.native_vector_width_float, hd.isa_float_width(info.target_isa) or 16)
+    if impl == "pocl" and width < min(
+        16, info.native_vector_width_float
+    ):  # refused: test_compiler_isa_caps_the_width
+        with pytest.raises(DeviceError):
+            hd.decide(info, 16)
+    else:
+        p16 = hd.decide(info, 16)
+        assert p16.packet == 16 and p16.builtins == int(impl == "pocl" and width >= 16)
     assert hd.decide(info, 1).builtins == 0
+
+
+def test_compiler_isa_caps_the_width(clean_env):
+    """PoCL reports the CPU's width (cpuid) but compiles for its LLVM's CPU name: on the recorded Zen 4 EPYC,
+    16 floats reported and znver3 (AVX2) compiled for, so packets of 8 with the AVX builtins and permutes, and
+    a forced packet 16 without the AVX-512 builtin that would not build. The same decision on less ISA."""
+    zen4 = _recorded("avx512-zen4-pocl-llvm14", "Portable")
+    assert zen4.native_vector_width_float == 16 and zen4.target_isa == ("sse2", "avx", "avx2")
+    p = hd.decide(zen4)
+    assert (p.packet, p.builtins, p.permute, p.vector_width) == (8, 1, 1, 8), p.why
+    assert "native_vector_width_float 16, but the compiler targets znver3 (AVX2)" in p.why
+    # A packet wider than the compiler's registers: PoCL's cpuid-chosen library aborts in LLVM, so one line.
+    with pytest.raises(
+        DeviceError, match=r"^trace.packet 16: .* compiles for znver3 \(AVX2, 8 floats\).*1, 4, 8 or"
+    ):
+        hd.decide(zen4, 16)
+    clean_env.setenv("CLSDF_PACKET", "16")
+    with pytest.raises(DeviceError, match="^CLSDF_PACKET 16: "):
+        hd.decide(zen4)
+    clean_env.delenv("CLSDF_PACKET")
+    assert hd.decide(_recorded("avx2-epyc", "Portable"), 16).packet == 16  # 8 reported, 8 compiled: it spills
+    assert (
+        hd.decide(_recorded("avx512-zen4-pocl-llvm14", "Intel"), 16).packet == 16
+    )  # Intel's compiler is its own
+    assert hd.decide(replace(zen4, target_isa=(*zen4.target_isa, "avx512f"))).packet == 16  # a newer LLVM
+    avx = hd.decide(replace(zen4, target_isa=("sse2", "avx")))
+    assert (avx.packet, avx.builtins, avx.permute) == (8, 1, 0) and "targets no AVX2" in avx.why
+    sse = hd.decide(replace(zen4, target_isa=("sse2",)))
+    assert (sse.packet, sse.builtins) == (4, 0)
+    with pytest.raises(DeviceError, match="expected one of 1, 4 or none"):
+        hd.decide(replace(zen4, target_isa=("sse2",)), 8)
+    # Not read (older recordings, other implementations): the reported width alone, as before.
+    assert hd.decide(replace(zen4, target_isa=())).packet == 16
+    assert hd.decide(_recorded("avx512-zen4-pocl-llvm14", "Intel")).why.count("compiler targets") == 0
+
+
+@needs_pocl
+def test_target_isa_is_read_from_the_compiler_silently(capfd):
+    """The live probe: PoCL on x86 names at least SSE2, never more than the width it reports, and prints
+    nothing (its build is quiet like every other); other implementations are not probed."""
+    dev = POCL[2]
+    hd._isa_cache.clear()
+    isa = hd.target_isa(dev)
+    assert capfd.readouterr() == ("", "")
+    if "x86_64" in dev.version:
+        assert "sse2" in isa and hd.isa_float_width(isa) >= 4
+        assert list(isa) == [n for n, _m in hd._ISA_MACROS if n in isa]  # in the ISA's own order
+    for _pi, _di, plat, d in list_devices():
+        if "portable computing language" not in plat.name.lower():
+            assert hd.target_isa(d) == ()
 
 
 def test_light_list_lanes_by_implementation(clean_env):

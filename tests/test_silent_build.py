@@ -59,23 +59,45 @@ def test_cold_render_writes_nothing_to_stderr(tmp_path, device, packet):
     out = tmp_path / "room.png"
     args = ["render", str(ROOM), "-o", str(out), "--width", "48", "--height", "27", "--device", device]
     r = _clsdf([*args, "--set", f"trace.packet={packet}"], _cold_env(tmp_path))
+    refusal = _refusal(device, packet)
+    if (
+        refusal
+    ):  # a packet this device's compiler cannot hold (hostsched.device.decide): one line, nothing written
+        assert (r.returncode, r.stderr, r.stdout) == (2, f"clsdf: error: {refusal}\n", "")
+        assert not out.exists()
+        pytest.skip(f"{device} refuses packet {packet} here: {refusal}")
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stderr == "", f"a successful cold render wrote to stderr:\n{r.stderr[:2000]}"
     assert r.stdout.strip() == f"wrote {out} (48x27)" and out.is_file()
 
 
+def _refusal(device: str, packet: int) -> str:
+    """Why ``device`` refuses ``packet`` (hostsched.device.decide), or ''."""
+    if not packet:
+        return ""
+    try:
+        hd.decide(hd.DeviceInfo.from_cl(hd.select_device(device)), packet)
+    except hd.DeviceError as exc:
+        return str(exc)
+    return ""
+
+
 def test_build_log_keeps_and_explains_the_output(tmp_path):
     """What the compiler said is kept per program; a forced packet wider than the vectors is explained."""
     pocl = hd.select_device("pocl")
-    wide = pocl.native_vector_width_float < 16
+    wide = hd.profile_of(pocl).vector_width < 16  # what the compiler targets, not only what the CPU reports
+    # 16 wherever PoCL builds it; where its compiler's registers are narrower than the CPU's it refuses any
+    # wider packet (test_cold_render_writes_nothing_to_stderr), and the widest it takes is forced instead.
+    forced = 16 if not _refusal("pocl", 16) else hd.profile_of(pocl).packet
     env = _cold_env(tmp_path)
     args = ["info", str(ROOM), "--width", "32", "--height", "18", "--device", "pocl", "--build-log"]
-    r = _clsdf([*args, "--set", "trace.packet=16"], env)
+    r = _clsdf([*args, "--set", f"trace.packet={forced}"], env)
     assert r.returncode == 0 and r.stderr == "", r.stderr[-2000:]
     lines = r.stdout.splitlines()
-    assert re.match(r"\d+ programs built on .* \(packet 16\); compiler output:$", lines[0]), lines[0]
+    assert re.match(rf"\d+ programs built on .* \(packet {forced}\); compiler output:$", lines[0]), lines[0]
     heads = [ln for ln in lines if ".cl on " in ln]
-    assert any(h.startswith("trace.cl on ") and "-DPW=16" in h for h in heads), heads
+    assert any(h.startswith("trace.cl on ") and f"-DPW={forced}" in h for h in heads), heads
+    wide = wide and forced == 16
     if wide:  # this CPU's vectors hold fewer than 16 floats: clang's -Wpsabi note, and our note on it
         assert "changes the ABI" in r.stdout and "note: -Wpsabi" in r.stdout
     r = _clsdf([*args, "--json"], env)
