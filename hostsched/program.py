@@ -99,8 +99,8 @@ class BuildLog:
 KNOWN = (
     (
         re.compile(r"without '(avx512f|avx)' enabled changes the ABI"),
-        "-Wpsabi: the packet is wider than the CPU's vector registers (trace.packet forced above the device's"
-        " native_vector_width_float), so clang notes that such vectors pass in memory between functions it"
+        "-Wpsabi: the packet is wider than the vector registers the compiler targets (trace.packet forced above"
+        " the device profile's width), so clang notes that such vectors pass in memory between functions it"
         " does not inline. A program is one compilation unit with no external callers, so no ABI is crossed;"
         " the cost is the spills, which is why the device profile picks the native width.",
     ),
