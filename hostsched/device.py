@@ -253,6 +253,8 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       work-items itself, yet traced fastest with explicit packets too. Scene A against Dr.Jit on the
       2-core AVX2 EPYC (perf/README.md, "CPUs and implementations", loaded machine, same-round ratios):
       PoCL p8 1.02-1.07x, p16 1.27-1.55x, p1 6.7-8.4x; Intel p8 0.87-1.02x, p16 0.96-1.06x, p1 1.25-1.35x.
+      On a 2-core Zen 4 EPYC (AVX-512, 16 floats reported by both): Intel p16 0.80x, p8 0.95-0.98x; PoCL,
+      whose compiler targets AVX2 there, p8 0.88-1.00x ("Session 14").
       A float16 packet on an AVX2 CPU is two registers, split at every call clang does not inline (its
       -Wpsabi note).
     - Built-ins (``CLSDF_BUILTINS``): only on PoCL for x86, whose wheel calls sqrt, floor and conversions out
