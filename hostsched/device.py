@@ -268,10 +268,12 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       shuffle() is an out-of-line call, slower than per-lane loads), on Intel with shuffle() of float8,
       which its compiler makes a permute. The room's upsampling here: PoCL 0.69x, Intel 0.78x.
     - Light lists (``cull_lanes``): light_cull.cl tests the objects against a cell's segment eight at a time
-      in float8 lanes on PoCL's CPU devices, which leave a one-cell work-item's loop scalar; one at a time
-      elsewhere: Intel's runtime vectorizes that loop across work-items itself, and on GPUs work-items are the
-      lanes. The room at 640x360, same run: light_cull 0.75x on PoCL (2.41 -> 1.82 ms), 1.21x on Intel
-      (1.53 -> 1.87 ms); the lists are the same bytes either way.
+      in float8 lanes on PoCL's CPU devices, which leave a one-cell work-item's loop scalar, and on Intel's
+      where it vectorizes across 16 work-items (AVX-512); one at a time elsewhere: at 8 floats a register
+      Intel's own vectorization across work-items beat the float8 form, and on GPUs work-items are the lanes.
+      The room at 640x360, same run: light_cull 0.75x on PoCL (2.41 -> 1.82 ms) and 1.21x on Intel (1.53 ->
+      1.87 ms) on the AVX2 EPYC; 0.71-0.73x on Intel at 16 floats on a Zen 4 EPYC (2.56 -> 1.87 ms; an AVX-512
+      Xeon takes the same form by its width, not measured); the lists are the same bytes either way.
     - Local sizes: packets in 4x4 work-groups (16 packets, the tile list's 8x8 pixels at p4 and more),
       one ray per work-item in 8x8; both clamped to the device's ``max_work_group_size``. Measured per
       implementation (``python -m perf.local_sizes``, the room at 640x360, p8, same run): no other shape of
@@ -346,7 +348,7 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             if info.native_vector_width_int >= 8
             else f"no AVX2 permutes: native_vector_width_int {info.native_vector_width_int or 'not reported'}"
         )
-    cull_lanes = 8 if impl == "pocl" and is_cpu else 1
+    cull_lanes = 8 if is_cpu and (impl == "pocl" or (impl == "intel" and width >= 16)) else 1
     if cull_lanes > 1:
         why.append("light lists 8 objects at a time")
     wg = max(1, info.max_work_group_size)

@@ -266,13 +266,17 @@ def test_target_isa_is_read_from_the_compiler_silently(capfd):
 
 
 def test_light_list_lanes_by_implementation(clean_env):
-    """light_cull's eight-object loops (DeviceProfile.cull_lanes) on PoCL's CPU devices only: Intel's runtime
-    vectorizes the one-object loop across work-items, GPUs run work-items as lanes, Oclgrind checks the
-    one-object form."""
-    for stem in ("avx2-epyc", "avx512-xeon-derived"):
+    """light_cull's eight-object loops (DeviceProfile.cull_lanes) on PoCL's CPU devices, and on Intel's where it
+    vectorizes 16 work-items (AVX-512); at 8 (AVX2) Intel's runtime vectorizes the one-object loop across
+    work-items faster, GPUs run work-items as lanes, Oclgrind checks the one-object form."""
+    for stem in ("avx2-epyc", "avx512-xeon-derived", "avx512-zen4-pocl-llvm14"):
         assert hd.decide(_recorded(stem, "Portable")).cull_lanes == 8
         assert hd.decide(_recorded(stem, "Portable"), 1).cull_lanes == 8  # the object loop, not the packet
-        assert hd.decide(_recorded(stem, "Intel")).cull_lanes == 1
+    assert hd.decide(_recorded("avx2-epyc", "Intel")).cull_lanes == 1
+    for stem in ("avx512-xeon-derived", "avx512-zen4-pocl-llvm14"):
+        intel = _recorded(stem, "Intel")
+        assert intel.native_vector_width_float == 16
+        assert hd.decide(intel).cull_lanes == 8 and hd.decide(intel, 8).cull_lanes == 8  # its width, not ours
     assert hd.decide(_recorded("avx2-epyc", "Oclgrind")).cull_lanes == 1
     gpu = replace(_recorded("avx2-epyc", "Portable"), kind="gpu")
     assert hd.decide(gpu).cull_lanes == 1
