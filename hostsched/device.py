@@ -55,6 +55,7 @@ class DeviceProfile:
     builtins: int = 0
     permute: int = 0
     cull_lanes: int = 1
+    upsample_packet: int = 0  # the upsampling's packet form's width (0: ``packet``)
     vector_width: int = 1
     local_packet: tuple[int, int] = (4, 4)
     local_scalar: tuple[int, int] = (8, 8)
@@ -266,7 +267,8 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       ``native_vector_width_int`` 8; AVX alone reports 4), the bilateral upsampling picks a packet's taps from
       a 4x4 window of samples (hostsched/stages/upsample.py): on PoCL with the builtins' AVX2 permute (its
       shuffle() is an out-of-line call, slower than per-lane loads), on Intel with shuffle() of float8,
-      which its compiler makes a permute. The room's upsampling here: PoCL 0.69x, Intel 0.78x.
+      which its compiler makes a permute. The room's upsampling here: PoCL 0.69x, Intel 0.78x. Intel at
+      packet 16 runs the upsampling at 8 for them (``upsample_packet``; Zen 4 EPYC: 0.857x, frame 0.984x).
     - Light lists (``cull_lanes``): light_cull.cl tests the objects against a cell's segment eight at a time
       in float8 lanes on PoCL's CPU devices, which leave a one-cell work-item's loop scalar, and on Intel's
       where it vectorizes across 16 work-items (AVX-512); one at a time elsewhere: at 8 floats a register
@@ -335,7 +337,15 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             if builtins
             else f"portable built-ins: {'not x86' if not _x86(info) else f'{packet} lanes exceed the native {width}'}"
         )
-    can_permute = packet == 8 and (bool(builtins) or impl == "intel")  # an AVX2 builtin, or Intel's shuffle()
+    # The upsampling's packet form runs at 8 where 16 would leave its permutes out: on Intel's runtime, whose
+    # shuffle() is a permute at float8 (the Zen 4 EPYC at 16 floats: upsample 0.857x, frame 0.984x, the same
+    # pixels). PoCL at 16 (an AVX-512 CPU that its LLVM knows) was not measured here: it keeps its packet.
+    up_packet = 8 if impl == "intel" and packet == 16 and info.native_vector_width_int >= 8 else packet
+    if up_packet != packet:
+        why.append(f"upsampling at packet {up_packet}")
+    can_permute = up_packet == 8 and (
+        bool(builtins) or impl == "intel"
+    )  # an AVX2 builtin, or Intel's shuffle()
     isa_known = bool(info.target_isa)
     permute = int(
         can_permute and info.native_vector_width_int >= 8 and (not isa_known or "avx2" in info.target_isa)
@@ -371,6 +381,7 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
         builtins=builtins,
         permute=permute,
         cull_lanes=cull_lanes,
+        upsample_packet=up_packet,
         vector_width=width,
         local_packet=fit((4, 4)),
         local_scalar=fit((8, 8)),

@@ -305,6 +305,14 @@ def test_permutes_follow_the_integer_width(clean_env):
     assert hd.decide(replace(avx2, native_vector_width_int=0)).permute == 0
     avx512 = _recorded("avx512-xeon-derived", "Portable")
     assert hd.decide(avx512).permute == 0 and hd.decide(avx512, 8).permute == 1
+    assert hd.decide(avx512).upsample_packet == 16  # PoCL at 16: not measured, so its packet
+    # Intel at 16 floats runs the upsampling at 8, with its permutes; at 8 and on PoCL, at the packet.
+    for stem in ("avx512-xeon-derived", "avx512-zen4-pocl-llvm14"):
+        p = hd.decide(_recorded(stem, "Intel"))
+        assert (p.packet, p.upsample_packet, p.permute) == (16, 8, 1) and "upsampling at packet 8" in p.why
+    assert hd.decide(intel).upsample_packet == 8 and hd.decide(intel, 16).upsample_packet == 8
+    assert hd.decide(replace(intel, native_vector_width_int=4), 16).upsample_packet == 16
+    assert hd.decide(intel, 1).upsample_packet == 1
 
 
 def test_recorded_files_cover_avx2_and_round_trip():

@@ -6,7 +6,7 @@ sample's distance from the pixel's tangent plane and the normals' agreement, bot
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pyopencl as cl
@@ -65,7 +65,11 @@ class Upsample(KernelStage):
         from hostsched.device import profile_of
 
         if soa is None:
-            soa = profile_of(context.devices[0], features.pw).permute  # only ever at PW 8
+            # The profile's packet for this stage (8 where its permutes need it) and whether it permutes.
+            prof = profile_of(context.devices[0], features.pw)
+            if features.pw > 1 and prof.upsample_packet not in (0, features.pw):
+                features = replace(features, pw=prof.upsample_packet)
+            soa = prof.permute  # only ever at PW 8
         elif soa and features.pw != 8:
             raise ValueError(f"the samples' windows need packet 8, not {features.pw}")
         self.soa = int(bool(soa))
@@ -83,6 +87,7 @@ class Upsample(KernelStage):
         }
         self.samples_kernel = self.kernels["upsample_samples"]
         self.packet_kernel = None
+        self.packet_pw = features.pw  # the packet form's width (the profile's upsample_packet)
         if features.pw > 1:
             prog = build(context, "upsample_bilateral", features.options() + layout)
             self.packet_kernel = CACHE.kernel(prog, "upsample_bilateral")

@@ -140,6 +140,8 @@ def test_packet_bilateral_equals_scalar(device):
         assert ups[1].packet_kernel is None and ups[r.features.pw].packet_kernel is not None
         # The samples' planes and the packets' windows (up_samples.h) where the profile has the permutes.
         assert ups[r.features.pw].soa == device.profile.permute and ups[1].soa == 0
+        # ... at the profile's packet for the upsampling (8 where a packet of 16 would leave the permutes out).
+        assert ups[r.features.pw].packet_pw == (device.profile.upsample_packet or r.features.pw)
         for div in (2, 4):
             lh, lw = (h + div - 1) // div, (w + div - 1) // div
             lo = rng.integers(0, 256, (2, lh, lw), dtype=np.uint8)
