@@ -168,9 +168,13 @@ def implementation(info: DeviceInfo) -> str:
     return "other"
 
 
-def _x86(info: DeviceInfo) -> bool:
+def _x86_version(version: str) -> bool:
     # PoCL's device version carries its target triple (HSTR: pthread-x86_64-unknown-linux-gnu-znver3).
-    return "x86_64" in info.version or "i686" in info.version
+    return "x86_64" in version or "i686" in version
+
+
+def _x86(info: DeviceInfo) -> bool:
+    return _x86_version(info.version)
 
 
 def _llvm_cpu(info: DeviceInfo) -> str:
@@ -203,7 +207,7 @@ def target_isa(dev: cl.Device) -> tuple[str, ...]:
     plat = dev.platform
     if "portable computing language" not in plat.name.lower() or not dev.type & cl.device_type.CPU:
         return ()
-    if "x86_64" not in dev.version and "i686" not in dev.version:
+    if not _x86_version(dev.version):
         return ()
     key = (plat.name, dev.name, dev.version, dev.driver_version)
     if key in _isa_cache:
@@ -302,11 +306,12 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     native = max(1, info.native_vector_width_float)
     width = native
     isa_width = isa_float_width(info.target_isa)
-    if isa_width and isa_width < native:
-        cpu = _llvm_cpu(info)
+    # The compiler targets less than the CPU reports (PoCL's LLVM older than the CPU): its width is the width.
+    narrow = 0 < isa_width < native
+    if narrow:
+        compiler = f"{_llvm_cpu(info) or 'a CPU it knows'} ({info.target_isa[-1].upper()}"
         why.append(
-            f"native_vector_width_float {native}, but the compiler targets {cpu + ' ' if cpu else ''}"
-            f"({info.target_isa[-1].upper()}): {isa_width} floats a register"
+            f"native_vector_width_float {native}, but the compiler targets {compiler}): {isa_width} floats a register"
         )
         width = isa_width
     if packet is None:
@@ -318,16 +323,15 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
             why.append("packet 1: " + ("a simulator" if impl == "oclgrind" else f"{info.kind} device"))
     if packet not in (1, 4, 8, 16):
         raise DeviceError(f"CLSDF_PACKET: {packet} is not a packet width; expected one of 1, 4, 8, 16")
-    if impl == "pocl" and isa_width and isa_width < native and packet > isa_width:
+    if impl == "pocl" and narrow and packet > isa_width:
         # PoCL picks its built-in library by the CPU's cpuid (AVX-512 here) and compiles for its LLVM's CPU
         # name (AVX2): the library's float16 sqrt then aborts the process in LLVM's instruction selection
         # ("Cannot select: fsqrt", PoCL 3.0 / LLVM 14 on a Zen 4 EPYC). Refused here, in one line.
-        cpu = _llvm_cpu(info) or "a CPU it knows"
         fits = ", ".join(str(w) for w in (1, 4, 8, 16) if w <= isa_width)
         source = "CLSDF_PACKET" if any("CLSDF_PACKET" in w for w in why) else "trace.packet"
         raise DeviceError(
-            f"{source} {packet}: {info.device} reports {native} floats a register, but PoCL compiles for {cpu}"
-            f" ({info.target_isa[-1].upper()}, {isa_width} floats), where packets wider than that abort in its"
+            f"{source} {packet}: {info.device} reports {native} floats a register, but PoCL compiles for"
+            f" {compiler}, {isa_width} floats), where packets wider than that abort in its"
             f" LLVM; expected one of {fits} or none (the profile's choice)"
         )
     builtins = int(impl == "pocl" and is_cpu and _x86(info) and packet in (8, 16) and width >= packet)
@@ -343,13 +347,10 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     up_packet = 8 if impl == "intel" and packet == 16 and info.native_vector_width_int >= 8 else packet
     if up_packet != packet:
         why.append(f"upsampling at packet {up_packet}")
-    can_permute = up_packet == 8 and (
-        bool(builtins) or impl == "intel"
-    )  # an AVX2 builtin, or Intel's shuffle()
-    isa_known = bool(info.target_isa)
-    permute = int(
-        can_permute and info.native_vector_width_int >= 8 and (not isa_known or "avx2" in info.target_isa)
-    )
+    # An AVX2 builtin, or Intel's shuffle(); AVX2 as the compiler targets it, where that was read.
+    can_permute = up_packet == 8 and (bool(builtins) or impl == "intel")
+    has_avx2 = not info.target_isa or "avx2" in info.target_isa
+    permute = int(can_permute and info.native_vector_width_int >= 8 and has_avx2)
     if can_permute:
         why.append(
             "AVX2 permutes on"
