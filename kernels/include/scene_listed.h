@@ -41,7 +41,11 @@
     const int tl_n = tl_all ? n_entries : tl_count;                                                         \
     __global const obj_id_t *tl_ids = tile_ids + (size_t)tl_tile * (size_t)tile_max;
 
-/* *lb, *an, *wh: as scene_dist_id's. */
+/* *lb, *an, *wh: as scene_dist_id's.
+ * Keep the walk in this form: a loop from 0 to n whose entry is `all ? k : list[k]`, with no test or skip in
+ * its body. A skip that is never taken, a loop from a variable start or positions walked as bits each made
+ * Intel's trace 1.6x slower, and PoCL pays for any select or private array added to it (perf/README.md,
+ * "Session 15": the narrowed tail). */
 inline VF scene_dist_id_listed(V3 p, VI *id, VI *lb, VI *an, VI *wh, __global const obj_id_t *list, int n,
                                int all, __global const int *obj_inst, SCENE_PARAMS) {
     p = SCENE_AT(p); /* camera space -> scene space (scene_eval.h) */
