@@ -7,7 +7,9 @@
  * The march: a ray hits when d < eps_hit * t (or d <= 0: an overshoot, or the eye inside a solid); it leaves
  * at t >= t_lim; out of steps, it keeps its best candidate (smallest |d|/t) when that ratio is below eps_fb.
  * With RELAX, Keinert et al.'s enhanced sphere tracing: step omega * d, and when two consecutive spheres fail
- * to overlap, go back and continue with omega = 1. World-field steps (wl: a lower bound of the distance, from
+ * to overlap, go back and continue with omega = 1: the plain step from the last point, whose distance is known,
+ * so that point is not sampled again (fast's trace 0.974x on Intel, 0.985x on PoCL; perf/README.md,
+ * "Session 15"). World-field steps (wl: a lower bound of the distance, from
  * world_field.h) only advance t: never a hit, a candidate, relaxed or undone.
  *
  * Hit refinement (refine > 0): the hit test stops short of the surface by about d / cos(angle to the normal).
@@ -162,11 +164,12 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
 #if RELAX
     /* The previous over-relaxed step left the union of the two unbounding spheres: undo it. */
     const VI fail = m->marching & !wl & (m->omega > 1.0f) & (ad + m->prev_r < m->prev_step);
-    m->t = select(m->t, m->t - m->prev_step, fail);
+    m->t = select(m->t, m->pt + m->prev_r, fail); /* pt: the step's start, whose distance prev_r is known */
     m->omega = select(m->omega, VF_(1.0f), fail);
     const VI ok = m->marching & !wl & !fail;
 #else
     const VI ok = m->marching & !wl;
+    const VI fail = VI_(0);
 #endif
     /* d <= 0 as well: at t = 0 (the eye on a surface) d = 0 is not below eps_hit * t, the step is 0 and the
      * ray would spin through every step before the fallback kept the same t = 0. */
@@ -192,7 +195,7 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
     /* The secant's other end: this sample, or none after a world step (its d is a bound, not the distance). */
     m->pt = select(m->pt, select(t_from, m->t, wl), go | wl);
     m->pd = select(m->pd, d, go);
-    const VI out_far = (go | wl) & (m->t >= t_lim);
+    const VI out_far = (go | wl | fail) & (m->t >= t_lim); /* an undone step's plain one too */
     /* Out of steps: the best candidate, if it is close enough to a surface. */
     const VI exhausted = m->marching & !hnow & !out_far & (m->nsteps >= max_steps);
     const VI fb = exhausted & (m->best_d < eps_fb * m->best_t);
