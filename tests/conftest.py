@@ -40,6 +40,12 @@ def scalar_device():
     return shared_device(packet=1)
 
 
+@pytest.fixture(params=["packet", "scalar"])
+def dev(request, device, scalar_device):
+    """Each kernel form in turn: the device's packets, then one ray per work-item."""
+    return device if request.param == "packet" else scalar_device
+
+
 @pytest.fixture(scope="session")
 def regen_golden(request) -> bool:
     return bool(request.config.getoption("--regen-golden"))

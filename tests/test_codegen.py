@@ -302,11 +302,6 @@ def _points(sc, seed: int = 7) -> np.ndarray:
     return np.concatenate(pts).astype(np.float32)
 
 
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
-
-
 def _tol(r: np.ndarray) -> np.ndarray:
     # float32 through up to a few transforms of unit-sized shapes: a few ulps of the coordinates (|p| ~ 10)
     # and of the value. Far smaller than any wrong parameter or transform would give.

@@ -22,11 +22,6 @@ from tests.util import scene
 TARGET_PX = 1.0  # issue 15: depth p99 at most one pixel footprint on analytic scenes, at the default preset
 
 
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
-
-
 def _frame(sc: Scene, dev, w: int, h: int, **over):
     st = Settings.build(scene_settings=sc.settings, overrides=over)
     r = Renderer(sc, device=dev, settings=st, width=w, height=h)

@@ -47,16 +47,9 @@ def _twin_steps(o: np.ndarray, rays: np.ndarray, omega0: float, eps: float, far:
         prev_r = np.where(go, np.abs(d), prev_r)
         prev_step = np.where(go, step, prev_step)
         t = np.where(go, t + step, t)
-        out = go & (t >= far)
-        live &= ~(hit | out)
-        live &= ~(fail & (t >= far))
+        live &= ~(hit | ((go | fail) & (t >= far)))  # march.h out_far: an undone step's plain one too
         live &= steps < max_steps
     return steps, undos
-
-
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
 
 
 @pytest.mark.parametrize("level", ["naive", "culled"])

@@ -8,7 +8,7 @@
  * at t >= t_lim; out of steps, it keeps its best candidate (smallest |d|/t) when that ratio is below eps_fb.
  * With RELAX, Keinert et al.'s enhanced sphere tracing: step omega * d, and when two consecutive spheres fail
  * to overlap, go back and continue with omega = 1: the plain step from the last point, whose distance is known,
- * so that point is not sampled again (fast's trace 0.974x on Intel, 0.985x on PoCL; perf/README.md,
+ * so that point is not sampled again (fast's trace 0.94-0.97x on Intel, 0.96-0.99x on PoCL; perf/README.md,
  * "Session 15"). World-field steps (wl: a lower bound of the distance, from
  * world_field.h) only advance t: never a hit, a candidate, relaxed or undone.
  *

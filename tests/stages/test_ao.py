@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from clsdf.render import Renderer
 from clsdf.settings import Settings
@@ -13,11 +12,6 @@ from tests.util import scene
 PLANE = {"shape": {"plane": {"normal": [0.0, 1.0, 0.0], "offset": 0.0}}}
 CAM = {"position": [0.0, 3.0, 4.0], "target": [0.0, 0.3, 0.0], "resolution": [32, 24]}
 BASE = {"ao.divisor": 1, "ao.radius": 0.6, "trace.far": 100.0}
-
-
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
 
 
 def _render(objects, dev, **settings):

@@ -41,11 +41,6 @@ def _psnr(a, b) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
-
-
 def test_naive_equals_trace_and_shade_without_effects(dev):
     """Same march, same shading: bitwise G-buffers, colours within float reassociation."""
     sc = random_scene(4, 10, 29, 19, lights=[{"position": [2.0, 5.0, 4.0]}])

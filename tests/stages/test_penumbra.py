@@ -20,7 +20,6 @@ agree to the deferred 8-bit factors: colours within 1.3e-3. Tolerances below are
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from clsdf.render import Renderer
 from clsdf.settings import Settings
@@ -36,11 +35,6 @@ BASE = {"ao.enabled": 0, "shadow.divisor": 1, "shadow.max_steps": 128, "trace.fa
 # Of the penumbra's width, for its edges on the symmetry line (measured: 0, each inside its bracket).
 TOL = 0.05
 OBJECTS = [PLANE, {"shape": {"sphere": {"radius": BLOCKER_R}}, "position": BLOCKER.tolist()}]
-
-
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
 
 
 def _render(dev, lights, camera=CAM, level="deferred", aovs=("depth", "normal", "id", "shadow"), **settings):

@@ -17,11 +17,6 @@ CAM = {"position": [0.0, 3.0, 4.0], "target": [0.0, 0.3, 0.0], "resolution": [32
 BASE = {"ao.enabled": 0, "shadow.divisor": 1, "shadow.max_steps": 128, "trace.far": 100.0}
 
 
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
-
-
 def _render(objects, dev, lights, **settings):
     sc = scene(objects, camera=CAM, lights=lights)
     r = Renderer(sc, device=dev, settings=Settings.build(overrides={**BASE, **settings}))

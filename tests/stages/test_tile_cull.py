@@ -257,11 +257,6 @@ def assert_lossless(out, id_fraction=0.0):
     assert np.quantile(ang, 0.9) < 0.5, np.quantile(ang, [0.5, 0.9])
 
 
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_lossless_random_scene(dev, seed):
     out = render_levels(random_scene(seed, 24, 45, 29), dev)

@@ -30,11 +30,6 @@ def _sphere_hits(rays, cam_pos, center, radius):
     return t, n, approach
 
 
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
-
-
 @pytest.mark.parametrize("size", [(1, 1), (7, 5), (33, 17), (40, 24)])
 def test_sphere_depth_normal(dev, size):
     w, h = size

@@ -307,11 +307,6 @@ def _world_on_off(sc, dev, **kw):
     return off, off.render(GBUF), on, on.render(GBUF)
 
 
-@pytest.fixture(params=["packet", "scalar"])
-def dev(request, device, scalar_device):
-    return device if request.param == "packet" else scalar_device
-
-
 @pytest.mark.parametrize("seed", [0, 1])
 def test_lossless_random_scene(dev, seed):
     off, a, on, b = _world_on_off(random_scene(seed, 24, 45, 29), dev)
