@@ -88,19 +88,16 @@ inline March march_begin(VF t0, VI marching, float omega) {
     return m;
 }
 
-/* The rate at which the distance falls along the ray between (pt, pd) and (t, d), clamped to
- * [1 / MARCH_REACH, 1]; 1 when none is known (the same t, or a distance that does not fall). */
-inline VF march_slope(VF pt, VF pd, VF t, VF d, float reach) {
-    const VF dt = t - pt;
-    const VI known = dt != 0.0f;
-    VF s = (pd - d) / select(VF_(1.0f), dt, known);
-    s = select(VF_(1.0f), s, known & (s > 0.0f));
-    return vclamp(s, 1.0f / reach, 1.0f);
-}
-
-/* The secant's root t + d / s (the step by the remaining distance when no slope is known); never below 0. */
+/* The secant's root t + d / s, s the rate at which the distance falls along the ray between (pt, pd) and
+ * (t, d), clamped to [1 / reach, 1] (1 when none is known: the same t, or a distance that does not fall):
+ * the step d * dt / (pd - d), within [d, reach * d]. Never below 0. One division, where 1 / s and then d / s
+ * took two: this runs in every loop iteration in which some lane of the packet hits (the room's balanced
+ * trace 0.980x [0.967, 0.996] on Intel; perf/README.md, "Session 16"). */
 inline VF march_secant(VF pt, VF pd, VF t, VF d, float reach) {
-    return vmax(t + d / march_slope(pt, pd, t, d, reach), VF_(0.0f));
+    const VF dt = t - pt, fall = pd - d;
+    const VI known = dt * fall > 0.0f;
+    const VF q = vclamp(select(VF_(1.0f), dt / select(VF_(1.0f), fall, known), known), 1.0f, reach);
+    return vmax(t + d * q, VF_(0.0f));
 }
 
 /* Each lane's hit band: eps_mesh where wh (the nearest object a whole mesh field), else eps_hit. A blend, not
