@@ -92,7 +92,7 @@ inline March march_begin(VF t0, VI marching, float omega) {
  * (t, d), clamped to [1 / reach, 1] (1 when none is known: the same t, or a distance that does not fall):
  * the step d * dt / (pd - d), within [d, reach * d]. Never below 0. One division, where 1 / s and then d / s
  * took two: this runs in every loop iteration in which some lane of the packet hits (the room's balanced
- * trace 0.980x [0.967, 0.996] on Intel; perf/README.md, "Session 16"). */
+ * trace 0.963-0.973x on Intel, 0.963x on PoCL; perf/README.md, "Session 16"). */
 inline VF march_secant(VF pt, VF pd, VF t, VF d, float reach) {
     const VF dt = t - pt, fall = pd - d;
     const VI known = dt * fall > 0.0f;
