@@ -54,6 +54,7 @@ SWEEPS: dict[str, list] = {
     "ao.taps": [2, 4, 8],
     "ao.dirs": [3, 5, 9],
     "trace.normal": ["central", "forward", "tetra"],
+    "trace.normal_epsilon": [0.125, 0.25, 0.5, 1.0],
     "trace.fallback_epsilon": [0.0, 2.0, 8.0],
     "sss.max_steps": [8, 16, 32, 64],
     "upsample.method": ["nearest", "bilinear", "bilateral"],
