@@ -561,6 +561,7 @@ class Renderer:
             normal_min=max(far * 1e-9, 1e-12),
             refine=int(s["trace.refine"]),
             pass_by={"on": "all", "auto": "analytic", "off": "off"}[s["trace.pass_by"]],
+            check_angle=float(s["trace.check_angle"]),
             mesh_epsilon=float(s["trace.mesh_epsilon"]),
         )
 

@@ -60,6 +60,18 @@ SPEC: dict[str, Knob] = {
         "the nearest object is analytic, not a mesh field (a thin part of a field, whose distance need not "
         "reach zero, would be passed by too: tests/test_extremes.py::test_thin_mesh); on: everywhere",
     ),
+    "trace.check_angle": Knob(
+        float,
+        0.0,
+        0.0,
+        75.0,
+        "refinement (trace.refine > 1) keeps the march's own secant root, with no check sample, where the ray's "
+        "last step met the surface within this angle of its normal, in degrees (its distance fell at least "
+        "cos(angle) per unit t). Lossy: a ray heading straight at an edge or corner that it passes by looks "
+        "the same and keeps the edge's hit, and curved surfaces keep the longer secant's error (the room: frame "
+        '0.98x at 65, wrong IDs 0.36 -> 0.43 %: perf/README.md, "Session 17"). 0: every hit is checked; at '
+        "most 75 (the unchecked step's reach, 4 x d: kernels/include/march.h)",
+    ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
     "trace.reanchor": Knob(

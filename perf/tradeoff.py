@@ -47,6 +47,7 @@ SWEEPS: dict[str, list] = {
     "trace.hit_epsilon": [0.1, 0.25, 0.5, 1.0, 2.0],
     "trace.mesh_epsilon": [0.05, 0.1, 0.2, 0.5],
     "trace.refine": [0, 1, 2, 4, 6],
+    "trace.check_angle": [0.0, 45.0, 65.0, 75.0],
     "trace.relax": [1.0, 1.2, 1.4, 1.6],
     "shadow.divisor": [1, 2, 4],
     "shadow.max_steps": [16, 32, 64, 128],

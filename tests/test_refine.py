@@ -190,6 +190,57 @@ def test_curved_and_csg(dev):
     assert hm <= 0.01, hm
 
 
+def _exact_cos(rays: np.ndarray, o: np.ndarray, t_ref: np.ndarray, id_ref: np.ndarray) -> np.ndarray:
+    """|cos| of the angle between each ray and the exact normal at its closed-form hit (_CLOSED's objects)."""
+    p = o + rays * np.where(np.isfinite(t_ref), t_ref, 0.0)[..., None]
+    n = np.zeros_like(p)
+    (_, sph), (_, box), (_, pl) = _CLOSED
+    on = id_ref == 0
+    n[on] = (p[on] - np.asarray(sph["center"])) / sph["radius"]
+    q = (p - np.asarray(box["center"])) / (0.5 * np.asarray(box["size"]))
+    ax = np.argmax(np.abs(q), -1)[..., None]
+    nb = np.zeros_like(p)
+    np.put_along_axis(nb, ax, np.sign(np.take_along_axis(q, ax, -1)), -1)
+    n[id_ref == 1] = nb[id_ref == 1]
+    n[id_ref == 2] = pl["normal"]
+    return np.abs(np.sum(n * rays, -1))
+
+
+@pytest.mark.parametrize("level", ["culled", "naive", "perbox"])
+def test_check_angle_skips_the_check_only_at_face_on_hits(dev, level):
+    """trace.check_angle (march.h MARCH_FACE_COS): a hit whose distance fell at least cos(angle) per unit t
+    over its last step keeps the march's secant with no check sample. Looking down on the closed-form scene at
+    65 degrees: hits within 55 degrees of their exact normal take a step fewer (measured 99.6 %); hits beyond
+    75 degrees keep their depth and normal bit for bit on the sphere (the box's grazing rays beside an edge
+    may fall faster: measured 85.5 % unchanged); the depth stays within the target (p99 0.025 -> 0.080 px
+    measured). At 0, the default, nothing changes. (perbox's steps add up over the boxes a ray is traced in:
+    a sphere's grazing ray is face-on in the plane's box.)"""
+    cam = {"position": [0.5, 4.0, 3.5], "target": [0.0, -0.5, 0.0], "resolution": [96, 64]}
+    sc = _closed_scene(cam)
+    base = {"accel.level": level}
+    r0, f0 = _frame(sc, dev, 96, 64, **base, **{"trace.check_angle": 0})
+    _, fd = _frame(sc, dev, 96, 64, **base)
+    r1, f1 = _frame(sc, dev, 96, 64, **base, **{"trace.check_angle": 65})
+    for k in ("depth", "normal", "id") + (("steps",) if level != "perbox" else ()):  # perbox's: below
+        assert np.array_equal(f0.aovs[k], fd.aovs[k]), k
+    o = np.asarray(cam["position"], np.float64)
+    t_ref, id_ref = _closed_form(r0.camera().rays(), o, _CLOSED)
+    cos = _exact_cos(r0.camera().rays(), o, t_ref, id_ref)
+    s0, s1 = f0.aovs["steps"].astype(np.int64), f1.aovs["steps"].astype(np.int64)
+    face = (id_ref >= 0) & (cos >= np.cos(np.radians(55.0)))
+    graze = (id_ref >= 0) & (cos <= np.cos(np.radians(75.0)))
+    assert face.sum() > 3000 and (graze & (id_ref == 0)).sum() > 30, (face.sum(), graze.sum())
+    # perbox's steps vary between runs at some pixels (50-65 of 6,144 at packet 1 on PoCL; its G-buffer not)
+    assert np.mean((s1 < s0)[face]) >= (0.95 if level == "perbox" else 0.98), np.mean((s1 < s0)[face])
+    same = (f0.aovs["depth"] == f1.aovs["depth"]) & np.all(f0.aovs["normal"] == f1.aovs["normal"], -1)
+    assert same[graze & (id_ref == 0)].all()
+    assert np.mean(same[graze]) >= 0.75, np.mean(same[graze])
+    err0, hm0 = _errors(r0, f0, t_ref, id_ref)
+    err1, hm1 = _errors(r1, f1, t_ref, id_ref)
+    assert np.percentile(err1, 99) <= TARGET_PX, (np.percentile(err0, 99), np.percentile(err1, 99))
+    assert hm1 <= max(hm0, 0.01), (hm0, hm1)
+
+
 @pytest.mark.parametrize("level", ["naive", "culled", "perbox", "hybrid"])
 def test_every_level_refines(device, level):
     """The per-box and hybrid paths and the single kernel refine too: each level's G-buffer meets the target
@@ -371,3 +422,19 @@ def test_a_field_that_lost_a_part_keeps_the_wide_band(device):
     inner, edge = mesh_hit_split(rt, ft.aovs["depth"], reference_frame(rt))
     assert inner.size > 4000 and edge.size > 500, (inner.size, edge.size)
     assert np.mean(inner <= 1.0) >= 0.99, np.mean(inner <= 1.0)
+
+
+def test_check_angle_reaches_the_kernels_as_a_cosine_in_255ths():
+    """TraceParams.refine_arg carries cos(check_angle) in bits 16-23 (march.h MARCH_FACE_COS), 0 when off;
+    the other bits (samples, pass-by) are left as they were."""
+    from hostsched.stages.trace import TraceParams, face_cos_bits
+
+    assert face_cos_bits(0.0) == 0
+    assert face_cos_bits(65.0) == round(255 * np.cos(np.radians(65.0))) == 108
+    assert face_cos_bits(75.0) == 66  # the setting's limit: q <= 1 / cos < MARCH_REACH_LAST (4)
+    assert face_cos_bits(1e-6) == 255
+    bits = [face_cos_bits(a) for a in np.linspace(1.0, 75.0, 40)]
+    assert bits == sorted(bits, reverse=True)
+    p = TraceParams(refine=4, pass_by="analytic", check_angle=65.0)
+    assert p.refine_arg == 4 | 256 | 108 << 16
+    assert TraceParams(refine=4, pass_by="analytic").refine_arg == 4 | 256

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,7 +26,9 @@ class TraceParams:
     pass_by: a refined ray found passing a surface by marches on: "off", "analytic" (where its nearest object
         is analytic: trace.pass_by auto) or "all" (mesh fields too: on);
     mesh_epsilon: the hit band where the nearest object is a whole mesh field (clsdf.bake.Field.whole), in
-        pixel footprints, at most hit_epsilon (None: hit_epsilon; kernels/include/march.h march_band).
+        pixel footprints, at most hit_epsilon (None: hit_epsilon; kernels/include/march.h march_band);
+    check_angle: degrees; refinement takes no check sample where the march's last step met the surface within
+        this angle of its normal (0: every hit is checked; kernels/include/march.h MARCH_FACE_COS).
     """
 
     max_steps: int = 250
@@ -38,6 +41,7 @@ class TraceParams:
     refine: int = 0
     pass_by: str = "off"
     mesh_epsilon: float | None = None
+    check_angle: float = 0.0
 
     @property
     def mesh_band(self) -> float:
@@ -49,9 +53,18 @@ class TraceParams:
     @property
     def refine_arg(self) -> int:
         """The kernels' ``refine`` argument: the sample count, bit 8 for pass-by at analytic objects, bit 9 at
-        every object (march.h MARCH_SAMPLES)."""
+        every object (march.h MARCH_SAMPLES), and in bits 16-23 the cosine of check_angle in 255ths (0: off;
+        march.h MARCH_FACE_COS)."""
         bits = {"off": 0, "analytic": 256, "all": 256 | 512}[self.pass_by]
-        return int(self.refine) | bits
+        return int(self.refine) | bits | face_cos_bits(self.check_angle) << 16
+
+
+def face_cos_bits(check_angle: float) -> int:
+    """The cosine of ``check_angle`` (degrees) rounded to 255ths, at least 1; 0 when the angle is 0 (every hit
+    checked). The kernels skip the check where the distance fell at least that much per unit t."""
+    if check_angle <= 0.0:
+        return 0
+    return max(1, min(255, round(255.0 * math.cos(math.radians(check_angle)))))
 
 
 def gbuffer_dtypes(features: FeatureSet) -> dict[str, np.dtype]:

@@ -39,6 +39,15 @@
  * object (trace.pass_by: auto sets bit 8 alone, on both). A thin part of a mesh field has distances that need
  * not reach zero and would be passed by too, so by default only analytic objects are. */
 #define MARCH_SAMPLES(arg) ((arg) & 255)
+/* ... and in bits 16-23 the cosine of trace.check_angle in 255ths (0: off). A hit whose distance fell at least
+ * that much per unit t over the march's last step met a face at that angle or nearer its normal: the secant's
+ * root is kept without the check sample, which costs the packet an iteration whenever its last lane to hit
+ * takes it. Lossy: a ray heading straight at an edge or a corner and passing it by falls as fast (the
+ * distance to a line), and keeps the edge's hit; on a curved surface the secant over a whole step stops short.
+ * The room at 640x360 on Intel, against refine 0 in one run: frame 1.069x -> 1.044x at 65 degrees, wrong IDs
+ * 0.36 -> 0.43 % (refine 0: 1.25 %), depth p99 0.18 -> 0.25 px; perf/README.md, "Session 17". 0 (off) is
+ * the default. */
+#define MARCH_FACE_COS(arg) (((arg) >> 16) & 255)
 
 /* The farthest refinement step, in units of the remaining distance |d|. */
 #define MARCH_REACH 64.0f
@@ -211,7 +220,14 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
         if (refine > 1) {
             /* Samples count as steps, within max_steps: the last step's hit keeps the secant alone. */
             /* ... and a hit at t = 0 (the eye on or inside a surface) is exact. */
-            const VI check = hnow & (m->nsteps < max_steps) & (m->t > 0.0f);
+            /* ... and a face-on hit (MARCH_FACE_COS) keeps the secant's root unchecked. */
+            /* Off, no lane's test is computed (the room's trace on PoCL read 1.013x with it always there). */
+            VI face_on = VI_(0);
+            if (MARCH_FACE_COS(refine_arg) > 0) {
+                const float face_cos = (float)MARCH_FACE_COS(refine_arg) * (1.0f / 255.0f);
+                face_on = (d > 0.0f) & (m->t > m->pt) & (m->pd - d >= face_cos * (m->t - m->pt));
+            }
+            const VI check = hnow & (m->nsteps < max_steps) & (m->t > 0.0f) & !face_on;
             m->pt = select(m->pt, m->t, check);
             m->pd = select(m->pd, d, check);
             m->nref = select(m->nref, VI_(refine - 1), check);
