@@ -10,7 +10,10 @@ percentile interval (10,000 resamples, a fixed seed, so one pair of runs always 
   frames of a pair and cancels in their ratio.
 
 A stage is *slower* when the whole interval lies above ``max_slowdown``: the ratio is beyond the threshold
-and beyond what the frames' own spread explains. Measured with ``python -m perf.gate_noise`` (room 160x90,
+and beyond what the frames' own spread explains; and when its median grew by at least ``MIN_SHARE`` of the
+base frame's median, so that a stage of a few hundredths of a millisecond (a readback) cannot fail a gate on
+a slowdown that the frame does not feel (without that floor, two renderers of one build interleaved as the
+test suite runs them flagged 4 of 60 trials, nearly all on readback, AO or shade: perf/README.md, gate_noise). Measured with ``python -m perf.gate_noise`` (room 160x90,
 PoCL on the shared 2-core EPYC at load average 7-9, 20 frames a run, threshold 1.10): two runs of one build
 give a false alarm in 1 of 80 trials interleaved (the paired statistic), in 11 of 60 one after the other:
 there the load moved the whole frame by 0.29x to 1.82x between runs a second apart, which no statistic over
@@ -32,6 +35,7 @@ import numpy as np
 from .errors import UserError
 
 RESAMPLES = 10_000
+MIN_SHARE = 0.01  # a slower stage costs the frame at least this share of its median (see the module)
 LEVEL = 0.95
 FORMAT = "clsdf-profile/1"  # the "format" of a profile JSON that --baseline reads
 
@@ -108,13 +112,19 @@ def ratio_interval(
     return point, float(lo), float(hi)
 
 
+def is_slower(lo: float, base_ms: float, test_ms: float, frame_ms: float, max_slowdown: float) -> bool:
+    """The verdict on one stage: its interval's low end ``lo`` above ``max_slowdown``, and its median grown
+    from ``base_ms`` to ``test_ms`` by at least MIN_SHARE of the base frame's median ``frame_ms``."""
+    return lo > max_slowdown and test_ms - base_ms >= MIN_SHARE * frame_ms
+
+
 def compare(
     base_frames: list[dict[str, float]],
     test_frames: list[dict[str, float]],
     max_slowdown: float,
     paired: bool = False,
 ) -> list[StageRatio]:
-    """Every stage timed in both runs, in the test run's order, ``frame`` last.
+    """Every stage timed in both runs, in the test run's order, ``frame`` last; ``slower`` by is_slower.
 
     ``paired``: frame ``i`` of each run were timed next to each other (``--ab``); a stage's pairs are the
     frames in which it ran in both.
@@ -132,13 +142,13 @@ def compare(
     else:
         b, t = stage_samples(base_frames), stage_samples(test_frames)
     rows = []
+    frame_ms = float(np.median(b["frame"])) if b["frame"].size else 0.0
     for s in [*(s for s in t if s != "frame"), "frame"]:
         if s not in b or b[s].size == 0 or t[s].size == 0:
             continue
         r, lo, hi = ratio_interval(b[s], t[s], paired=paired)
-        rows.append(
-            StageRatio(s, float(np.median(b[s])), float(np.median(t[s])), r, lo, hi, lo > max_slowdown)
-        )
+        mb, mt = float(np.median(b[s])), float(np.median(t[s]))
+        rows.append(StageRatio(s, mb, mt, r, lo, hi, is_slower(lo, mb, mt, frame_ms, max_slowdown)))
     return rows
 
 

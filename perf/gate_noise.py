@@ -23,6 +23,8 @@ import statistics
 import time
 from pathlib import Path
 
+import numpy as np
+
 from clsdf import perfgate
 from clsdf.render import Renderer
 from clsdf.scene import Scene
@@ -62,7 +64,8 @@ def verdicts(fa: list[dict], fb: list[dict], t: float, stats: list[str]) -> dict
             if s not in sa or (kw.get("paired") and sa[s].size != sb[s].size):
                 continue
             r, lo, hi = perfgate.ratio_interval(sa[s], sb[s], resamples=4000, **kw)
-            if lo > t:
+            mb, mt, mf = (float(np.median(x)) for x in (sa[s], sb[s], sa["frame"]))
+            if perfgate.is_slower(lo, mb, mt, mf, t):
                 flagged.append(s)
             if s in ("trace", "frame"):
                 seen[s] = [r, lo, hi]

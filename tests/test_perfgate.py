@@ -65,6 +65,25 @@ def test_ratio_interval_exact_cases():
     assert (r, lo, hi) == pytest.approx((1.1, 1.1, 1.1))
 
 
+def test_a_slower_stage_must_cost_the_frame_its_share():
+    """perfgate.MIN_SHARE: a stage twice as slow, every frame, is flagged only when it grew by at least 1 % of
+    the base frame's median; the frame row and a large stage are judged as before."""
+    frames = 20
+    base = [{"trace": 10.0, "readback": 0.02} for _ in range(frames)]
+    tiny = [{"trace": 10.0, "readback": 0.04} for _ in range(frames)]  # +0.02 ms: 0.2 % of the frame
+    rows = {r.stage: r for r in perfgate.compare(base, tiny, 1.10, paired=True)}
+    assert rows["readback"].lo == pytest.approx(2.0) and not rows["readback"].slower
+    assert not rows["frame"].slower and not rows["trace"].slower
+    big = [{"trace": 10.0, "readback": 0.2} for _ in range(frames)]  # +0.18 ms: 1.8 %
+    rows = {r.stage: r for r in perfgate.compare(base, big, 1.10, paired=True)}
+    assert rows["readback"].slower and not rows["frame"].slower
+    slow = [{"trace": 12.0, "readback": 0.02} for _ in range(frames)]
+    rows = {r.stage: r for r in perfgate.compare(base, slow, 1.10)}
+    assert rows["trace"].slower and rows["frame"].slower and not rows["readback"].slower
+    assert perfgate.is_slower(1.2, 1.0, 1.25, 20.0, 1.10)  # +0.25 ms of a 20 ms frame
+    assert not perfgate.is_slower(1.2, 1.0, 1.15, 20.0, 1.10)
+
+
 def test_interval_false_alarm_rate_on_synthetic_runs():
     """Two runs drawn from one skewed distribution: the interval lies wholly above 1 in about 2.5 % of trials
     (the upper tail of a 95 % interval), and a true 1.3x slowdown is seen beyond 1.10 in most."""
@@ -97,7 +116,9 @@ def test_profile_records_frames(grazing, tmp_path, capsys):
 
 def test_same_build_interleaved_rarely_alarms(grazing, device):
     """Two renderers of one build timed as ``--ab`` times them: at most one false alarm in ten trials (the
-    rate measured by perf/gate_noise.py on this shared machine: 1 in 80)."""
+    rate measured by perf/gate_noise.py on this shared machine: 1 in 80; inside the suite, 4 in 60 before the
+    gate's 1 %-of-the-frame floor, nearly all on the tiny readback, AO and shade stages, and 1 in 120 with it:
+    perf/README.md, gate_noise)."""
     a, b = (Renderer(Scene.load(grazing), device=device) for _ in range(2))
     for r in (a, b):
         r.render(("color",))
