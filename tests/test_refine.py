@@ -230,7 +230,8 @@ def test_check_angle_skips_the_check_only_at_face_on_hits(dev, level):
     face = (id_ref >= 0) & (cos >= np.cos(np.radians(55.0)))
     graze = (id_ref >= 0) & (cos <= np.cos(np.radians(75.0)))
     assert face.sum() > 3000 and (graze & (id_ref == 0)).sum() > 30, (face.sum(), graze.sum())
-    # perbox's steps vary between runs at some pixels (50-65 of 6,144 at packet 1 on PoCL; its G-buffer not)
+    # perbox's steps vary between runs at some pixels (50-65 of 6,144 at packet 1 on PoCL; its G-buffer not):
+    # a box's rays stop at the key stored when they start, which depends on the order the boxes run in
     assert np.mean((s1 < s0)[face]) >= (0.95 if level == "perbox" else 0.98), np.mean((s1 < s0)[face])
     same = (f0.aovs["depth"] == f1.aovs["depth"]) & np.all(f0.aovs["normal"] == f1.aovs["normal"], -1)
     assert same[graze & (id_ref == 0)].all()
