@@ -69,8 +69,9 @@ SPEC: dict[str, Knob] = {
         "last step met the surface within this angle of its normal, in degrees (its distance fell at least "
         "cos(angle) per unit t). Lossy: a ray heading straight at an edge or corner that it passes by looks "
         "the same and keeps the edge's hit, and curved surfaces keep the longer secant's error (the room: frame "
-        '0.98x at 65, wrong IDs 0.36 -> 0.43 %: perf/README.md, "Session 17"). 0: every hit is checked; at '
-        "most 75 (the unchecked step's reach, 4 x d: kernels/include/march.h)",
+        "0.98x at 65, wrong IDs 0.36 -> 0.43 %; at 320x180 depth p99 0.32 -> 0.88 px at 65, 30 px at 75, where "
+        'pass-by is lost: perf/README.md, "Session 17"). 0: every hit is checked; at most 75 (the unchecked '
+        "step's reach, 4 x d: kernels/include/march.h)",
     ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
