@@ -13,9 +13,10 @@ A stage is *slower* when the whole interval lies above ``max_slowdown``: the rat
 and beyond what the frames' own spread explains; and when its median grew by at least ``MIN_SHARE`` of the
 base frame's median, so that a stage of a few hundredths of a millisecond (a readback) cannot fail a gate on
 a slowdown that the frame does not feel (without that floor, two renderers of one build interleaved as the
-test suite runs them flagged 4 of 60 trials, nearly all on readback, AO or shade: perf/README.md, gate_noise). Measured with ``python -m perf.gate_noise`` (room 160x90,
-PoCL on the shared 2-core EPYC at load average 7-9, 20 frames a run, threshold 1.10): two runs of one build
-give a false alarm in 1 of 80 trials interleaved (the paired statistic), in 11 of 60 one after the other:
+test suite runs them flagged 4 of 60 trials, nearly all on readback, AO or shade: perf/README.md,
+gate_noise). Measured with ``python -m perf.gate_noise`` (room 160x90, PoCL on the shared 2-core EPYC at
+load average 7-9, 20 frames a run, threshold 1.10): two runs of one build give a false alarm in 1 of 80
+trials interleaved (the paired statistic), in 11 of 60 one after the other:
 there the load moved the whole frame by 0.29x to 1.82x between runs a second apart, which no statistic over
 the frames of one run can see. On a shared machine gate with ``--ab``; keep ``--baseline`` for a quiet one.
 """

@@ -190,22 +190,6 @@ def test_curved_and_csg(dev):
     assert hm <= 0.01, hm
 
 
-def _exact_cos(rays: np.ndarray, o: np.ndarray, t_ref: np.ndarray, id_ref: np.ndarray) -> np.ndarray:
-    """|cos| of the angle between each ray and the exact normal at its closed-form hit (_CLOSED's objects)."""
-    p = o + rays * np.where(np.isfinite(t_ref), t_ref, 0.0)[..., None]
-    n = np.zeros_like(p)
-    (_, sph), (_, box), (_, pl) = _CLOSED
-    on = id_ref == 0
-    n[on] = (p[on] - np.asarray(sph["center"])) / sph["radius"]
-    q = (p - np.asarray(box["center"])) / (0.5 * np.asarray(box["size"]))
-    ax = np.argmax(np.abs(q), -1)[..., None]
-    nb = np.zeros_like(p)
-    np.put_along_axis(nb, ax, np.sign(np.take_along_axis(q, ax, -1)), -1)
-    n[id_ref == 1] = nb[id_ref == 1]
-    n[id_ref == 2] = pl["normal"]
-    return np.abs(np.sum(n * rays, -1))
-
-
 @pytest.mark.parametrize("level", ["culled", "naive", "perbox"])
 def test_check_angle_skips_the_check_only_at_face_on_hits(dev, level):
     """trace.check_angle (march.h MARCH_FACE_COS): a hit whose distance fell at least cos(angle) per unit t
@@ -225,7 +209,7 @@ def test_check_angle_skips_the_check_only_at_face_on_hits(dev, level):
         assert np.array_equal(f0.aovs[k], fd.aovs[k]), k
     o = np.asarray(cam["position"], np.float64)
     t_ref, id_ref = _closed_form(r0.camera().rays(), o, _CLOSED)
-    cos = _exact_cos(r0.camera().rays(), o, t_ref, id_ref)
+    cos = np.abs(np.sum(reference_frame(r0).normal * r0.camera().rays(), -1))  # the exact normals
     s0, s1 = f0.aovs["steps"].astype(np.int64), f1.aovs["steps"].astype(np.int64)
     face = (id_ref >= 0) & (cos >= np.cos(np.radians(55.0)))
     graze = (id_ref >= 0) & (cos <= np.cos(np.radians(75.0)))
