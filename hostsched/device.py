@@ -93,6 +93,9 @@ class DeviceInfo:
     # The x86 vector ISA its compiler targets (:func:`target_isa`: "sse2", "avx", "avx2", "avx512f"), where
     # that was read; () where it was not (other implementations, older recordings).
     target_isa: tuple[str, ...] = ()
+    # The CPU name its compiler targets where that is not the CPU itself: PoCL's LLVM CPU (its HSTR), or the
+    # one ``CL_CONFIG_CPU_TARGET_ARCH`` gives Intel's runtime; "" where neither says.
+    target_cpu: str = ""
 
     @classmethod
     def from_cl(cls, dev: cl.Device) -> DeviceInfo:
@@ -114,6 +117,7 @@ class DeviceInfo:
             global_mem_size=int(dev.global_mem_size),
             max_mem_alloc_size=int(dev.max_mem_alloc_size),
             target_isa=target_isa(dev),
+            target_cpu=target_cpu(dev),
         )
 
     @classmethod
@@ -143,6 +147,7 @@ class DeviceInfo:
             global_mem_size=int(d.get("global_mem_size", 0)),
             max_mem_alloc_size=int(d.get("max_mem_alloc_size", 0)),
             target_isa=tuple(d.get("target_isa", ())),
+            target_cpu=str(d.get("target_cpu", "")),
         )
 
     def as_dict(self) -> dict:
@@ -177,10 +182,15 @@ def _x86(info: DeviceInfo) -> bool:
     return _x86_version(info.version)
 
 
-def _llvm_cpu(info: DeviceInfo) -> str:
-    """The LLVM CPU name that PoCL compiles for, from its HSTR (``...-linux-gnu-znver3``), or ''."""
-    hstr = info.version.partition("HSTR:")[2].strip()
+def _hstr_cpu(version: str) -> str:
+    """The LLVM CPU name in PoCL's device version (``HSTR: pthread-x86_64-unknown-linux-gnu-znver3``), or ''."""
+    hstr = version.partition("HSTR:")[2].strip()
     return hstr.rsplit("-", 1)[-1] if hstr.count("-") >= 3 else ""
+
+
+def _llvm_cpu(info: DeviceInfo) -> str:
+    """The CPU name the compiler targets: as recorded, else PoCL's LLVM CPU from its HSTR, or ''."""
+    return info.target_cpu or _hstr_cpu(info.version)
 
 
 # The x86 ISA macros clang predefines for the CPU it targets, in the order the probe's bits give them.
@@ -193,8 +203,66 @@ _ISA_PROBE = (
 _isa_cache: dict[tuple[str, ...], tuple[str, ...]] = {}
 
 
+# Intel's CPU runtime compiles for the CPU it runs on unless ``CL_CONFIG_CPU_TARGET_ARCH`` (the environment,
+# else the ``cl.cfg`` beside its library; "auto" there) names another. Its device still reports the CPU's own
+# widths, so the name is what says the width of its code. These are the names its cl.cfg lists and that it
+# took on a Zen 4 EPYC (AVX-512); others it refuses: the context fails with DEVICE_NOT_AVAILABLE (haswell,
+# x86-64-v3, skylake-avx512, core-avx512, znver3, and an empty value all did).
+INTEL_ARCHS: dict[str, tuple[str, ...]] = {
+    "corei7": ("sse2",),
+    "corei7-avx": ("sse2", "avx"),
+    "core-avx2": ("sse2", "avx", "avx2"),
+    **{
+        n: ("sse2", "avx", "avx2", "avx512f")
+        for n in ("skx", "cascadelake", "icelake-client", "icelake-server", "sapphirerapids", "graniterapids")
+    },
+}
+INTEL_ARCH_VAR = "CL_CONFIG_CPU_TARGET_ARCH"
+
+
+def intel_target_arch(lib: str | None = None) -> tuple[str, str]:
+    """(the CPU name Intel's runtime is told to compile for, where that was said), ``("auto", "")`` if not.
+
+    The environment first, as the runtime reads it, then the ``cl.cfg`` beside ``libintelocl.so``.
+    """
+    env = os.environ.get(INTEL_ARCH_VAR)
+    if env is not None:
+        return env.strip(), "the environment"
+    lib = lib or _icd_state.get("intel") or intel_library()
+    if lib:
+        cfg = os.path.join(os.path.dirname(lib), "cl.cfg")
+        try:
+            with open(cfg, encoding="utf-8", errors="replace") as f:
+                for line in f:
+                    key, eq, value = line.partition("=")
+                    if eq and key.strip() == INTEL_ARCH_VAR:
+                        return value.strip(), cfg
+        except OSError:
+            pass
+    return "auto", ""
+
+
+def _is_intel_cpu(dev: cl.Device) -> bool:
+    return dev.platform.name.strip().lower() == "intel(r) opencl" and bool(dev.type & cl.device_type.CPU)
+
+
+def target_cpu(dev: cl.Device) -> str:
+    """The CPU name ``dev``'s compiler targets, where a name says it: PoCL's LLVM CPU from its HSTR, the
+    ``CL_CONFIG_CPU_TARGET_ARCH`` that Intel's runtime compiles for (not "auto"); "" elsewhere."""
+    if _is_intel_cpu(dev):
+        arch = intel_target_arch()[0]
+        return "" if arch.lower() == "auto" else arch
+    if "portable computing language" in dev.platform.name.lower() and _x86_version(dev.version):
+        return _hstr_cpu(dev.version)
+    return ""
+
+
 def target_isa(dev: cl.Device) -> tuple[str, ...]:
-    """The x86 vector ISA that PoCL's compiler targets on ``dev``, read from the compiler itself; () elsewhere.
+    """The x86 vector ISA that ``dev``'s compiler targets, where that differs from what it reports; () elsewhere.
+
+    Intel's runtime: the ISA of the CPU that ``CL_CONFIG_CPU_TARGET_ARCH`` names (:data:`INTEL_ARCHS`; () at
+    "auto", its default, where it compiles for the CPU it reports). Told ``core-avx2`` on a Zen 4 EPYC, it
+    reports 16 floats a register and emits AVX2 code (its dumped assembly: ymm registers, no zmm).
 
     PoCL reports ``native_vector_width_float`` from the CPU's own cpuid, but compiles for the LLVM CPU name
     in its HSTR, and an LLVM older than the CPU knows less of it: the wheel's PoCL 3.0 (LLVM 14) on an AMD
@@ -204,6 +272,8 @@ def target_isa(dev: cl.Device) -> tuple[str, ...]:
     build is PoCL-cached, and silent). Intel's runtime and the GPUs define none of these macros and pick
     their own code paths; they are not probed.
     """
+    if _is_intel_cpu(dev):
+        return INTEL_ARCHS.get(intel_target_arch()[0].lower(), ())
     plat = dev.platform
     if "portable computing language" not in plat.name.lower() or not dev.type & cl.device_type.CPU:
         return ()
@@ -464,6 +534,19 @@ def intel_problem() -> str | None:
     return f"Intel's OpenCL runtime at {lib} loads but lists no device (was PyOpenCL used before clsdf?)"
 
 
+def context_problem(dev: cl.Device, exc: Exception) -> str:
+    """One line for a device that lists itself but gives no context, naming the fix where it is known."""
+    what = f"{dev.name.strip()} ({dev.platform.name.strip()}) gives no OpenCL context ({exc})"
+    if _is_intel_cpu(dev):
+        arch, where = intel_target_arch()
+        if arch.lower() != "auto" and arch.lower() not in INTEL_ARCHS:
+            return (
+                f"{INTEL_ARCH_VAR}={arch!r} (from {where}): {what}: Intel's runtime takes no such CPU name;"
+                f" expected auto or one of {', '.join(INTEL_ARCHS)}, or --device pocl"
+            )
+    return f"{what}; pick another with --device (clsdf devices lists them)"
+
+
 def list_devices() -> list[tuple[int, int, cl.Platform, cl.Device]]:
     """All (platform index, device index, platform, device) tuples; empty when no ICD is installed."""
     register_optional_icds()
@@ -560,8 +643,12 @@ class Device:
 
     def __init__(self, spec: str | None = None, packet: int | None = None):
         self.device = select_device(spec)
-        self.profile = profile_of(self.device, packet)
-        self.context = cl.Context([self.device])
+        self.info = DeviceInfo.from_cl(self.device)  # what it reports, and what its compiler targets
+        self.profile = decide(self.info, packet)
+        try:
+            self.context = cl.Context([self.device])
+        except cl.Error as exc:
+            raise DeviceError(context_problem(self.device, exc)) from None
         self.queue = cl.CommandQueue(self.context, properties=cl.command_queue_properties.PROFILING_ENABLE)
 
     def __repr__(self) -> str:

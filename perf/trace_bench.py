@@ -33,6 +33,12 @@ as the peers' bench measures it; ``wall_ms`` is clsdf's whole ``render(("depth",
 ``ratio_to_drjit``: the median over rounds of the variant's time over Dr.Jit's time in the same round.
 Writes JSON (default ``perf/results/trace_bench.json``) and prints a table.
 
+``--isa avx2`` runs every implementation that can be told so on AVX2 code, for the issue's "AVX2 and AVX-512
+alike" on one AVX-512 machine: Intel's runtime through ``CL_CONFIG_CPU_TARGET_ARCH=core-avx2`` (its device
+profile then takes the ISA's width, hostsched/device.py) and Dr.Jit through its LLVM target (``haswell``
+features, 8 lanes). PoCL compiles for the CPU its LLVM knows and takes no such setting: the JSON's
+``devices`` says what each implementation compiled for (``target_isa``; () where it is the CPU's own).
+
 Run as a script with ``--worker`` (by the peers' Python, never by the user), it is the Dr.Jit driver: it reads
 ``frame`` / ``dump PATH`` / ``quit`` lines on stdin and answers one JSON line each.
 """
@@ -184,7 +190,7 @@ def evals_of(img: dict[str, np.ndarray]) -> int:
 class DrJit:
     """Drives ``tool_drjit.Tool`` in a subprocess, one frame per :meth:`frame` call."""
 
-    def __init__(self, python: Path, peers: Path):
+    def __init__(self, python: Path, peers: Path, isa: str = ""):
         from perf.peerscene import llvm_library
 
         if not Path(python).is_file():
@@ -197,7 +203,14 @@ class DrJit:
         env = dict(os.environ)
         env["DRJIT_LIBLLVM_PATH"] = llvm
         self.proc = subprocess.Popen(
-            [str(python), str(Path(__file__).resolve()), "--worker", "--peers", str(peers)],
+            [
+                str(python),
+                str(Path(__file__).resolve()),
+                "--worker",
+                "--peers",
+                str(peers),
+                *(["--isa", isa] if isa else []),
+            ],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             env=env,
@@ -234,7 +247,42 @@ class DrJit:
         self.proc.wait(timeout=30)
 
 
-def worker(peers: Path) -> None:
+# Dr.Jit's LLVM target for ``--isa``: (CPU, features, lanes). Turning avx512f off turns off every AVX-512
+# feature that needs it.
+DRJIT_TARGETS = {"avx2": ("haswell", "+avx2,+fma,+f16c,+bmi,+bmi2,+lzcnt,+popcnt,+avx,+sse4.2,-avx512f", 8)}
+
+
+def drjit_set_target(isa: str) -> dict:
+    """Point Dr.Jit's LLVM backend at ``DRJIT_TARGETS[isa]``; what it reports before and after, for the JSON.
+
+    drjit-core's ``jit_llvm_set_target`` has C++ linkage and no Python binding in drjit 1.5, so it is called
+    by its symbol; a drjit without it is a RuntimeError (the Dr.Jit row is then not run, said in one line).
+    """
+    import ctypes
+
+    import drjit as dr
+
+    lib = ctypes.CDLL(str(Path(dr.__file__).parent / "libdrjit-core.so"))
+    try:
+        get_cpu = lib["_Z19jit_llvm_target_cpuv"]
+        set_target = lib["_Z19jit_llvm_set_targetPKcS0_j"]
+    except AttributeError as e:
+        raise RuntimeError(f"this drjit has no jit_llvm_set_target ({e})") from None
+    get_cpu.restype = ctypes.c_char_p
+    set_target.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+    dr.eval(dr.llvm.Float(1.0) + 1.0)  # the backend is up before its target is changed
+    before = get_cpu().decode()
+    cpu, features, lanes = DRJIT_TARGETS[isa]
+    set_target(cpu.encode(), features.encode(), lanes)
+    return {
+        "target_cpu_before": before,
+        "target_cpu": get_cpu().decode(),
+        "features": features,
+        "lanes": lanes,
+    }
+
+
+def worker(peers: Path, isa: str = "") -> None:
     """The Dr.Jit driver's loop (runs in the peers' venv; imports nothing from clsdf)."""
     sys.path.insert(0, str(peers))
     sys.path.insert(0, str(REPO))  # clsdf.atomic needs only the standard library
@@ -243,9 +291,12 @@ def worker(peers: Path) -> None:
 
     from clsdf.atomic import atomic_path
 
+    target = drjit_set_target(isa) if isa else {}
     o, dirs = common.camera_rays()
     tool = tool_drjit.Tool()
     info = tool.setup("A", o, dirs, common.scene_a()) or {}
+    if target:
+        info["target"] = target
     t0 = time.perf_counter()
     out = tool.frame()  # traces and compiles
     info["first_s"] = time.perf_counter() - t0
@@ -330,6 +381,7 @@ def run(
     peers_python: Path,
     devices: list[str | None] | None = None,
     variants: tuple[str, ...] = tuple(VARIANTS),
+    isa: str = "",
 ) -> dict:
     """Check and time every variant on every device (and Dr.Jit where the peers' folder is given)."""
     from hostsched.device import DeviceError
@@ -359,6 +411,7 @@ def run(
         "command": " ".join(["python -m perf.trace_bench", *sys.argv[1:]]),
         "started": time.strftime("%Y-%m-%d %H:%M:%S"),
         "commit": git_state(),
+        "isa": isa or "each implementation's own",
         "reference": {
             "tool": "numpy (" + ("the peers' tool_numpy.py" if peers else "perf/peerscene.py") + ")",
             "seconds": ref_s,
@@ -392,6 +445,8 @@ def run(
                 "platform": p.platform,
                 "impl": p.impl,
                 "native_vector_width_float": p.vector_width,
+                "target_isa": list(r.device.info.target_isa),
+                "target_cpu": r.device.info.target_cpu,
             }
             res["variants"][key] = {
                 "device": f"{p.name} ({p.platform})",
@@ -411,12 +466,13 @@ def run(
         print(f"Dr.Jit row not run: no peers' folder; give {peerscene.HOW}", file=sys.stderr)
     else:
         try:
-            drjit = DrJit(peers_python, peers)
+            drjit = DrJit(peers_python, peers, isa)
             with tempfile.TemporaryDirectory() as tmp:
                 img = drjit.images(Path(tmp) / "drjit_A.npz")
             res["variants"]["drjit"] = {
                 "version": drjit.info.get("version", ""),
                 "first_s": drjit.info.get("first_s"),
+                "target": drjit.info.get("target", "the CPU's own"),
                 "hits": int((img["depth"] > 0).sum()),
                 "evals": evals_of(img),
                 "agreement": _agreement(compare, ref, img),
@@ -524,11 +580,22 @@ def main(argv: list[str] | None = None) -> int:
         default=DEFAULT_PEERS_PY,
         help="Python of the peers' venv, with drjit (default /tmp/peers-venv/bin/python)",
     )
+    ap.add_argument(
+        "--isa",
+        choices=sorted(DRJIT_TARGETS),
+        default="",
+        help="run Intel's runtime and Dr.Jit on this ISA's code (default: each its CPU's own)",
+    )
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
-        worker(a.peers)
+        worker(a.peers, a.isa)
         return 0
+    if a.isa:
+        # Read by Intel's runtime when it loads, which is below: set before any device is listed.
+        from hostsched.device import INTEL_ARCH_VAR
+
+        os.environ[INTEL_ARCH_VAR] = {"avx2": "core-avx2"}[a.isa]
     from hostsched.device import DeviceError, shared_device
     from perf import write_json  # not at the top: the worker runs in the peers' venv, without perf
     from perf.peerscene import PeersError, peers_dir
@@ -557,7 +624,7 @@ def main(argv: list[str] | None = None) -> int:
     except (PeersError, DeviceError) as e:
         print(f"perf.trace_bench: {e}", file=sys.stderr)
         return 2
-    res = run(rounds, warmup, peers, a.peers_python, devices, variants)
+    res = run(rounds, warmup, peers, a.peers_python, devices, variants, a.isa)
     write_json(a.json, res)
     print(table(res))
     return 0

@@ -120,3 +120,34 @@ def test_round_order_gives_every_row_other_successors():
     assert all(sorted(o) == sorted(names) for o in orders)
     after = {o[(o.index("drjit") + 1) % len(o)] for o in orders if o.index("drjit") < len(o) - 1}
     assert len(after) >= 3, after
+
+
+def test_trace_bench_isa_runs_intel_on_that_code(tmp_path):
+    """``--isa avx2`` tells Intel's runtime to emit AVX2 code (``CL_CONFIG_CPU_TARGET_ARCH=core-avx2``, set by
+    the benchmark in its own process): the JSON says so per device, the profile's width follows, and the trace
+    still agrees with the numpy reference everywhere."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from hostsched.device import INTEL_ARCH_VAR, intel_library
+
+    if intel_library() is None:
+        pytest.skip("Intel's OpenCL CPU runtime is not installed (pip install 'clsdf[intel]')")
+    out = tmp_path / "tb.json"
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("CLSDF_PEERS", INTEL_ARCH_VAR, "OCL_ICD_FILENAMES")
+    }
+    cmd = [sys.executable, "-m", "perf.trace_bench", "--isa", "avx2", "--device", "intel", "--variants", "p8"]
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    args = [*cmd, "--quick", "--rounds", "1", "--json", str(out)]
+    r = subprocess.run(args, cwd=repo, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.read_text())
+    assert res["isa"] == "avx2"
+    dev = res["devices"]["intel"]
+    assert dev["target_isa"] == ["sse2", "avx", "avx2"] and dev["target_cpu"] == "core-avx2"
+    assert dev["native_vector_width_float"] == 8
+    a = res["variants"]["p8"]["agreement"]
+    assert a["hit_agree"] == 1.0 and a["pix_agree"] == 1.0

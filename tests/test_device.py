@@ -9,9 +9,11 @@ import sys
 from dataclasses import replace
 from types import SimpleNamespace
 
+import numpy as np
 import pyopencl as cl
 import pytest
 
+from clsdf.image import read_image
 from hostsched import device as hd
 from hostsched.device import DeviceError, DeviceInfo, devices_table, list_devices, profile_of, select_device
 from tests.conftest import REPO
@@ -370,6 +372,109 @@ def test_intel_runtime_found_without_an_icd_file():
     r = devices_intel(CLSDF_ICD_AUTO="0")
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.count("\n") == 1 and "no Intel OpenCL device" in r.stderr and "CLSDF_ICD_AUTO" in r.stderr
+
+
+def test_intel_target_arch_sets_the_width(clean_env):
+    """Intel's runtime told ``CL_CONFIG_CPU_TARGET_ARCH=core-avx2`` on the recorded Zen 4 EPYC still reports 16
+    floats a register (its cpuid) and emits AVX2 code: the profile takes the code's width, as on a CPU with
+    AVX2 alone (the recorded AVX2 EPYC's Intel profile), and says why. A forced packet 16 stays allowed: Intel's
+    compiler splits it into two registers without PoCL's abort. Less ISA, less width; auto changes nothing."""
+    zen4 = _recorded("avx512-zen4-pocl-llvm14", "Intel")
+    avx2 = replace(zen4, target_isa=hd.INTEL_ARCHS["core-avx2"], target_cpu="core-avx2")
+    p = hd.decide(avx2)
+    assert (p.packet, p.vector_width, p.cull_lanes, p.upsample_packet, p.permute) == (8, 8, 1, 8, 1), p.why
+    assert "native_vector_width_float 16, but the compiler targets core-avx2 (AVX2): 8 floats" in p.why
+    real = hd.decide(_recorded("avx2-epyc", "Intel"))
+    assert (real.packet, real.cull_lanes, real.upsample_packet, real.permute) == (8, 1, 8, 1)
+    p16 = hd.decide(avx2, 16)
+    assert (p16.packet, p16.cull_lanes, p16.upsample_packet, p16.builtins) == (16, 1, 8, 0)
+    sse = hd.decide(replace(zen4, target_isa=hd.INTEL_ARCHS["corei7"], target_cpu="corei7"))
+    assert (sse.packet, sse.permute, sse.cull_lanes) == (4, 0, 1)
+    avx = hd.decide(replace(zen4, target_isa=hd.INTEL_ARCHS["corei7-avx"], target_cpu="corei7-avx"))
+    assert (avx.packet, avx.permute) == (8, 0) and "targets no AVX2" in avx.why
+    skx = hd.decide(replace(zen4, target_isa=hd.INTEL_ARCHS["skx"], target_cpu="skx"))
+    assert skx == hd.decide(replace(zen4, target_cpu="skx"))  # AVX-512 named on an AVX-512 CPU: no change
+    # Recorded and read back: target_cpu travels in the JSON form.
+    assert DeviceInfo.from_dict(avx2.as_dict()) == avx2
+    assert DeviceInfo.from_dict({k: v for k, v in zen4.as_dict().items() if k != "target_cpu"}) == zen4
+
+
+def test_intel_target_arch_is_read_as_the_runtime_reads_it(clean_env, tmp_path):
+    """The environment first, then the cl.cfg beside libintelocl.so (the wheel's says ``auto``), else auto; an
+    Intel CPU device maps the name to its ISA, other devices are not asked."""
+    lib = tmp_path / "libintelocl.so"
+    clean_env.delenv(hd.INTEL_ARCH_VAR, raising=False)
+    assert hd.intel_target_arch(str(lib)) == ("auto", "")  # no cl.cfg
+    cfg = tmp_path / "cl.cfg"
+    cfg.write_text("# CL_CONFIG_CPU_TARGET_ARCH [cpu target arch] -\nCL_CONFIG_USE_VECTORIZER = True\n")
+    assert hd.intel_target_arch(str(lib)) == ("auto", "")  # a comment is not a setting
+    cfg.write_text("CL_CONFIG_CPU_TARGET_ARCH = core-avx2\n")
+    assert hd.intel_target_arch(str(lib)) == ("core-avx2", str(cfg))
+    clean_env.setenv(hd.INTEL_ARCH_VAR, " corei7-avx ")
+    assert hd.intel_target_arch(str(lib)) == ("corei7-avx", "the environment")
+    cpu = cl.device_type.CPU
+    plat, dev = _fake("Intel(R) OpenCL", "Xeon", cpu)
+    assert hd.target_isa(dev) == ("sse2", "avx") and hd.target_cpu(dev) == "corei7-avx"
+    clean_env.setenv(hd.INTEL_ARCH_VAR, "auto")
+    assert hd.target_isa(dev) == () and hd.target_cpu(dev) == ""
+    clean_env.setenv(hd.INTEL_ARCH_VAR, "haswell")  # refused by the runtime: the context says so
+    assert hd.target_isa(dev) == ()
+    msg = hd.context_problem(dev, RuntimeError("Context failed: DEVICE_NOT_AVAILABLE"))
+    assert msg.startswith("CL_CONFIG_CPU_TARGET_ARCH='haswell' (from the environment)") and "\n" not in msg
+    assert "core-avx2" in msg and "auto" in msg and "--device pocl" in msg
+    _p, gpu = _fake("NVIDIA CUDA", "H100", cl.device_type.GPU)
+    assert "pick another with --device" in hd.context_problem(gpu, RuntimeError("x"))
+
+
+def test_intel_with_another_target_arch_live(tmp_path):
+    """Intel's runtime told core-avx2 lists 16 floats and takes packet 8 (``clsdf devices --json``), renders the
+    room as on its own CPU's code within float rounding, and a name it refuses is one line and exit 2."""
+    if hd.intel_library() is None:
+        pytest.skip("Intel's OpenCL runtime is not installed (pip install 'clsdf[intel]')")
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("OCL_ICD_FILENAMES", "CLSDF_DEVICE", "CLSDF_PACKET")
+    }
+
+    def clsdf(*args, arch=None):
+        e = dict(env)
+        e.pop(hd.INTEL_ARCH_VAR, None)
+        if arch is not None:
+            e[hd.INTEL_ARCH_VAR] = arch
+        cmd = [sys.executable, "-m", "clsdf.cli", *args]
+        return subprocess.run(cmd, cwd=REPO, env=e, capture_output=True, text=True, timeout=300)
+
+    r = clsdf("devices", "--json", arch="core-avx2")
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    (intel,) = [d for d in json.loads(r.stdout)["devices"] if d["platform"] == "Intel(R) OpenCL"]
+    assert intel["target_isa"] == ["sse2", "avx", "avx2"] and intel["target_cpu"] == "core-avx2"
+    assert intel["profile"]["packet"] == 8, intel["profile"]
+    # The same image from AVX2 code at packet 8 as from the CPU's own (AVX-512 on the Zen 4 EPYC: packet 16,
+    # bit for bit there in colour, depth, normal and ID at 320x180); float rounding is what this allows.
+    imgs = []
+    for arch in ("core-avx2", None):
+        out = tmp_path / f"room_{arch}.exr"
+        args = (
+            "render",
+            "scenes/room.toml",
+            "--device",
+            "intel",
+            "--width",
+            "48",
+            "--height",
+            "27",
+            "-o",
+            str(out),
+        )
+        r = clsdf(*args, "--aov", "depth", "--aov", "id", arch=arch)
+        assert r.returncode == 0 and r.stderr == "", r.stderr
+        imgs.append(read_image(out)[0])
+    assert imgs[0].shape == imgs[1].shape
+    assert float(np.abs(imgs[0] - imgs[1]).max()) <= 1e-4 * max(1.0, float(np.abs(imgs[1]).max()))
+    r = clsdf(
+        "render", "scenes/room.toml", "--device", "intel", "--width", "32", "--height", "18", arch="haswell"
+    )
+    assert r.returncode == 2 and r.stdout == "" and r.stderr.count("\n") == 1, r.stderr
+    assert "CL_CONFIG_CPU_TARGET_ARCH='haswell'" in r.stderr and "core-avx2" in r.stderr
 
 
 def test_intel_problem_names_the_fix(monkeypatch, tmp_path):
