@@ -129,7 +129,7 @@ def _cmd_info(args) -> int:
 
 
 def _cmd_devices(args) -> int:
-    from hostsched.device import DeviceInfo, decide, devices_table, list_devices, select_device
+    from hostsched.device import DeviceError, DeviceInfo, decide, devices_table, list_devices, select_device
 
     if args.device:
         select_device(args.device)  # a spec that matches nothing is an error (exit 2), not an unmarked table
@@ -137,8 +137,11 @@ def _cmd_devices(args) -> int:
         out = []
         for pi, di, _plat, dev in list_devices():
             info = DeviceInfo.from_cl(dev)
-            prof = decide(info)
-            out.append({"index": f"{pi}:{di}", **info.as_dict(), "profile": asdict(prof)})
+            try:
+                prof = {"profile": asdict(decide(info))}
+            except DeviceError as exc:  # listed, but no form of the kernels would run there (the reason)
+                prof = {"profile": None, "profile_error": str(exc)}
+            out.append({"index": f"{pi}:{di}", **info.as_dict(), **prof})
         print(json.dumps({"devices": out}, indent=2))
         return 0
     print(devices_table(args.device, verbose=args.verbose))

@@ -331,7 +331,10 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
       On a 2-core Zen 4 EPYC (AVX-512, 16 floats reported by both): Intel p16 0.80x, p8 0.95-0.98x; PoCL,
       whose compiler targets AVX2 there, p8 0.88-1.00x ("Session 14").
       A float16 packet on an AVX2 CPU is two registers, split at every call clang does not inline (its
-      -Wpsabi note).
+      -Wpsabi note). The width is the code's: the device's, capped by the ISA its compiler targets where
+      that differs (:func:`target_isa`: PoCL's LLVM CPU, Intel's ``CL_CONFIG_CPU_TARGET_ARCH``). Intel told
+      ``core-avx2`` on the Zen 4 EPYC took packet 8 like an AVX2 CPU; its p16 read 0.95-1.02x of p8 on the
+      room there, and scene A preferred p8 on the AVX2 EPYC (perf/README.md, "Session 18").
     - Built-ins (``CLSDF_BUILTINS``): only on PoCL for x86, whose wheel calls sqrt, floor and conversions out
       of line; the sqrt builtins need a register that holds the packet: AVX (8 floats) for p8, AVX-512
       (16 floats) for p16. ``native_vector_width_float`` is the device's word for that width, capped by the
@@ -376,7 +379,17 @@ def decide(info: DeviceInfo, packet: int | None = None) -> DeviceProfile:
     native = max(1, info.native_vector_width_float)
     width = native
     isa_width = isa_float_width(info.target_isa)
-    # The compiler targets less than the CPU reports (PoCL's LLVM older than the CPU): its width is the width.
+    if impl == "intel" and is_cpu and isa_width > native:
+        # Told a CPU with wider registers than this one reports (skx on an AVX2 CPU): its code would stop at the
+        # first instruction this CPU lacks, a signal that no error message follows.
+        fits = ", ".join(n for n, isa in INTEL_ARCHS.items() if isa_float_width(isa) <= native)
+        raise DeviceError(
+            f"{INTEL_ARCH_VAR}={info.target_cpu or '?'}: Intel's runtime would compile for {isa_width} floats a"
+            f" register ({info.target_isa[-1].upper()}), but {info.device} reports {native}: its code would"
+            f" not run there; expected auto or one of {fits}"
+        )
+    # The compiler targets less than the CPU reports (PoCL's LLVM older than the CPU, Intel's runtime told
+    # another CPU): its width is the width.
     narrow = 0 < isa_width < native
     if narrow:
         compiler = f"{_llvm_cpu(info) or 'a CPU it knows'} ({info.target_isa[-1].upper()}"
@@ -689,7 +702,11 @@ def devices_table(spec: str | None = None, verbose: bool = False) -> str:
             f"{plat.version.strip()}]  {dev.max_compute_units} CU, {mem:.1f} GiB"
         )
         if verbose:
-            p = profile_of(dev)
+            try:
+                p = profile_of(dev)
+            except DeviceError as exc:
+                lines.append(f"      profile: none: {exc}")
+                continue
             lines.append(
                 f"      profile: {p.impl}, packet {p.packet}, builtins {p.builtins}, permute {p.permute},"
                 f" local {p.local(p.packet)}"

@@ -149,6 +149,10 @@ def run(args) -> dict:
             {
                 "device": row["device"],
                 "device_name": f"{row['renderer'].device.profile.name} ({row['renderer'].device.profile.platform})",
+                # What its compiler targets where that is not the CPU's own (PoCL's LLVM CPU, or Intel's
+                # CL_CONFIG_CPU_TARGET_ARCH): the ISA a row's figures are for.
+                "target_isa": list(row["renderer"].device.info.target_isa),
+                "target_cpu": row["renderer"].device.info.target_cpu,
                 "impl": row["impl"],
                 "packet": row["packet"],
                 "level": row["level"],

@@ -237,6 +237,18 @@ def test_devices_marks_one(tmp_path):
         assert len(marked) == 1 and "Oclgrind" in marked[0]
 
 
+def test_devices_lists_a_device_whose_profile_cannot_be_decided(tmp_path):
+    """A width no device takes (CLSDF_PACKET=3) leaves the listing whole: each device with the reason in place
+    of its profile, in the table (-v) and the JSON; a render with it stays one error line (CASES)."""
+    r = clsdf("devices", "--json", cwd=tmp_path, CLSDF_PACKET="3")
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    devs = json.loads(r.stdout)["devices"]
+    assert devs and all(d["profile"] is None and "CLSDF_PACKET" in d["profile_error"] for d in devs)
+    r = clsdf("devices", "-v", cwd=tmp_path, CLSDF_PACKET="3")
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert r.stdout.count("profile: none: CLSDF_PACKET") == len(devs)
+
+
 # ---- bad input ---------------------------------------------------------------------------------------------
 
 # name -> (argv after "clsdf", extra environment, substrings the one line must hold). "{out}" is the case's

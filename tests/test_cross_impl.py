@@ -8,7 +8,10 @@ Tolerance (measured on the 2-core AMD EPYC, AVX2, PoCL 3.0 against Intel 2026.2,
 the G-buffer (depth, packed normal, ID, step count) and the effect AOVs (shadow, AO, thickness, velocity)
 are bit-identical, so they are compared for equality (the step count only off the per-box levels, where it
 depends on the order boxes run in, run to run); colour differs by at most 6.0e-8 (float reassociation in
-shading), so it is held to 1e-6, and 1e-5 after three TAA frames (1.7e-6 measured).
+shading), so it is held to 1e-6, and 1e-5 after three TAA frames (1.7e-6 measured). The same holds with
+Intel's runtime told ``CL_CONFIG_CPU_TARGET_ARCH=core-avx2`` on an AVX-512 CPU. It is a claim for one ISA:
+told ``corei7`` (SSE4.2, no FMA, so a * b + c rounds twice), 569 of 2,304 depths differ by up to 1.3e-6 of t,
+and at culled one grazing decision falls the other way (perf/README.md, "Session 18").
 
 The random scene caught a miscompile: Intel's compiler gave sky pixels next to hits alpha 1 (18 of 318 at
 29x19) while PoCL gave 0; shade.cl and naive.cl now write alpha once, converted from the hit flag.

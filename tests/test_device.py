@@ -394,6 +394,13 @@ def test_intel_target_arch_sets_the_width(clean_env):
     assert (avx.packet, avx.permute) == (8, 0) and "targets no AVX2" in avx.why
     skx = hd.decide(replace(zen4, target_isa=hd.INTEL_ARCHS["skx"], target_cpu="skx"))
     assert skx == hd.decide(replace(zen4, target_cpu="skx"))  # AVX-512 named on an AVX-512 CPU: no change
+    # Told a CPU wider than this one: its code would not run here (a signal, not an error), so one line.
+    avx2_cpu = _recorded("avx2-epyc", "Intel")
+    with pytest.raises(DeviceError, match=r"^CL_CONFIG_CPU_TARGET_ARCH=skx: .* reports 8: .*auto or one of"):
+        hd.decide(replace(avx2_cpu, target_isa=hd.INTEL_ARCHS["skx"], target_cpu="skx"))
+    assert (
+        hd.decide(replace(avx2_cpu, target_isa=hd.INTEL_ARCHS["core-avx2"], target_cpu="core-avx2")) == real
+    )
     # Recorded and read back: target_cpu travels in the JSON form.
     assert DeviceInfo.from_dict(avx2.as_dict()) == avx2
     assert DeviceInfo.from_dict({k: v for k, v in zen4.as_dict().items() if k != "target_cpu"}) == zen4
