@@ -251,7 +251,7 @@ def target_cpu(dev: cl.Device) -> str:
     ``CL_CONFIG_CPU_TARGET_ARCH`` that Intel's runtime compiles for (not "auto"); "" elsewhere."""
     if _is_intel_cpu(dev):
         arch = intel_target_arch()[0]
-        return "" if arch.lower() == "auto" else arch
+        return "" if arch == "auto" else arch
     if "portable computing language" in dev.platform.name.lower() and _x86_version(dev.version):
         return _hstr_cpu(dev.version)
     return ""
@@ -273,7 +273,7 @@ def target_isa(dev: cl.Device) -> tuple[str, ...]:
     their own code paths; they are not probed.
     """
     if _is_intel_cpu(dev):
-        return INTEL_ARCHS.get(intel_target_arch()[0].lower(), ())
+        return INTEL_ARCHS.get(intel_target_arch()[0], ())
     plat = dev.platform
     if "portable computing language" not in plat.name.lower() or not dev.type & cl.device_type.CPU:
         return ()
@@ -552,7 +552,7 @@ def context_problem(dev: cl.Device, exc: Exception) -> str:
     what = f"{dev.name.strip()} ({dev.platform.name.strip()}) gives no OpenCL context ({exc})"
     if _is_intel_cpu(dev):
         arch, where = intel_target_arch()
-        if arch.lower() != "auto" and arch.lower() not in INTEL_ARCHS:
+        if arch != "auto" and arch not in INTEL_ARCHS:  # as the runtime reads them: lower case
             return (
                 f"{INTEL_ARCH_VAR}={arch!r} (from {where}): {what}: Intel's runtime takes no such CPU name;"
                 f" expected auto or one of {', '.join(INTEL_ARCHS)}, or --device pocl"

@@ -127,6 +127,56 @@ def test_intel_matches_pocl(scene, level, packet):
     _compare(a, b, level)
 
 
+# Rendered by a child process whose Intel runtime is told to emit AVX2 code (it reads CL_CONFIG_CPU_TARGET_ARCH
+# once, when it loads): on an AVX-512 CPU that is the AVX2 CPU's code, tested without one.
+_AVX2_CHILD = """
+import sys
+import numpy as np
+from hostsched import device as hd
+from tests.test_cross_impl import _render
+dev = hd.shared_device("intel", packet=int(sys.argv[2]))
+assert dev.info.target_isa[-1:] == ("avx2",), dev.info
+out = {}
+for level in sys.argv[3].split(","):
+    f = _render(dev, "room", level, 64, 36)
+    out.update({f"{level}/raw/{k}": v for k, v in f.raw.items()})
+    out.update({f"{level}/aov/{k}": v for k, v in f.aovs.items()})
+    out[f"{level}/color"] = f.color
+np.savez(sys.argv[1], **out)
+"""
+
+
+def test_intel_avx2_code_matches_pocl(tmp_path):
+    """Intel's runtime told ``core-avx2`` (hostsched.device.INTEL_ARCHS) renders as PoCL does, in the same kernel
+    form: on the Zen 4 EPYC that is AVX2 code against PoCL's AVX2 code (its LLVM 14 targets znver3), bit for
+    bit in the G-buffer as on the CPU's own ISA."""
+    import os
+    import subprocess
+    import sys
+    from types import SimpleNamespace
+
+    pocl = hd.shared_device("pocl")
+    intel = _device_or_skip("intel", pocl.profile.packet)
+    if intel.info.native_vector_width_float < 8:
+        pytest.skip("the CPU has no AVX2 (Intel's runtime reports fewer than 8 floats a register)")
+    levels = ("naive", "culled", "perbox")
+    out = tmp_path / "avx2.npz"
+    env = {**os.environ, hd.INTEL_ARCH_VAR: "core-avx2"}
+    env.pop("OCL_ICD_FILENAMES", None)  # the child registers Intel's runtime itself
+    cmd = [sys.executable, "-c", _AVX2_CHILD, str(out), str(pocl.profile.packet), ",".join(levels)]
+    r = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    with np.load(out) as z:
+        got = {k: z[k] for k in z.files}
+    for level in levels:
+        frame = SimpleNamespace(
+            raw={k.split("/")[2]: v for k, v in got.items() if k.startswith(f"{level}/raw/")},
+            aovs={k.split("/")[2]: v for k, v in got.items() if k.startswith(f"{level}/aov/")},
+            color=got[f"{level}/color"],
+        )
+        _compare(_render(pocl, "room", level, 64, 36), frame, level)
+
+
 @pytest.mark.parametrize("packet", [0, 1])
 def test_intel_motion_taa_and_blur_match_pocl(packet):
     pocl = hd.shared_device("pocl", packet=packet or None)
