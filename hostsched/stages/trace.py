@@ -36,7 +36,7 @@ class TraceParams:
     fallback_epsilon: float = 8.0
     relax: float = 1.0
     far: float = 1000.0
-    normal_epsilon: float = 0.5
+    normal_epsilon: float = 0.25
     normal_min: float = 1e-6
     refine: int = 0
     pass_by: str = "off"
