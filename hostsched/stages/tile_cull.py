@@ -75,13 +75,16 @@ def bounds_table(centers: np.ndarray, axes: np.ndarray, halves: np.ndarray) -> n
 def cull_margin(cam: CameraFrame, hit_epsilon: float, normal_epsilon: float) -> float:
     """Frustum widening in pixels such that no object left out of a list can change a traced G-buffer value.
 
-    A hit needs d < hit_epsilon footprints and the central-difference normal samples see objects within
-    2 * normal_epsilon footprints of the hit; half a pixel more covers the ray's offset from the pixel's
-    edge. A footprint is the centre pixel's angle; away from the centre one pixel subtends less, by up to
-    1 / (1 + |right|^2 + |up|^2) at the image corner, so the margin is scaled by the inverse.
+    A hit needs d < hit_epsilon footprints at its point p. A normal sample lies h = normal_epsilon footprints
+    from p, where the hit's object is at most hit_epsilon + h away (distances are 1-Lipschitz), so an object
+    that is nearest there lies within hit_epsilon + 2 h of the ray: the sum. The larger of the two, used
+    before, gave 1.0 footprint at hit_epsilon 0.5 and normal_epsilon 0.25 where the sum gives 1.5, and one
+    grazing pixel of tests/stages/test_tile_cull.py's moved union then hit where the unculled ray missed.
+    Half a pixel more covers the ray's offset from the pixel's edge. A footprint is the centre pixel's angle; away from the centre one pixel subtends less, by up
+    to 1 / (1 + |right|^2 + |up|^2) at the image corner, so the margin is scaled by the inverse.
     """
     r2 = float(np.dot(cam.right[:3], cam.right[:3]) + np.dot(cam.up[:3], cam.up[:3]))
-    need = max(hit_epsilon, 2.0 * normal_epsilon) + 0.5
+    need = hit_epsilon + 2.0 * normal_epsilon + 0.5
     return math.ceil(2.0 * need * (1.0 + r2)) / 2.0
 
 
