@@ -7,6 +7,7 @@ cache key is the full text that was compiled.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import re
@@ -72,6 +73,9 @@ class BuildLog:
     log: str
     printed: str
     notes: tuple[str, ...]
+    cached: bool = (
+        False  # loaded from clsdf's binary cache (:func:`binary_cache_dir`): the log is the build's
+    )
 
     @property
     def empty(self) -> bool:
@@ -83,7 +87,9 @@ class BuildLog:
 
     def format(self, full: bool = False) -> str:
         """A summary line, the notes, and the output itself where it holds a diagnostic (always if ``full``)."""
-        head = f"{self.name} on {self.device} ({' '.join(self.options)})"
+        head = f"{self.name} on {self.device} ({' '.join(self.options)})" + (
+            ", from the binary cache" * self.cached
+        )
         if self.empty:
             return f"{head}: no compiler output"
         n = self.warning_count()
@@ -162,6 +168,104 @@ def simulator_options(ctx: cl.Context) -> list[str]:
     return []
 
 
+# -- binaries kept between processes, for the implementations that keep none ---------------------------------
+# Intel's CPU runtime keeps no build from one process to the next, so every process compiled every program
+# again (`clsdf render scenes/room.toml --device intel`: 7.2-8.1 s a process, 1.2 s with the binaries kept,
+# on the 2-core Zen 4 EPYC; PoCL from its own cache 1.4 s). PyOpenCL's binary cache would keep them, but ./run turns it
+# off (PoCL caches its builds itself, and under PyOpenCL's cache it compiled twice), and it keys a program by
+# the device's names alone, not by the CPU that CL_CONFIG_CPU_TARGET_ARCH tells Intel's runtime to compile for:
+# an AVX-512 binary would be handed to a process told core-avx2. So clsdf keeps these binaries itself, keyed by
+# the device, the driver, that target, the options and the whole source, each written under a temporary name and
+# renamed, the oldest removed past BINARY_CACHE_MAX. A binary that no longer loads or builds is built again
+# from source and replaced. CLSDF_PROGRAM_CACHE=0 turns it off.
+BINARY_CACHE_VERSION = 1
+BINARY_CACHE_MAX = 512
+
+
+def binary_cache_dir() -> str | None:
+    """``$CLSDF_CACHE/programs`` (default ``~/.cache/clsdf/programs``); None when ``CLSDF_PROGRAM_CACHE=0``."""
+    if os.environ.get("CLSDF_PROGRAM_CACHE", "1") == "0":
+        return None
+    base = os.environ.get("CLSDF_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "clsdf")
+    return os.path.join(base, "programs")
+
+
+def keeps_no_builds(dev: cl.Device) -> bool:
+    """Whether clsdf keeps ``dev``'s binaries: Intel's CPU runtime. PoCL and the GPU drivers cache their own
+    builds; Oclgrind builds unoptimized for its checks, which take no time to speak of."""
+    return dev.platform.name.strip().lower() == "intel(r) opencl" and bool(dev.type & cl.device_type.CPU)
+
+
+def binary_key(device: tuple[str, ...], options: list[str] | tuple[str, ...], src: str) -> str:
+    """The cache key: ``device`` (:func:`device_identity`), the build options and the source, hashed."""
+    h = hashlib.sha256()
+    for part in (str(BINARY_CACHE_VERSION), *device, "\x1f".join(options), src):
+        h.update(part.encode())
+        h.update(b"\0")
+    return h.hexdigest()
+
+
+def device_identity(dev: cl.Device) -> tuple[str, ...]:
+    """What a binary was built for: platform, device and driver, and the CPU its compiler was told to target."""
+    from hostsched.device import target_cpu
+
+    plat = dev.platform
+    return (plat.name, plat.version, dev.name, dev.version, dev.driver_version, target_cpu(dev) or "auto")
+
+
+def _load_binary(ctx: cl.Context, path: str, options: list[str]) -> tuple[cl.Program, str, str] | None:
+    """(program, log, printed) from ``path``.bin and .json, or None where absent, unreadable or refused."""
+    import json
+
+    try:
+        with open(path + ".bin", "rb") as f:
+            binary = f.read()
+        with open(path + ".json", encoding="utf-8") as f:
+            said = json.load(f)
+        prg = cl.Program(ctx, ctx.devices, [binary])
+    except (OSError, ValueError, cl.Error):
+        return None
+    _printed, err = build_quietly(prg, options)
+    if err is not None:
+        return None
+    os.utime(path + ".bin")  # recently used: the oldest are what BINARY_CACHE_MAX removes
+    return prg, str(said.get("log", "")), str(said.get("printed", ""))
+
+
+def _write_atomically(path: str, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".", suffix=".tmp", dir=os.path.dirname(path))
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _save_binary(prg: cl.Program, path: str, log: str, printed: str) -> None:
+    """Keep ``prg``'s binary at ``path``.bin (its log in .json, written first); a cache that cannot be written
+    is skipped, never an error."""
+    import json
+
+    try:
+        (binary,) = prg.get_info(cl.program_info.BINARIES)
+        folder = os.path.dirname(path)
+        os.makedirs(folder, exist_ok=True)
+        _write_atomically(path + ".json", json.dumps({"log": log, "printed": printed}).encode())
+        _write_atomically(path + ".bin", bytes(binary))
+        bins = [os.path.join(folder, n) for n in os.listdir(folder) if n.endswith(".bin")]
+        if len(bins) > BINARY_CACHE_MAX:
+            bins.sort(key=lambda b: os.stat(b).st_mtime)
+            for b in bins[: len(bins) - BINARY_CACHE_MAX]:
+                for ext in (".bin", ".json"):
+                    with contextlib.suppress(OSError):
+                        os.unlink(b[: -len(".bin")] + ext)
+    except (OSError, ValueError, cl.Error):
+        pass
+
+
 class ProgramCache:
     """Built programs and their kernels, keyed by context, source text and options.
 
@@ -175,6 +279,7 @@ class ProgramCache:
         self._programs: dict[tuple, cl.Program] = {}
         self._kernels: dict[tuple, cl.Kernel] = {}
         self.builds = 0
+        self.loaded = 0  # of those, programs loaded from the binary cache (binary_cache_dir)
         self.logs: deque[BuildLog] = deque(maxlen=256)  # the latest builds; a viewer builds without end
 
     def program(self, ctx: cl.Context, src: str, options: list[str], name: str = "program") -> cl.Program:
@@ -183,14 +288,29 @@ class ProgramCache:
         prg = self._programs.get(key)
         if prg is None:
             options = [*options, *simulator_options(ctx)]
-            prg = cl.Program(ctx, src)
-            printed, err = build_quietly(prg, options)
-            log = _logs(prg, ctx)
-            if err is not None:
-                text = "\n".join(x for x in (log, printed.strip()) if x) or str(err)
-                raise BuildError(f"OpenCL build of {name} failed ({' '.join(options)}):\n{text}") from None
+            folder = binary_cache_dir()
+            path = None
+            if folder and len(ctx.devices) == 1 and keeps_no_builds(ctx.devices[0]):
+                path = os.path.join(folder, binary_key(device_identity(ctx.devices[0]), options, src))
+            loaded = _load_binary(ctx, path, options) if path else None
+            if loaded is not None:
+                prg, log, printed = loaded
+                self.loaded += 1
+            else:
+                prg = cl.Program(ctx, src)
+                printed, err = build_quietly(prg, options)
+                log = _logs(prg, ctx)
+                if err is not None:
+                    text = "\n".join(x for x in (log, printed.strip()) if x) or str(err)
+                    raise BuildError(
+                        f"OpenCL build of {name} failed ({' '.join(options)}):\n{text}"
+                    ) from None
+                if path:
+                    _save_binary(prg, path, log, printed)
             dev = ", ".join(d.name.strip() for d in ctx.devices)
-            rec = BuildLog(name, dev, tuple(options), log, printed, explain(log + printed))
+            rec = BuildLog(
+                name, dev, tuple(options), log, printed, explain(log + printed), loaded is not None
+            )
             self.logs.append(rec)
             self._programs[key] = prg
             self.builds += 1
