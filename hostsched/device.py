@@ -284,7 +284,7 @@ def target_isa(dev: cl.Device) -> tuple[str, ...]:
         return _isa_cache[key]
     import numpy as np
 
-    from hostsched.program import build_quietly
+    from hostsched.quiet import build_quietly
 
     ctx = cl.Context([dev])
     prg = cl.Program(ctx, _ISA_PROBE)

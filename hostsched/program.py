@@ -12,13 +12,13 @@ import hashlib
 import os
 import re
 import tempfile
-import threading
-import warnings
 from collections import deque
 from dataclasses import dataclass
 from importlib import resources
 
 import pyopencl as cl
+
+from hostsched.quiet import build_quietly
 
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([A-Za-z0-9_./]+)"\s*$', re.M)
 
@@ -118,33 +118,6 @@ def explain(text: str) -> tuple[str, ...]:
     return tuple(note for pat, note in KNOWN if pat.search(text))
 
 
-_stderr_lock = threading.Lock()
-
-
-def build_quietly(prg: cl.Program, options: list[str]) -> tuple[str, Exception | None]:
-    """Build ``prg``, keeping what the implementation prints to fd 2 and PyOpenCL's warning out of sight.
-
-    Returns (what was printed, the build error or None). Builds hold a lock, so two threads never swap fd 2
-    under each other; what another thread writes to stderr during a build lands in that build's record.
-    """
-    with _stderr_lock, tempfile.TemporaryFile(mode="w+b") as tmp, warnings.catch_warnings():
-        # PyOpenCL warns "Non-empty compiler output encountered" on every build with a log; the log is kept.
-        warnings.filterwarnings("ignore", category=cl.CompilerWarning)
-        saved = os.dup(2)
-        err = None
-        try:
-            os.dup2(tmp.fileno(), 2)
-            try:
-                prg.build(options=options)
-            except cl.Error as exc:
-                err = exc
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-        tmp.seek(0)
-        return tmp.read().decode("utf-8", "replace"), err
-
-
 def _logs(prg: cl.Program, ctx: cl.Context) -> str:
     logs = []
     for dev in ctx.devices:
@@ -228,7 +201,8 @@ def _load_binary(ctx: cl.Context, path: str, options: list[str]) -> tuple[cl.Pro
     _printed, err = build_quietly(prg, options)
     if err is not None:
         return None
-    os.utime(path + ".bin")  # recently used: the oldest are what BINARY_CACHE_MAX removes
+    with contextlib.suppress(OSError):  # a read-only cache is still read
+        os.utime(path + ".bin")  # recently used: the oldest are what BINARY_CACHE_MAX removes
     return prg, str(said.get("log", "")), str(said.get("printed", ""))
 
 

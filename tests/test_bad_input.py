@@ -118,8 +118,13 @@ def test_bad_file(corpus_runs, rel):
 
 
 def test_nothing_cached(corpus_runs):
+    """No field baked from a bad file is kept. The programs folder may hold kernel builds (Intel's runtime, whose
+    binaries clsdf keeps: hostsched.program), which no input file changes."""
     _, _, cache = corpus_runs
-    assert sorted(p.name for p in cache.rglob("*")) == []
+    kept = [p for p in cache.rglob("*") if p.relative_to(cache).parts[0] != "programs"]
+    assert sorted(p.name for p in kept) == []
+    for p in (cache / "programs").glob("*"):  # whole entries only: a binary and its log, no temporary file
+        assert p.suffix in (".bin", ".json") and not p.name.startswith("."), p.name
 
 
 # ---- fuzzing ------------------------------------------------------------------------------------------
