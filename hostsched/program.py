@@ -73,9 +73,8 @@ class BuildLog:
     log: str
     printed: str
     notes: tuple[str, ...]
-    cached: bool = (
-        False  # loaded from clsdf's binary cache (:func:`binary_cache_dir`): the log is the build's
-    )
+    # Loaded from clsdf's binary cache (:func:`binary_cache_dir`); the log is then the original build's.
+    cached: bool = False
 
     @property
     def empty(self) -> bool:
@@ -87,9 +86,9 @@ class BuildLog:
 
     def format(self, full: bool = False) -> str:
         """A summary line, the notes, and the output itself where it holds a diagnostic (always if ``full``)."""
-        head = f"{self.name} on {self.device} ({' '.join(self.options)})" + (
-            ", from the binary cache" * self.cached
-        )
+        head = f"{self.name} on {self.device} ({' '.join(self.options)})"
+        if self.cached:
+            head += ", from the binary cache"
         if self.empty:
             return f"{head}: no compiler output"
         n = self.warning_count()
@@ -166,7 +165,9 @@ def binary_cache_dir() -> str | None:
 def keeps_no_builds(dev: cl.Device) -> bool:
     """Whether clsdf keeps ``dev``'s binaries: Intel's CPU runtime. PoCL and the GPU drivers cache their own
     builds; Oclgrind builds unoptimized for its checks, which take no time to speak of."""
-    return dev.platform.name.strip().lower() == "intel(r) opencl" and bool(dev.type & cl.device_type.CPU)
+    from hostsched.device import _is_intel_cpu
+
+    return _is_intel_cpu(dev)
 
 
 def binary_key(device: tuple[str, ...], options: list[str] | tuple[str, ...], src: str) -> str:
