@@ -382,8 +382,14 @@ def run(
     devices: list[str | None] | None = None,
     variants: tuple[str, ...] = tuple(VARIANTS),
     isa: str = "",
+    settle: float = 0.025,
 ) -> dict:
-    """Check and time every variant on every device (and Dr.Jit where the peers' folder is given)."""
+    """Check and time every variant on every device (and Dr.Jit where the peers' folder is given).
+
+    ``settle``: seconds of sleep after each Dr.Jit frame. Its thread pool spins for a while after a frame, on
+    a core that the next row needs: on the 2-core Zen 4, Intel p8 took 18.8 ms right after Dr.Jit and 14.7
+    ms after any other row (PoCL 22 against 17 ms), so each row's median depended on how often the draw put
+    it there. 25 ms removed that (IQRs within 5 %); 100 ms before every row slowed every row, Dr.Jit too."""
     from hostsched.device import DeviceError
     from hostsched.program import BuildError
     from perf import peerscene, round_order
@@ -412,6 +418,7 @@ def run(
         "started": time.strftime("%Y-%m-%d %H:%M:%S"),
         "commit": git_state(),
         "isa": isa or "each implementation's own",
+        "settle_ms": 1e3 * settle,
         "reference": {
             "tool": "numpy (" + ("the peers' tool_numpy.py" if peers else "perf/peerscene.py") + ")",
             "seconds": ref_s,
@@ -491,6 +498,8 @@ def run(
         for name in round_order(names, rnd):  # no variant always follows the same one (Dr.Jit's pool spins)
             if name == "drjit":
                 s = drjit.frame()
+                if settle > 0:
+                    time.sleep(settle)
                 ms, wall = 1e3 * s, 1e3 * s
             else:
                 t0 = time.perf_counter()
@@ -586,6 +595,13 @@ def main(argv: list[str] | None = None) -> int:
         default="",
         help="run Intel's runtime and Dr.Jit on this ISA's code (default: each its CPU's own)",
     )
+    ap.add_argument(
+        "--settle",
+        type=float,
+        default=25.0,
+        metavar="MS",
+        help="sleep this long after each Dr.Jit frame, until its spinning pool is idle (default 25)",
+    )
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
@@ -624,7 +640,10 @@ def main(argv: list[str] | None = None) -> int:
     except (PeersError, DeviceError) as e:
         print(f"perf.trace_bench: {e}", file=sys.stderr)
         return 2
-    res = run(rounds, warmup, peers, a.peers_python, devices, variants, a.isa)
+    if not 0.0 <= a.settle <= 10_000.0:
+        print(f"perf.trace_bench: --settle: {a.settle}; expected 0 to 10000 ms", file=sys.stderr)
+        return 2
+    res = run(rounds, warmup, peers, a.peers_python, devices, variants, a.isa, a.settle / 1e3)
     write_json(a.json, res)
     print(table(res))
     return 0
