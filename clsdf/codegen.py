@@ -19,7 +19,9 @@ The generated header defines, over the packet types of ``platform.h``:
   code, and the build time, follow the distinct shapes and not the objects (issue 18; ``accel.instancing``);
 - ``VF scene_analytic_id(V3 p, VI *id, xf)``: the union over analytic objects and the ID of the nearest one (ties:
   lowest index), each group a loop over its records. It is the only entry point, so that each kernel inlines
-  the scene's code once;
+  the scene's code once; ``VF scene_analytic_dist(V3 p, xf)``, the same union's distance alone, is the march's
+  in scenes without mesh fields, whose tracers take the ID once, at each hit's final point (features.h
+  ``ID_AFTER``);
 - ``VF scene_analytic_obj(V3 p, int oid, xf)``: one object by its ID (instanced ones through the table's object
   map, the others through a ``switch``; MAXFLOAT for a non-analytic ID), for walking a tile's object list
   (kernels/include/scene_listed.h). A kernel calls one of the two;
@@ -410,7 +412,8 @@ def _group_loop(g: int, dirrow: int, inner: list[str]) -> list[str]:
 
 
 def _union_function(gen: GeneratedScene) -> str:
-    """``scene_analytic_id``: the union over every analytic object and the nearest one's ID."""
+    """``scene_analytic_id``: the union over every analytic object and the nearest one's ID;
+    ``scene_analytic_dist``: the same union's distance alone."""
     lines = [
         "inline VF scene_analytic_id(V3 p, VI *id, __global const float4 *xf) {",
         "    VF d = VF_(MAXFLOAT);",
@@ -439,6 +442,13 @@ def _union_function(gen: GeneratedScene) -> str:
             "    }",
         ]
     lines += ["    *id = best;", "    return d;", "}"]
+    # The distance alone (features.h ID_AFTER): a min per object where the ID takes a compare and two selects.
+    # vmin(di, d) is di < d ? di : d, the select above, so the distance is the same bit for bit.
+    lines += ["inline VF scene_analytic_dist(V3 p, __global const float4 *xf) {", "    VF d = VF_(MAXFLOAT);"]
+    for g in range(len(gen.groups)):
+        lines += _group_loop(g, gen.table_dir, [f"            d = vmin(grp_{g}(p, r), d);"])
+    lines += [f"    d = vmin(obj_{i}(p, xf), d);" for i in gen.unique]
+    lines += ["    return d;", "}"]
     return "\n".join(lines)
 
 

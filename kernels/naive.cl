@@ -38,6 +38,9 @@
 #define PH_AO 2
 #define PH_SHADOW 3
 #define PH_DONE 4
+/* With ID_AFTER (features.h), one evaluation at the hits' final points between the trace and the effects: their
+ * object IDs, as trace.cl takes them after its loop. */
+#define PH_ID 5
 
 /* tp, eps_mesh, np_, refine: as trace.cl. shp: x least angular radius of a light, y start offset per unit t,
  * z step clamp per unit distance to the light (shadow.cl, penumbra.h; each light's radius is
@@ -86,10 +89,14 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
     int it = 0, light = 0;
     const int n_ao = taps * n_dirs;
     int phase = PH_TRACE;
+    int id_taken = !ID_AFTER;
 
     for (;;) {
         /* Advance past phases that are finished (or compiled out). */
-        if (phase == PH_TRACE && (!VANY(m.marching | m.refining | sampling) || trace_i >= max_iter)) {
+        const int trace_over =
+            phase == PH_TRACE && (!VANY(m.marching | m.refining | sampling) || trace_i >= max_iter);
+        if (trace_over && !id_taken && VANY(m.hit)) phase = PH_ID;
+        if ((trace_over && phase == PH_TRACE) || (phase == PH_ID && id_taken)) {
             t = m.t;
             hit = m.hit;
             id = m.id;
@@ -193,6 +200,8 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
         if (phase == PH_TRACE) {
             VF hs = select(VF_(0.0f), h, sampling);
             p = v3(dir.x * m.t + nd.x * hs, dir.y * m.t + nd.y * hs, dir.z * m.t + nd.z * hs);
+        } else if (phase == PH_ID) {
+            p = v3_scale(dir, m.t);
         } else if (phase == PH_SSS) {
             p = v3_scale(dir, t + s);
         } else if (phase == PH_AO) {
@@ -224,6 +233,9 @@ __kernel void naive(int width, int height, float4 right, float4 up, float4 fwd, 
                 phase_n = select(phase_n, VI_(1), newhit);
                 sampling |= newhit;
             }
+        } else if (phase == PH_ID) {
+            m.id = select(VI_(ID_NONE), did, m.hit);
+            id_taken = 1;
         } else if (phase == PH_SSS) {
             VI exited = d > -eps_in;
             run &= !exited;

@@ -9,13 +9,18 @@
  * Needs:  PW, CLSDF_BUILTINS, HAS_ANALYTIC, HAS_MESH, FIELD_HALF, ID_BITS, NORMAL_TETRA, NORMAL_FORWARD, RELAX,
  *         TILE_CULL (with TILE_CULL, the distance is the union over the tile's object list: scene_listed.h), N_OBJECTS,
  *         WORLD_FIELD (when every marching lane's world-field sample is at least w_switch, the packet steps by
- *         those samples, lower bounds, and cannot hit; otherwise the scene is evaluated, at its one call site,
+ *         those samples, lower bounds, and cannot hit; otherwise the scene is evaluated, at the loop's one call site,
  *         and every lane steps by it: world_field.h)
  *
  * The march (march.h): a ray hits when d < eps_hit * t, eps_hit being the hit epsilon times the pixel
  * footprint (the angle one pixel subtends), so the tolerance is a fraction of a pixel at every distance; the
  * hit's t is then refined from the march's samples (refine: trace.refine), and the normal is taken there.
  * Fallback to the best candidate, over-relaxation (RELAX) and world steps: march.h.
+ *
+ * Object IDs: with mesh fields, each sample's nearest object comes with its distance (the march needs its kind).
+ * Without them (features.h ID_AFTER), the loop evaluates distances alone and a packet with a hit evaluates the
+ * scene once more after the loop, at the hits' final points: the same ID at refine 0, the nearest object at
+ * the refined point otherwise. The scene then has two call sites in this kernel.
  */
 #include "platform.h"
 #include "primary.h"
@@ -95,7 +100,15 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
 #else
         const VI wl = VI_(0);
 #endif
+#if ID_AFTER
+        /* The distance alone; each hit's ID is taken after the loop. Every lane's nearest object is analytic. */
+        an = VI_(MASK_ALL);
 #if TILE_CULL
+        d = SCENE_DIST_LISTED_NOID(p);
+#else
+        d = scene_dist_noid(p, SCENE_ARGS);
+#endif
+#elif TILE_CULL
         d = SCENE_DIST_ID_LISTED(p, &did, &lb, &an, &wh);
 #else
         d = scene_dist_id(p, &did, &lb, &an, &wh, SCENE_ARGS);
@@ -124,6 +137,21 @@ __kernel void trace(int width, int height, float4 right, float4 up, float4 fwd, 
             sampling |= newhit;
         }
     }
+
+#if ID_AFTER
+    /* Each hit's object ID: the nearest object at its final point (features.h ID_AFTER), in one evaluation
+     * of the packet (its second call site; packets without a hit skip it). */
+    if (VANY(m.hit)) {
+        const V3 pf = v3_scale(dir, m.t);
+        VI fid = VI_(ID_NONE), flb, fan, fwh;
+#if TILE_CULL
+        SCENE_DIST_ID_LISTED(pf, &fid, &flb, &fan, &fwh);
+#else
+        scene_dist_id(pf, &fid, &flb, &fan, &fwh, SCENE_ARGS);
+#endif
+        m.id = select(VI_(ID_NONE), fid, m.hit);
+    }
+#endif
 
     /* A zero gradient (a degenerate spot, or the camera inside a solid) falls back to facing the camera. */
     VF len2 = v3_dot(g, g);

@@ -256,6 +256,8 @@ def _kernel_source(header: str, n_obj: int) -> str:
         "    for (int l = 0; l < PW; ++l) if (base + l < n) {",
         f"        dist[{n_obj} * n + base + l] = LANE(d, l); ids[base + l] = LANEI(id, l);",
         "    }",
+        "    d = scene_analytic_dist(p, obj_xf);",
+        f"    for (int l = 0; l < PW; ++l) if (base + l < n) dist[{n_obj + 1} * n + base + l] = LANE(d, l);",
     ]
     for i in range(n_obj):
         lines += [
@@ -267,7 +269,8 @@ def _kernel_source(header: str, n_obj: int) -> str:
 
 
 def run_scene(dev, sc, rel_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(per-object distances (n_obj, n), union distance (n,), ids (n,)) at camera-relative float32 points."""
+    """(per-object distances (n_obj, n), union distance (n,), ids (n,)) at camera-relative float32 points;
+    the union without IDs (``scene_analytic_dist``) must be the same bit for bit."""
     cam = np.asarray(sc.camera.position, np.float64)
     header = codegen.generate(sc, cam, instancing=False).header  # the kernel calls each obj_<i>
     n_obj = len(sc.objects)
@@ -277,7 +280,7 @@ def run_scene(dev, sc, rel_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     n = len(rel_points)
     mf = cl.mem_flags
     pts = np.ascontiguousarray(rel_points, np.float32)
-    dist = np.empty((n_obj + 1, n), np.float32)
+    dist = np.empty((n_obj + 2, n), np.float32)
     ids = np.empty(n, np.int32)
     d_pts = cl.Buffer(dev.context, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pts)
     d_dist = cl.Buffer(dev.context, mf.WRITE_ONLY, dist.nbytes)
@@ -287,6 +290,7 @@ def run_scene(dev, sc, rel_points: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
     knl(dev.queue, (-(-items // WG) * WG,), (WG,), d_pts, d_dist, d_ids, np.int32(n), d_xf)
     cl.enqueue_copy(dev.queue, dist, d_dist)
     cl.enqueue_copy(dev.queue, ids, d_ids)
+    assert np.array_equal(dist[n_obj], dist[n_obj + 1], equal_nan=True)  # features.h ID_AFTER's march
     return dist[:n_obj].astype(np.float64), dist[n_obj].astype(np.float64), ids
 
 
@@ -399,6 +403,8 @@ _ALLOWED = {
     "best",
     "closer",
     "scene_analytic_id",
+    "scene_analytic_dist",
+    "vmin",
     "scene_analytic_obj",
     "scene_analytic_part",
     "entry_object",

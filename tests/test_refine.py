@@ -423,3 +423,48 @@ def test_check_angle_reaches_the_kernels_as_a_cosine_in_255ths():
     p = TraceParams(refine=4, pass_by="analytic", check_angle=65.0)
     assert p.refine_arg == 4 | 256 | 108 << 16
     assert TraceParams(refine=4, pass_by="analytic").refine_arg == 4 | 256
+
+
+def _crease_scene() -> Scene:
+    """Objects that meet in creases: two overlapping spheres, a box sunk into them, a slab they rest on, and
+    two equal tori (one instance group)."""
+    objs = [
+        {"shape": {"box": {"size": [6.0, 0.4, 6.0]}}, "position": [0.0, -1.2, 0.0]},
+        {"shape": {"sphere": {"radius": 1.0}}, "position": [-0.5, 0.0, 0.0]},
+        {"shape": {"sphere": {"radius": 0.8}}, "position": [0.6, 0.0, 0.2]},
+        {
+            "shape": {"box": {"size": [0.9, 0.9, 0.9]}},
+            "position": [0.1, -0.7, 0.8],
+            "rotation": [0.0, 30.0, 0.0],
+        },
+        {"shape": {"torus": {"major": 0.6, "minor": 0.2}}, "position": [-1.6, -0.8, 1.2]},
+        {"shape": {"torus": {"major": 0.6, "minor": 0.2}}, "position": [1.7, -0.8, 1.0]},
+    ]
+    return scene(
+        objs, camera={"position": [0.4, 1.6, 4.5], "target": [0.0, -0.4, 0.0], "resolution": [96, 64]}
+    )
+
+
+@pytest.mark.parametrize("level", ["naive", "deferred", "culled"])
+@pytest.mark.parametrize("refine", [0, 4])
+def test_analytic_ids_are_the_nearest_object_at_the_hit(dev, level, refine):
+    """Without mesh fields the march evaluates distances alone and each hit takes its ID once, at its final
+    point (features.h ID_AFTER): that ID is the float64 nearest object there, at every level and in both
+    forms, the creases included, wherever the nearest is clear of the second by more than float32 noise."""
+    from tests.test_codegen import evaluate_object
+
+    sc = _crease_scene()
+    r, f = _frame(sc, dev, 96, 64, **{"accel.level": level, "trace.refine": refine})
+    d = f.aovs["depth"].astype(np.float64)
+    hit = d >= 0
+    assert hit.mean() > 0.5
+    cam = np.asarray(sc.camera.position, np.float64)
+    pts = cam + r.camera().rays()[hit] * d[hit][:, None]
+    dist = np.array([evaluate_object(o, pts) for o in sc.objects])
+    order = np.sort(dist, 0)
+    clear = order[1] - order[0] > 1e-4 * (1.0 + d[hit])
+    assert clear.mean() > 0.97
+    got = f.aovs["id"][hit].astype(np.int64)
+    want = np.argmin(dist, 0)
+    wrong = np.flatnonzero(clear & (got != want))
+    assert wrong.size == 0, (wrong.size, got[wrong][:5], want[wrong][:5])

@@ -63,6 +63,13 @@
 #error "build key BOUND_SKIP missing"
 #endif
 
+/* Scenes without mesh fields march on distances alone and take each hit's object ID once, at its final point
+ * (trace.cl, naive.cl). Their march reads nothing else of the nearest object (an is every lane, wh and lb
+ * none), and an ID kept at every step costs a compare and a second select per object: scene A's trace took
+ * 0.82x on Intel and 0.88x on PoCL without it (perf/README.md, "Session 19"). Scenes with mesh fields need
+ * the nearest object's kind at every sample (march.h: the mesh band, pass-by) and keep the ID with it. */
+#define ID_AFTER (!HAS_MESH)
+
 #if ID_BITS == 8
 typedef uchar obj_id_t;
 #define ID_NONE 255

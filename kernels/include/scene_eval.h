@@ -81,6 +81,19 @@ inline VF scene_dist_subset(V3 p, const ushort *list, int n, int all, __global c
     return d;
 }
 
+/* The distance alone, for the march of scenes without mesh fields (features.h ID_AFTER): a min per object
+ * (codegen's scene_analytic_dist), where scene_dist_id keeps the nearest one's ID. The same distance, bit for
+ * bit. A kernel that calls both inlines the scene twice. */
+#if ID_AFTER
+inline VF scene_dist_noid(V3 p, SCENE_PARAMS) {
+#if HAS_ANALYTIC
+    return scene_analytic_dist(SCENE_AT(p), obj_xf);
+#else
+    return VF_(MAXFLOAT);
+#endif
+}
+#endif
+
 /* Distance only: the ID selects are dead code and the compiler drops them. Call either function from one
  * place per kernel: each call site inlines the whole scene. */
 inline VF scene_dist(V3 p, SCENE_PARAMS) {

@@ -88,6 +88,23 @@ inline VF scene_dist_id_listed(V3 p, VI *id, VI *lb, VI *an, VI *wh, __global co
 
 #define SCENE_DIST_ID_LISTED(p, id, lb, an, wh) \
     scene_dist_id_listed(p, id, lb, an, wh, tl_ids, tl_n, tl_all, obj_inst, SCENE_ARGS)
+
+#if ID_AFTER
+/* The distance alone over the list, for the march of scenes without mesh fields (features.h ID_AFTER): the
+ * same walk with a min per entry, and the same distance, bit for bit. */
+inline VF scene_dist_listed_noid(V3 p, __global const obj_id_t *list, int n, int all, SCENE_PARAMS) {
+    p = SCENE_AT(p);
+    VF d = VF_(MAXFLOAT);
+    for (int k = 0; k < n; ++k) {
+        const int e = all ? k : (int)list[k];
+#if HAS_ANALYTIC
+        d = vmin(scene_analytic_part(p, e, entry_object(e), obj_xf), d);
+#endif
+    }
+    return d;
+}
+#define SCENE_DIST_LISTED_NOID(p) scene_dist_listed_noid(p, tl_ids, tl_n, tl_all, SCENE_ARGS)
+#endif
 #else
 #define TILE_PARAMS
 #endif
