@@ -22,6 +22,13 @@ def write_json(path: str | os.PathLike, result: object, indent: int = 1) -> Path
     return path
 
 
+# Seconds to wait after each frame of a peer tool (Dr.Jit, Mitsuba 3) before the next row: its thread pool spins
+# for a while after a frame, on a core the next row needs. On the 2-core Zen 4 (perf.trace_bench, scene A,
+# 2026-12-24) Intel p8 took 18.8 ms right after Dr.Jit and 14.7 ms after any other row, PoCL 22 against 17 ms;
+# with 25 ms of sleep the rows' IQRs fell within 5 %. A sleep before every row (100 ms) slowed every row.
+PEER_SETTLE_S = 0.025
+
+
 def round_order(items, k: int, seed: int = 0) -> list[T]:
     """The order of ``items`` in timed round ``k``: a permutation drawn afresh each round from ``seed`` and
     ``k`` (the same for every run), so that no row always follows the same one.

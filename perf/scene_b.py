@@ -15,7 +15,10 @@ GMARGIN (0.1 local units: every torus keeps at least that far inside its box).
 
 What is mapped so that clsdf runs the peers' algorithm (as perf/trace_bench.py does for scene A):
 ``trace.hit_epsilon`` = 1e-3 / footprint (clsdf hits when d < hit_epsilon x footprint x t, footprint =
-2 tan(fov / 2) / height); ``trace.fallback_epsilon`` = 0 (the peers miss when the steps run out);
+2 tan(fov / 2) / height), and ``trace.mesh_epsilon`` the same (the peers have one band); ``trace.refine`` = 0
+and ``trace.pass_by`` = off (the peers stop at the hit test; both were left at the renderer's defaults from
+their arrival until 2026-12-24, when the rows' hit masks read 99.68 % and the check failed);
+``trace.fallback_epsilon`` = 0 (the peers miss when the steps run out);
 ``trace.far`` = 100; ``trace.max_steps`` = 256; the normal step fixed at h = 1e-3 (``normal_epsilon`` = 0,
 ``normal_min`` = h). No lights, ``ao.enabled`` = 0, and only the depth and steps AOVs are read back, so the
 frame graph runs no effect and no shade: the frame is the primary trace (and tile_cull / world_update where the
@@ -205,6 +208,11 @@ def settings_for(common, level: str, height: int, extra: dict):
             "accel.level": level,
             "trace.max_steps": int(common.MAX_STEPS),
             "trace.hit_epsilon": float(common.EPS_REL) / footprint,
+            # The peers stop at the hit test, in one band for every object: no refinement, no pass-by, and
+            # the mesh band (the renderer's default, narrower at whole fields) at the peers' band.
+            "trace.mesh_epsilon": float(common.EPS_REL) / footprint,
+            "trace.refine": 0,
+            "trace.pass_by": "off",
             "trace.fallback_epsilon": 0.0,
             "trace.far": float(common.TMAX),
             "trace.normal": "central",
@@ -430,7 +438,7 @@ def run_n(
     ctx: dict,
 ) -> dict:
     """One N: reference, checks, then the interleaved rounds. ``peers_rows``: tool -> :class:`Peer`."""
-    from perf import round_order  # not at the top: the worker runs in the peers' venv, without perf
+    from perf import PEER_SETTLE_S, round_order  # not at the top: the worker runs in the peers' venv
 
     common, compare, tool_numpy = ctx["peers"]
     ref, ref_s = _reference(common, tool_numpy, n, width, height)
@@ -438,6 +446,7 @@ def run_n(
     inst, grids = common.scene_b(n)
     out: dict = {
         "objects": n,
+        "peer_settle_ms": 1e3 * PEER_SETTLE_S,
         "reference": {
             "tool": f"numpy ({ctx['source']})",
             "seconds": ref_s,
@@ -525,6 +534,7 @@ def run_n(
         for name in round_order(names, rnd):  # no row always follows the same one (a peer's pool spins)
             if name in live:
                 ms = 1e3 * live[name].frame()
+                time.sleep(PEER_SETTLE_S)  # until its pool idles: perf.PEER_SETTLE_S
                 st = None
             else:
                 st = stage_ms(renderers[name].render(aovs))

@@ -382,17 +382,18 @@ def run(
     devices: list[str | None] | None = None,
     variants: tuple[str, ...] = tuple(VARIANTS),
     isa: str = "",
-    settle: float = 0.025,
+    settle: float | None = None,
 ) -> dict:
     """Check and time every variant on every device (and Dr.Jit where the peers' folder is given).
 
-    ``settle``: seconds of sleep after each Dr.Jit frame. Its thread pool spins for a while after a frame, on
-    a core that the next row needs: on the 2-core Zen 4, Intel p8 took 18.8 ms right after Dr.Jit and 14.7
-    ms after any other row (PoCL 22 against 17 ms), so each row's median depended on how often the draw put
-    it there. 25 ms removed that (IQRs within 5 %); 100 ms before every row slowed every row, Dr.Jit too."""
+    ``settle``: seconds of sleep after each Dr.Jit frame (default perf.PEER_SETTLE_S), so that its spinning
+    pool does not slow the row after it: without it, each row's median depended on how often the draw put it
+    there."""
     from hostsched.device import DeviceError
     from hostsched.program import BuildError
-    from perf import peerscene, round_order
+    from perf import PEER_SETTLE_S, peerscene, round_order
+
+    settle = PEER_SETTLE_S if settle is None else settle
 
     common, compare, tool_numpy, source = peerscene.load(peers)
     o, dirs = common.camera_rays()
@@ -598,7 +599,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--settle",
         type=float,
-        default=25.0,
+        default=None,
         metavar="MS",
         help="sleep this long after each Dr.Jit frame, until its spinning pool is idle (default 25)",
     )
@@ -640,10 +641,11 @@ def main(argv: list[str] | None = None) -> int:
     except (PeersError, DeviceError) as e:
         print(f"perf.trace_bench: {e}", file=sys.stderr)
         return 2
-    if not 0.0 <= a.settle <= 10_000.0:
+    if a.settle is not None and not 0.0 <= a.settle <= 10_000.0:
         print(f"perf.trace_bench: --settle: {a.settle}; expected 0 to 10000 ms", file=sys.stderr)
         return 2
-    res = run(rounds, warmup, peers, a.peers_python, devices, variants, a.isa, a.settle / 1e3)
+    settle = None if a.settle is None else a.settle / 1e3
+    res = run(rounds, warmup, peers, a.peers_python, devices, variants, a.isa, settle)
     write_json(a.json, res)
     print(table(res))
     return 0
