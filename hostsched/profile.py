@@ -16,17 +16,16 @@ even when disabled: freeing one earlier would let the device read or write freed
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import statistics
-import tempfile
 from collections import deque
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import pyopencl as cl
+
+from hostsched.files import write_atomically
 
 
 @dataclass(frozen=True)
@@ -264,16 +263,7 @@ class Profiler:
 
     def write_chrome_trace(self, path: str | os.PathLike) -> None:
         """Write :meth:`chrome_trace` to ``path`` atomically (a temporary file beside it, then os.replace)."""
-        final = Path(path)
-        fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(self.chrome_trace(), f)
-            os.replace(tmp, final)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        write_atomically(path, json.dumps(self.chrome_trace()).encode("utf-8"))
 
     def reset(self) -> None:
         """Forget the kept frames (pending commands of the current frame stay)."""

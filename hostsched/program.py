@@ -11,13 +11,13 @@ import contextlib
 import hashlib
 import os
 import re
-import tempfile
 from collections import deque
 from dataclasses import dataclass
 from importlib import resources
 
 import pyopencl as cl
 
+from hostsched.files import write_atomically
 from hostsched.quiet import build_quietly
 
 _INCLUDE = re.compile(r'^\s*#\s*include\s+"([A-Za-z0-9_./]+)"\s*$', re.M)
@@ -207,18 +207,6 @@ def _load_binary(ctx: cl.Context, path: str, options: list[str]) -> tuple[cl.Pro
     return prg, str(said.get("log", "")), str(said.get("printed", ""))
 
 
-def _write_atomically(path: str, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=".", suffix=".tmp", dir=os.path.dirname(path))
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def _save_binary(prg: cl.Program, path: str, log: str, printed: str) -> None:
     """Keep ``prg``'s binary at ``path``.bin (its log in .json, written first); a cache that cannot be written
     is skipped, never an error."""
@@ -228,8 +216,8 @@ def _save_binary(prg: cl.Program, path: str, log: str, printed: str) -> None:
         (binary,) = prg.get_info(cl.program_info.BINARIES)
         folder = os.path.dirname(path)
         os.makedirs(folder, exist_ok=True)
-        _write_atomically(path + ".json", json.dumps({"log": log, "printed": printed}).encode())
-        _write_atomically(path + ".bin", bytes(binary))
+        write_atomically(path + ".json", json.dumps({"log": log, "printed": printed}).encode())
+        write_atomically(path + ".bin", bytes(binary))
         bins = [os.path.join(folder, n) for n in os.listdir(folder) if n.endswith(".bin")]
         if len(bins) > BINARY_CACHE_MAX:
             bins.sort(key=lambda b: os.stat(b).st_mtime)

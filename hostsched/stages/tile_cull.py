@@ -80,8 +80,9 @@ def cull_margin(cam: CameraFrame, hit_epsilon: float, normal_epsilon: float) -> 
     that is nearest there lies within hit_epsilon + 2 h of the ray: the sum. The larger of the two, used
     before, gave 1.0 footprint at hit_epsilon 0.5 and normal_epsilon 0.25 where the sum gives 1.5, and one
     grazing pixel of tests/stages/test_tile_cull.py's moved union then hit where the unculled ray missed.
-    Half a pixel more covers the ray's offset from the pixel's edge. A footprint is the centre pixel's angle; away from the centre one pixel subtends less, by up
-    to 1 / (1 + |right|^2 + |up|^2) at the image corner, so the margin is scaled by the inverse.
+    Half a pixel more covers the ray's offset from the pixel's edge. A footprint is the centre pixel's angle;
+    away from the centre one pixel subtends less, by up to 1 / (1 + |right|^2 + |up|^2) at the image corner,
+    so the margin is scaled by the inverse.
     """
     r2 = float(np.dot(cam.right[:3], cam.right[:3]) + np.dot(cam.up[:3], cam.up[:3]))
     need = hit_epsilon + 2.0 * normal_epsilon + 0.5
