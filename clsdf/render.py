@@ -562,6 +562,7 @@ class Renderer:
             refine=int(s["trace.refine"]),
             pass_by={"on": "all", "auto": "analytic", "off": "off"}[s["trace.pass_by"]],
             check_angle=float(s["trace.check_angle"]),
+            zone=float(s["trace.zone"]),
             mesh_epsilon=float(s["trace.mesh_epsilon"]),
         )
 

@@ -73,6 +73,18 @@ SPEC: dict[str, Knob] = {
         'pass-by is lost: perf/README.md, "Session 17"). 0: every hit is checked; at most 75 (the unchecked '
         "step's reach, 4 x d: kernels/include/march.h)",
     ),
+    "trace.zone": Knob(
+        float,
+        0.0,
+        0.0,
+        15.75,
+        "refinement (trace.refine > 1) starts a few steps early: a ray whose distance falls and lies within this "
+        "many hit bands of an analytic object stops marching there and refines, a hit only once a sample "
+        "converges on the surface (kernels/include/march.h MARCH_ZONE; in quarters). Lossy where the secant's "
+        "step crosses a thin object in front of the surface it aims at. The room at 640x360 at 2: frame against "
+        "refine 0 1.076x -> 1.057x (Intel), 1.071x -> 1.061x (PoCL); at 320x180 PSNR against the reference "
+        'preset 29.75 -> 29.47 dB, FLIP 0.0331 -> 0.0337 (perf/README.md, "Session 20"). 0: off',
+    ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),
     "trace.reanchor": Knob(

@@ -5,9 +5,14 @@
                                 [--set key=value ...] [--json PATH] [--no-error]
 
 For each packet form (``trace.packet``: 0 the device's, 1 the GPU form), preset (``--preset``: none by
-default, the defaults) and ``trace.refine`` value, one renderer; frames are rendered in interleaved rounds
-(in an order drawn afresh every round: perf.round_order) and the medians of the trace stage and of the whole
-frame are printed with their ratio to the first refine value's, with the depth
+default, the defaults) and band (``--hit-epsilon``, ``--mesh-epsilon``), ``--instances`` renderers (3 by
+default), each of which renders every ``trace.refine`` value: the setting is a kernel argument, so one renderer
+switches it between frames. Two renderers of the same settings differed by up to 9 % in frame time (the room
+at 640x360 on PoCL, 54.8 against 60.1 ms in one run, 2026-12-25; the cause was not looked for), more than the
+refinement's cost; within one renderer that difference cancels. Frames are rendered in interleaved rounds (in
+an order drawn afresh every round: perf.round_order). Printed: the medians of the trace stage and of the whole
+frame, and the median of each frame's ratio to the first refine value's frame of the same renderer and round
+(its IQR beside it; per renderer in the JSON), with the depth
 error against the exact G-buffer (clsdf/reference.py) in pixel footprints (p50, p99, over pixels where both
 hit), the share of pixels whose hit/miss differs, and the mesh hits within a field cell of the exact depth,
 over all and split at the exact G-buffer's outlines (clsdf.measure.outline_pixels). The JSON goes to
@@ -86,13 +91,26 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="sets", action="append", default=[], help="more settings, key=value")
     ap.add_argument("--json", default=str(RESULTS / "refine.json"))
     ap.add_argument("--no-error", action="store_true", help="skip the exact G-buffer (timing only)")
+    ap.add_argument(
+        "--instances",
+        type=int,
+        default=3,
+        help="renderers per group, each rendering every refine value (default 3; see the module's doc)",
+    )
     a = ap.parse_args(argv)
     w, h = (int(v) for v in a.size.lower().split("x"))
     sc = Scene.load(a.scene)
-    variants: list[tuple[str, Renderer]] = []
+    # (label, group, settings): the refine values of one group share its renderers (see the module's doc).
+    variants: list[tuple[str, str, Settings]] = []
     for pk in a.packet:
         for pr in a.preset:
             for he, me in [(he, me) for he in a.hit_epsilon for me in a.mesh_epsilon]:
+                group = (
+                    f"packet={pk} "
+                    + (f"preset={pr} " if pr else "")
+                    + (f"eps={he} " if he != "default" else "")
+                    + (f"mesh_eps={me} " if me != "default" else "")
+                )
                 for rf in a.refine:
                     sets = [f"trace.packet={pk}", *a.sets] + ([] if rf == "none" else [f"trace.refine={rf}"])
                     if he != "default":
@@ -100,32 +118,60 @@ def main(argv: list[str] | None = None) -> int:
                     if me != "default":
                         sets.append(f"trace.mesh_epsilon={me}")
                     st = Settings.build(preset=pr, scene_settings=sc.settings, overrides=sets)
-                    r = Renderer(sc, device=None, settings=st, width=w, height=h)
-                    r.render()  # warm-up: builds, fields, first-frame work
-                    label = (
-                        f"packet={pk} "
-                        + (f"preset={pr} " if pr else "")
-                        + (f"eps={he} " if he != "default" else "")
-                        + (f"mesh_eps={me} " if me != "default" else "")
-                        + f"refine={rf}"
-                    )
-                    variants.append((label, r))
-    times: dict[str, dict[str, list[float]]] = {n: {"trace": [], "frame": []} for n, _ in variants}
+                    variants.append((group + f"refine={rf}", group, st))
+    groups = list(dict.fromkeys(g for _, g, _ in variants))
+    renderers: dict[str, list[Renderer]] = {}
+    for g in groups:
+        st = next(st for _, gg, st in variants if gg == g)
+        renderers[g] = []
+        for _ in range(a.instances):
+            r = Renderer(sc, device=None, settings=st, width=w, height=h)
+            r.render()  # warm-up: builds, fields, first-frame work
+            renderers[g].append(r)
+    # One timed frame: the instance's renderer with the variant's settings (trace.refine is a kernel argument).
+    jobs = [(name, i, st) for name, g, st in variants for i in range(a.instances)]
+    group_of = {name: g for name, g, _ in variants}
+    times: dict[tuple[str, int], dict[str, list[float]]] = {
+        (n, i): {"trace": [], "frame": []} for n, i, _ in jobs
+    }
     for k in range(a.rounds):
-        for name, r in round_order(variants, k):
+        for name, i, st in round_order(jobs, k):
+            r = renderers[group_of[name]][i]
+            r.settings = st
             f = r.render()
-            times[name]["trace"].append(sum(v for s, v in f.timings.items() if s.startswith("trace")))
-            times[name]["frame"].append(sum(f.timings.values()))
-    ref = None if a.no_error else reference_frame(variants[0][1])
+            times[name, i]["trace"].append(sum(v for s, v in f.timings.items() if s.startswith("trace")))
+            times[name, i]["frame"].append(sum(f.timings.values()))
+    base_of = {g: next(n for n, gg, _ in variants if gg == g) for g in groups}
+    ref = None
+    if not a.no_error:
+        r0 = renderers[groups[0]][0]
+        r0.settings = variants[0][2]
+        ref = reference_frame(r0)
     rows = []
-    base: dict[int, dict[str, float]] = {}
-    for name, r in variants:
-        pk = int(name.split()[0].split("=")[1])
-        med = {s: statistics.median(v) for s, v in times[name].items()}
-        base.setdefault(pk, med)
+    for name, g, st in variants:
+        b = base_of[g]
+        # Paired ratios: each frame against the base variant's frame of the same instance and round.
+        ratio = {
+            s: [
+                x / y
+                for i in range(a.instances)
+                for x, y in zip(times[name, i][s], times[b, i][s], strict=True)
+            ]
+            for s in ("trace", "frame")
+        }
+        med = {s: statistics.median(v for i in range(a.instances) for v in times[name, i][s]) for s in ratio}
         row = {"variant": name, **{f"{s}_ms": m for s, m in med.items()}}
-        row.update({f"{s}_ratio": med[s] / base[pk][s] for s in med})
+        for s, v in ratio.items():
+            q = np.percentile(v, [25, 50, 75])
+            row[f"{s}_ratio"] = float(q[1])
+            row[f"{s}_ratio_iqr"] = [float(q[0]), float(q[2])]
+            row[f"{s}_ratio_by_instance"] = [
+                statistics.median(x / y for x, y in zip(times[name, i][s], times[b, i][s], strict=True))
+                for i in range(a.instances)
+            ]
         if ref is not None:
+            r = renderers[g][0]
+            r.settings = st
             d = r.render(("depth",)).aovs["depth"].astype(np.float64)
             both = (d >= 0) & (ref.depth >= 0)
             e = np.abs(d[both] - ref.depth[both]) / ref.depth[both] / r.camera().footprint
@@ -148,15 +194,17 @@ def main(argv: list[str] | None = None) -> int:
             if ref is not None
             else ""
         )
+        fi = row["frame_ratio_iqr"]
         print(
             f"{name:36s} trace {med['trace']:7.2f} ms ({row['trace_ratio']:.3f}x)"
-            f"  frame {med['frame']:7.2f} ms ({row['frame_ratio']:.3f}x){extra}"
+            f"  frame {med['frame']:7.2f} ms ({row['frame_ratio']:.3f}x, IQR {fi[0]:.3f}-{fi[1]:.3f}){extra}"
         )
-    dev = variants[0][1].device
+    dev = renderers[groups[0]][0].device
     out = {
         "scene": a.scene,
         "size": [w, h],
         "rounds": a.rounds,
+        "instances": a.instances,
         "device": getattr(dev, "name", str(dev)),
         "rev": _rev(),
         "pythonpath": os.environ.get("PYTHONPATH", ""),

@@ -191,6 +191,38 @@ def test_curved_and_csg(dev):
 
 
 @pytest.mark.parametrize("level", ["culled", "naive", "perbox"])
+@pytest.mark.parametrize(
+    "cam",
+    [
+        {"position": [1.5, 1.2, 5.0], "target": [0.0, -0.3, 0.0], "resolution": [96, 64]},
+        {"position": [0.0, -0.75, 6.0], "target": [0.0, -0.9, 0.0], "resolution": [96, 64], "fov": 50.0},
+    ],
+    ids=["oblique", "grazing"],
+)
+def test_zone_refines_early_within_the_target(dev, level, cam):
+    """trace.zone (march.h MARCH_ZONE): rays at analytic objects start refining within 2 hit bands. Against the
+    closed-form intersections the refined depth stays within the target, no more hits leave or enter the
+    picture than unrefined (a root beyond the far plane is a miss), the IDs match, and the rays take fewer
+    steps on the whole than without the zone (its point)."""
+    sc = _closed_scene(cam)
+    base = {"accel.level": level}
+    t_ref = id_ref = None
+    out = {}
+    for name, over in (("off", {}), ("zone", {"trace.zone": 2.0}), ("unrefined", {"trace.refine": 0})):
+        r, f = _frame(sc, dev, *cam["resolution"], **base, **over)
+        if t_ref is None:
+            t_ref, id_ref = _closed_form(r.camera().rays(), np.asarray(cam["position"], np.float64), _CLOSED)
+        out[name] = (f, *_errors(r, f, t_ref, id_ref))
+    (f_off, _, _), (f_z, err, hm), (_, _, hm0) = out["off"], out["zone"], out["unrefined"]
+    assert np.percentile(err, 99) <= TARGET_PX, np.percentile(err, 99)
+    assert hm <= max(hm0, 0.01), (hm, hm0)
+    hit = f_z.aovs["depth"] >= 0
+    assert np.mean(f_z.aovs["id"][hit] == id_ref[hit]) >= 0.99
+    s_off, s_z = f_off.aovs["steps"].astype(np.int64), f_z.aovs["steps"].astype(np.int64)
+    assert s_z.sum() < s_off.sum(), (s_z.sum(), s_off.sum())
+
+
+@pytest.mark.parametrize("level", ["culled", "naive", "perbox"])
 def test_check_angle_skips_the_check_only_at_face_on_hits(dev, level):
     """trace.check_angle (march.h MARCH_FACE_COS): a hit whose distance fell at least cos(angle) per unit t
     over its last step keeps the march's secant with no check sample. Looking down on the closed-form scene at

@@ -28,7 +28,9 @@ class TraceParams:
     mesh_epsilon: the hit band where the nearest object is a whole mesh field (clsdf.bake.Field.whole), in
         pixel footprints, at most hit_epsilon (None: hit_epsilon; kernels/include/march.h march_band);
     check_angle: degrees; refinement takes no check sample where the march's last step met the surface within
-        this angle of its normal (0: every hit is checked; kernels/include/march.h MARCH_FACE_COS).
+        this angle of its normal (0: every hit is checked; kernels/include/march.h MARCH_FACE_COS);
+    zone: with refinement samples, rays at analytic objects start refining once within this many hit bands
+        (0: off; kernels/include/march.h MARCH_ZONE), in quarters.
     """
 
     max_steps: int = 250
@@ -42,6 +44,7 @@ class TraceParams:
     pass_by: str = "off"
     mesh_epsilon: float | None = None
     check_angle: float = 0.0
+    zone: float = 0.0
 
     @property
     def mesh_band(self) -> float:
@@ -53,10 +56,11 @@ class TraceParams:
     @property
     def refine_arg(self) -> int:
         """The kernels' ``refine`` argument: the sample count, bit 8 for pass-by at analytic objects, bit 9 at
-        every object (march.h MARCH_SAMPLES), and in bits 16-23 the cosine of check_angle in 255ths (0: off;
-        march.h MARCH_FACE_COS)."""
+        every object (march.h MARCH_SAMPLES), in bits 16-23 the cosine of check_angle in 255ths (0: off;
+        march.h MARCH_FACE_COS), and in bits 24-29 the zone in quarters of the hit band (march.h MARCH_ZONE)."""
         bits = {"off": 0, "analytic": 256, "all": 256 | 512}[self.pass_by]
-        return int(self.refine) | bits | face_cos_bits(self.check_angle) << 16
+        zone = max(0, min(63, round(4.0 * self.zone))) << 24
+        return int(self.refine) | bits | face_cos_bits(self.check_angle) << 16 | zone
 
 
 def face_cos_bits(check_angle: float) -> int:

@@ -20,6 +20,7 @@
  * refine = 1 takes that root from the march's own samples (no extra evaluation); refine = n > 1 then samples
  * the estimate n - 1 times, each followed by a secant step over the last two samples, and goes back to the
  * previous estimate when a sample is no nearer the surface than the one before (a silhouette's grazing ray).
+ * With trace.zone, rays at analytic objects start refining a little before the band (MARCH_ZONE).
  * Fallback hits (out of steps) are not refined: their two samples need not bracket anything. Samples count
  * as steps (the steps AOV), within max_steps.
  *
@@ -48,6 +49,8 @@
  * 0.36 -> 0.43 % (refine 0: 1.25 %), depth p99 0.18 -> 0.25 px; perf/README.md, "Session 17". 0 (off) is
  * the default. */
 #define MARCH_FACE_COS(arg) (((arg) >> 16) & 255)
+/* ... and in bits 24-29 the zone (trace.zone) in quarters of the hit band (0: off). */
+#define MARCH_ZONE(arg) ((float)(((arg) >> 24) & 63) * 0.25f)
 
 /* The farthest refinement step, in units of the remaining distance |d|. */
 #define MARCH_REACH 64.0f
@@ -56,6 +59,23 @@
 /* Refinement stops once |d| is below this fraction of the hit band; a ray passing a surface by marches on with
  * its hit test this much tighter until it leaves the band. */
 #define MARCH_FINE 0.25f
+/* The zone (trace.zone, MARCH_ZONE; off by default): with refinement samples (refine > 1), a ray whose distance
+ * falls and lies within that many hit bands, where the nearest object is analytic and pass-by is on for it,
+ * stops marching and refines from there: a soft hit. The plain march would have taken a few more shrinking
+ * steps to reach the band, and a grazing ray many (the packet's last lanes are mostly grazing ones); the
+ * secant takes one. A soft hit is a hit only once a sample converges (|d| below MARCH_FINE times the band) or
+ * brackets the surface. A sample no nearer than the last, or samples run out short of the surface, send the
+ * ray on from t_safe, as the plain march would have gone on, with no zone until its next hit (MARCH_NOZONE); a
+ * root beyond t_lim (the far plane, a box's exit) is a miss. Lossy where the secant's step, longer than d,
+ * crosses a thin object in front of the surface it aims at (the room's floor behind the foot of a mesh), and
+ * at silhouettes. The room at 640x360 at 2, against refine 0 on the same renderers (two runs): trace 1.19x ->
+ * 1.14x on Intel, 1.16x -> 1.12x on PoCL; frame 1.076x -> 1.057x, 1.071x -> 1.061x; perf/README.md,
+ * "Session 20". */
+
+/* March.nref: the refinement samples left in the low 8 bits; MARCH_SOFT set for a soft hit, MARCH_NOZONE for a
+ * ray sent on from one (cleared at its next hit). */
+#define MARCH_SOFT 256
+#define MARCH_NOZONE 512
 
 typedef struct {
     VF t;        /* each lane's current t (the hit's, once it hits) */
@@ -67,7 +87,7 @@ typedef struct {
     VF best_t, best_d; /* the best candidate's t and |d| (smallest |d| / t, compared without dividing) */
     VI best_id;
     VF pt, pd; /* the previous sample (t, d): the secant's other end; pt == t means none */
-    VI nref;   /* refinement samples left */
+    VI nref;   /* refinement samples left, MARCH_SOFT, MARCH_NOZONE */
     VF es;      /* the hit test's scale: 1, or MARCH_FINE once the ray passed a surface by */
 #if RELAX
     VF omega, prev_r, prev_step;
@@ -125,6 +145,7 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
                      int refine_arg) {
     const int refine = MARCH_SAMPLES(refine_arg);
     const VF ad = vabs(d);
+    const VI pass_by = ((refine_arg >> 9) & 1) ? VI_(MASK_ALL) : (((refine_arg >> 8) & 1) ? an : VI_(0));
 
     /* Refinement samples: keep going while each sample is nearer the surface than the last. A sample that
      * is farther out than an outside one before it, and outside the tighter hit band below, shows the ray
@@ -138,28 +159,41 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
     const VI r = m->refining;
     VI resume = VI_(0), done_r = VI_(0);
     /* Most steps of most packets have no lane refining: skip the block, which is then a no-op, whole. */
+    VI resume_soft = VI_(0);
     if (VANY(r)) {
         const VI worse = r & (ad >= vabs(m->pd));
-        const VI pass_by = ((refine_arg >> 9) & 1) ? VI_(MASK_ALL) : (((refine_arg >> 8) & 1) ? an : VI_(0));
-        resume = pass_by & worse & (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t) &
-                         (m->nsteps + 2 <= max_steps);
+        const VI steps_left = m->nsteps + 2 <= max_steps;
+        const VI outside = (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t);
+        resume = pass_by & worse & outside & steps_left;
         const VI converged = ad < eps_hit * MARCH_FINE * m->t;
-        done_r = r & !resume & (worse | converged | (m->nref <= 1) | (m->nsteps + 1 >= max_steps));
+        VI done = r & (worse | converged | ((m->nref & 255) <= 1) | (m->nsteps + 1 >= max_steps));
+        /* A soft hit (MARCH_ZONE) is sent on when its sample is no nearer, or when its samples run out outside
+         * the surface and not converged; inside it at a worse sample, it takes the bracket's regula falsi root. */
+        const VI soft = r & ((m->nref & MARCH_SOFT) != 0);
+        resume_soft = soft & steps_left & ((worse & outside) | (done & !worse & !converged & (d > 0.0f)));
+        const VI bracket = soft & worse & (d < 0.0f) & (m->pd > 0.0f);
+        resume |= resume_soft;
+        const VI done_r0 = done & !resume;
         const VF t_safe = select(m->pt + m->pd, m->t, m->pd + d > vabs(m->t - m->pt));
         /* A step that no sample will check (the last) goes at most MARCH_REACH_LAST * |d|. */
         const VF tv = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH);
         const VF tl = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH_LAST);
-        VF tn = select(select(tv, tl, done_r), m->pt, worse);
+        VF tn = select(select(tv, tl, done_r0), m->pt, worse);
+        tn = select(tn, m->pt + (m->t - m->pt) * (m->pd / (m->pd - d)), bracket);
         tn = select(tn, t_safe, resume);
+        /* A soft hit whose surface lies beyond t_lim was never a hit: the ray leaves, as the march would. */
+        const VI leave = soft & !resume & (tn >= t_lim);
+        done_r = done_r0 & !leave;
         m->pt = select(m->pt, select(m->t, tn, resume), r & (!worse | resume));
         m->pd = select(m->pd, d, r & !worse);
         m->id = select(m->id, did, r & !worse & !resume & (did != ID_NONE)); /* nearest the accepted sample */
         m->t = select(m->t, tn, r);
         m->nref = select(m->nref, m->nref - 1, r);
+        m->nref = select(m->nref, m->nref | MARCH_NOZONE, resume_soft);
         m->nsteps += select(VI_(0), VI_(1), r);
-        m->refining &= !(done_r | resume);
-        m->hit &= !resume;
-        m->es = select(m->es, VF_(MARCH_FINE), resume);
+        m->refining &= !(done_r0 | resume | leave);
+        m->hit &= !(resume | leave);
+        m->es = select(m->es, VF_(MARCH_FINE), resume & !resume_soft);
 #if RELAX
         m->prev_step = select(m->prev_step, VF_(0.0f), resume); /* t_safe is no relaxed step's end */
 #endif
@@ -179,14 +213,21 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
 #endif
     /* d <= 0 as well: at t = 0 (the eye on a surface) d = 0 is not below eps_hit * t, the step is 0 and the
      * ray would spin through every step before the fallback kept the same t = 0. */
-    const VI hnow = ok & ((d < eps_hit * m->es * m->t) | (d <= 0.0f));
+    const VF band = eps_hit * m->t;
+    const VI in_band = ok & ((d < band * m->es) | (d <= 0.0f));
+    /* The zone (MARCH_ZONE), at analytic objects with pass-by on. A ray that passed a surface by moves away
+     * from it (its d grows), so it does not stop there again. */
+    VI hnow = in_band;
+    if (refine > 1 && MARCH_ZONE(refine_arg) > 0.0f)
+        hnow |= ok & pass_by & an & (d < m->pd) & (d < band * MARCH_ZONE(refine_arg)) &
+                ((m->nref & MARCH_NOZONE) == 0);
     const VI better = ok & (ad * m->best_t < m->best_d * m->t);
     m->best_d = select(m->best_d, ad, better);
     m->best_t = select(m->best_t, m->t, better);
     m->best_id = select(m->best_id, did, better);
     const VI go = ok & !hnow;
     /* Out of the band it passed, a resumed ray is an ordinary one again: the tight test costs steps. */
-    m->es = select(m->es, VF_(1.0f), go & (d >= eps_hit * m->t));
+    m->es = select(m->es, VF_(1.0f), go & (d >= band));
     const VF t_from = m->t;
 #if RELAX
     const VF step = d * m->omega;
@@ -227,12 +268,15 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
                 const float face_cos = (float)MARCH_FACE_COS(refine_arg) * (1.0f / 255.0f);
                 face_on = (d > 0.0f) & (m->t > m->pt) & (m->pd - d >= face_cos * (m->t - m->pt));
             }
-            const VI check = hnow & (m->nsteps < max_steps) & (m->t > 0.0f) & !face_on;
+            const VI soft = hnow & !in_band;
+            const VI leave = soft & (tr >= t_lim); /* beyond t_lim: no hit (as in the refinement above) */
+            m->hit &= !leave;
+            const VI check = hnow & !leave & (m->nsteps < max_steps) & (m->t > 0.0f) & !face_on;
             m->pt = select(m->pt, m->t, check);
             m->pd = select(m->pd, d, check);
-            m->nref = select(m->nref, VI_(refine - 1), check);
+            m->nref = select(m->nref, VI_(refine - 1) | select(VI_(0), VI_(MARCH_SOFT), soft), check);
             m->refining |= check;
-            final = newhit & !check;
+            final = newhit & !check & !leave;
         }
         m->t = select(m->t, tr, hnow);
     }
