@@ -82,8 +82,8 @@ SPEC: dict[str, Knob] = {
         "many hit bands of an analytic object stops marching there and refines, a hit only once a sample "
         "converges on the surface (kernels/include/march.h MARCH_ZONE; in quarters). Lossy where the secant's "
         "step crosses a thin object in front of the surface it aims at. The room at 640x360 at 2: frame against "
-        "refine 0 1.076x -> 1.057x (Intel), 1.071x -> 1.061x (PoCL); at 320x180 PSNR against the reference "
-        'preset 29.75 -> 29.47 dB, FLIP 0.0331 -> 0.0337 (perf/README.md, "Session 20"). 0: off',
+        "refine 0 1.096x -> 1.077x (Intel), 1.092x -> 1.062x (PoCL); at 320x180 PSNR against the reference "
+        'preset 29.75 -> 29.49 dB, FLIP 0.0331 -> 0.0337 (perf/README.md, "Session 20"). 0: off',
     ),
     "trace.relax": Knob(float, 1.0, 1.0, 1.95, "over-relaxation factor (1 = plain sphere tracing)"),
     "trace.far": Knob(float, 0.0, 0.0, 1e12, "far plane in scene units (0: from the scene bounds)"),

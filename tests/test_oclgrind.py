@@ -51,6 +51,24 @@ def test_room_frame_fast_clean(capfd, packet):
     assert f.aovs["shadow"] is not None and f.aovs["ao"] is not None
 
 
+@pytest.mark.oclgrind
+@pytest.mark.parametrize("packet", [1, 16])
+def test_room_frame_zone_clean(capfd, packet):
+    """The trace with trace.zone (march.h MARCH_ZONE: soft hits, their samples and the rays sent on from them),
+    off by default and so not in the frames above. At 16x9 pixels some rays stop in the zone (the steps AOV's
+    sum 1072 -> 1024 on PoCL); a footprint is so wide there that the default misses one pixel of the hall."""
+    from clsdf.settings import Settings
+
+    dev = oclgrind_device(packet)
+    sc = Scene.load(REPO / "scenes" / "room.toml")
+    st = Settings.build(scene_settings=sc.settings, overrides={"trace.zone": 2.0})
+    r = Renderer(sc, device=dev, width=16, height=9, settings=st)
+    f = r.render(("depth", "normal", "id", "steps"))
+    dev.queue.finish()
+    assert_oclgrind_clean(capfd.readouterr().err)
+    assert np.all(np.isfinite(f.aovs["depth"])) and np.mean(f.aovs["depth"] > 0) > 0.95
+
+
 _UNINIT = """
 import sys
 sys.path.insert(0, {repo!r})

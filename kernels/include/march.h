@@ -68,14 +68,20 @@
  * ray on from t_safe, as the plain march would have gone on, with no zone until its next hit (MARCH_NOZONE); a
  * root beyond t_lim (the far plane, a box's exit) is a miss. Lossy where the secant's step, longer than d,
  * crosses a thin object in front of the surface it aims at (the room's floor behind the foot of a mesh), and
- * at silhouettes. The room at 640x360 at 2, against refine 0 on the same renderers (two runs): trace 1.19x ->
- * 1.14x on Intel, 1.16x -> 1.12x on PoCL; frame 1.076x -> 1.057x, 1.071x -> 1.061x; perf/README.md,
+ * at silhouettes. A soft hit's samples must each close most of the distance (MARCH_SHRINK), and its first step
+ * goes at most MARCH_REACH_SOFT * d: a secant that crossed a pillar once landed beyond it nearer nothing.
+ * The room at 640x360 at 2, against refine 0 on the same renderers (medians of four runs): trace 1.19x ->
+ * 1.18x on Intel, 1.18x -> 1.14x on PoCL; frame 1.096x -> 1.077x, 1.092x -> 1.062x; perf/README.md,
  * "Session 20". */
 
 /* March.nref: the refinement samples left in the low 8 bits; MARCH_SOFT set for a soft hit, MARCH_NOZONE for a
  * ray sent on from one (cleared at its next hit). */
 #define MARCH_SOFT 256
 #define MARCH_NOZONE 512
+/* A soft hit's sample is no nearer unless its |d| is below this fraction of the last one's. */
+#define MARCH_SHRINK 0.25f
+/* ... and its first step goes at most this many times d (a sphere step goes 1). */
+#define MARCH_REACH_SOFT 16.0f
 
 typedef struct {
     VF t;        /* each lane's current t (the hit's, once it hits) */
@@ -161,29 +167,36 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
     /* Most steps of most packets have no lane refining: skip the block, which is then a no-op, whole. */
     VI resume_soft = VI_(0);
     if (VANY(r)) {
-        const VI worse = r & (ad >= vabs(m->pd));
+        const VI soft = r & ((m->nref & MARCH_SOFT) != 0);
+        const VI converged = ad < eps_hit * MARCH_FINE * m->t;
+        /* A soft hit's sample must also close three quarters of the distance (MARCH_SHRINK): its secant steps
+         * past d, and one that crossed a surface lands beyond it at a distance that need not grow. */
+        const VI worse = r & ((ad >= vabs(m->pd)) | (soft & !converged & (ad >= MARCH_SHRINK * vabs(m->pd))));
         const VI steps_left = m->nsteps + 2 <= max_steps;
         const VI outside = (m->pd > 0.0f) & (d >= eps_hit * MARCH_FINE * m->t);
         resume = pass_by & worse & outside & steps_left;
-        const VI converged = ad < eps_hit * MARCH_FINE * m->t;
         VI done = r & (worse | converged | ((m->nref & 255) <= 1) | (m->nsteps + 1 >= max_steps));
         /* A soft hit (MARCH_ZONE) is sent on when its sample is no nearer, or when its samples run out outside
          * the surface and not converged; inside it at a worse sample, it takes the bracket's regula falsi root. */
-        const VI soft = r & ((m->nref & MARCH_SOFT) != 0);
         resume_soft = soft & steps_left & ((worse & outside) | (done & !worse & !converged & (d > 0.0f)));
         const VI bracket = soft & worse & (d < 0.0f) & (m->pd > 0.0f);
         resume |= resume_soft;
-        const VI done_r0 = done & !resume;
+        VI done_r0 = done & !resume;
         const VF t_safe = select(m->pt + m->pd, m->t, m->pd + d > vabs(m->t - m->pt));
         /* A step that no sample will check (the last) goes at most MARCH_REACH_LAST * |d|. */
         const VF tv = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH);
         const VF tl = march_secant(m->pt, m->pd, m->t, d, MARCH_REACH_LAST);
         VF tn = select(select(tv, tl, done_r0), m->pt, worse);
         tn = select(tn, m->pt + (m->t - m->pt) * (m->pd / (m->pd - d)), bracket);
+        /* A soft hit whose secant aims beyond t_lim is sent on too: the march finds what lies before it (a
+         * far wall past a grazing ray's flat secant), or leaves. Out of steps, it is a miss. */
+        const VI beyond = soft & !resume & (tn >= t_lim);
+        const VI leave = beyond & !steps_left;
+        resume_soft |= beyond & steps_left;
+        resume |= resume_soft;
+        done_r0 &= !beyond;
+        done_r = done_r0;
         tn = select(tn, t_safe, resume);
-        /* A soft hit whose surface lies beyond t_lim was never a hit: the ray leaves, as the march would. */
-        const VI leave = soft & !resume & (tn >= t_lim);
-        done_r = done_r0 & !leave;
         m->pt = select(m->pt, select(m->t, tn, resume), r & (!worse | resume));
         m->pd = select(m->pd, d, r & !worse);
         m->id = select(m->id, did, r & !worse & !resume & (did != ID_NONE)); /* nearest the accepted sample */
@@ -268,17 +281,25 @@ inline VI march_step(March *m, VF d, VI did, VI an, VI wl, VF eps_hit, float eps
                 const float face_cos = (float)MARCH_FACE_COS(refine_arg) * (1.0f / 255.0f);
                 face_on = (d > 0.0f) & (m->t > m->pt) & (m->pd - d >= face_cos * (m->t - m->pt));
             }
+            /* A soft hit whose secant aims beyond t_lim marches on with the plain step, with no zone (as in
+             * the refinement above). */
             const VI soft = hnow & !in_band;
-            const VI leave = soft & (tr >= t_lim); /* beyond t_lim: no hit (as in the refinement above) */
-            m->hit &= !leave;
-            const VI check = hnow & !leave & (m->nsteps < max_steps) & (m->t > 0.0f) & !face_on;
-            m->pt = select(m->pt, m->t, check);
-            m->pd = select(m->pd, d, check);
+            const VF trs = select(tr, march_secant(m->pt, m->pd, m->t, d, MARCH_REACH_SOFT), soft);
+            const VI on = soft & (trs >= t_lim);
+            m->hit &= !on;
+            m->marching |= on;
+            m->nref = select(m->nref, m->nref | MARCH_NOZONE, on);
+            const VI check = hnow & !on & (m->nsteps < max_steps) & (m->t > 0.0f) & !face_on;
+            m->pt = select(m->pt, m->t, check | on);
+            m->pd = select(m->pd, d, check | on);
             m->nref = select(m->nref, VI_(refine - 1) | select(VI_(0), VI_(MARCH_SOFT), soft), check);
             m->refining |= check;
-            final = newhit & !check & !leave;
+            final = newhit & !check & !on;
+            m->t = select(select(m->t, trs, hnow), m->t + d, on);
+            m->marching &= !(on & (m->t >= t_lim));
+        } else {
+            m->t = select(m->t, tr, hnow);
         }
-        m->t = select(m->t, tr, hnow);
     }
     return final | done_r;
 }
