@@ -65,8 +65,8 @@
  * steps to reach the band, and a grazing ray many (the packet's last lanes are mostly grazing ones); the
  * secant takes one. A soft hit is a hit only once a sample converges (|d| below MARCH_FINE times the band) or
  * brackets the surface. A sample no nearer than the last, or samples run out short of the surface, send the
- * ray on from t_safe, as the plain march would have gone on, with no zone until its next hit (MARCH_NOZONE); a
- * root beyond t_lim (the far plane, a box's exit) is a miss. Lossy where the secant's step, longer than d,
+ * ray on from t_safe, as the plain march would have gone on, with no zone until its next hit (MARCH_NOZONE); so
+ * does a root beyond t_lim (the far plane, a box's exit). Lossy where the secant's step, longer than d,
  * crosses a thin object in front of the surface it aims at (the room's floor behind the foot of a mesh), and
  * at silhouettes. A soft hit's samples must each close most of the distance (MARCH_SHRINK), and its first step
  * goes at most MARCH_REACH_SOFT * d: a secant that crossed a pillar once landed beyond it nearer nothing.
