@@ -7,9 +7,11 @@
 For each packet form (``trace.packet``: 0 the device's, 1 the GPU form), preset (``--preset``: none by
 default, the defaults) and band (``--hit-epsilon``, ``--mesh-epsilon``), ``--instances`` renderers (3 by
 default), each of which renders every ``trace.refine`` value: the setting is a kernel argument, so one renderer
-switches it between frames. Two renderers of the same settings differed by up to 9 % in frame time (the room
-at 640x360 on PoCL, 54.8 against 60.1 ms in one run, 2026-12-25; the cause was not looked for), more than the
-refinement's cost; within one renderer that difference cancels. Frames are rendered in interleaved rounds (in
+switches it between frames. Two renderers' unpaired medians differed by up to 9 % in one run (the room at
+640x360 on PoCL, 54.8 against 60.1 ms, 2026-12-25), more than the refinement's cost. That was the host's drift,
+not the renderers (with each frame divided by its round's median, four renderers of one setting agreed within
+0.7 %: perf/README.md, "Session 21"); pairing each frame with one of the same renderer and round takes the
+drift out. Frames are rendered in interleaved rounds (in
 an order drawn afresh every round: perf.round_order). Printed: the medians of the trace stage and of the whole
 frame, and the median of each frame's ratio to the first refine value's frame of the same renderer and round
 (its IQR beside it; per renderer in the JSON), with the depth
