@@ -155,22 +155,18 @@ def main(argv: list[str] | None = None) -> int:
         # Paired ratios: each frame against the base variant's frame of the same instance and round.
         ratio = {
             s: [
-                x / y
+                [x / y for x, y in zip(times[name, i][s], times[b, i][s], strict=True)]
                 for i in range(a.instances)
-                for x, y in zip(times[name, i][s], times[b, i][s], strict=True)
             ]
             for s in ("trace", "frame")
         }
         med = {s: statistics.median(v for i in range(a.instances) for v in times[name, i][s]) for s in ratio}
         row = {"variant": name, **{f"{s}_ms": m for s, m in med.items()}}
-        for s, v in ratio.items():
-            q = np.percentile(v, [25, 50, 75])
+        for s, per in ratio.items():
+            q = np.percentile([v for vs in per for v in vs], [25, 50, 75])
             row[f"{s}_ratio"] = float(q[1])
             row[f"{s}_ratio_iqr"] = [float(q[0]), float(q[2])]
-            row[f"{s}_ratio_by_instance"] = [
-                statistics.median(x / y for x, y in zip(times[name, i][s], times[b, i][s], strict=True))
-                for i in range(a.instances)
-            ]
+            row[f"{s}_ratio_by_instance"] = [statistics.median(vs) for vs in per]
         if ref is not None:
             r = renderers[g][0]
             r.settings = st
